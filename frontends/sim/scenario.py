@@ -1,0 +1,111 @@
+"""Scenario definitions for the harbor simulator (loaded from configs/scenarios/*.toml)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from slam.config import StrictModel, Vector3
+
+
+class Leg(StrictModel):
+    """A stretch of the vessel's path: hold `speed` (m/s) and turn at `yaw_rate_deg` (deg/s)."""
+
+    duration: float = Field(gt=0)  # s
+    speed: float = Field(ge=0, le=15)  # m/s
+    yaw_rate_deg: float = 0.0  # deg/s, positive turns left (counter-clockwise seen from above)
+
+
+class Waves(StrictModel):
+    roll_amplitude_deg: float = Field(3.0, ge=0)
+    pitch_amplitude_deg: float = Field(1.5, ge=0)
+    heave_amplitude: float = Field(0.15, ge=0)  # m
+    period: float = Field(5.0, gt=0)  # s
+
+
+class ImuSim(StrictModel):
+    rate: float = Field(200.0, ge=50, le=1000)  # Hz
+    # True constant-plus-random-walk biases start here (sensor frame).
+    initial_accel_bias: Vector3 = (0.02, -0.015, 0.03)  # m/s^2
+    initial_gyro_bias: Vector3 = (2e-4, -1.5e-4, 3e-4)  # rad/s
+
+
+class Outage(StrictModel):
+    start: float = Field(ge=0)  # s after scenario start
+    duration: float = Field(gt=0)  # s
+
+
+class Multipath(StrictModel):
+    """A run of `count` consecutive fixes displaced by `offset` (ENU, m), reported as healthy."""
+
+    start: float = Field(ge=0)
+    count: int = Field(1, ge=1)
+    offset: Vector3 = (20.0, 0.0, 0.0)
+
+
+class GpsSim(StrictModel):
+    enabled: bool = True
+    rate: float = Field(10.0, ge=1, le=20)  # Hz
+    grade: Literal["standard", "rtk"] = "standard"
+    sigma_horizontal: float | None = Field(None, gt=0)  # m; default from the grade
+    sigma_vertical: float | None = Field(None, gt=0)
+    outages: list[Outage] = Field(default_factory=list)
+    multipath: list[Multipath] = Field(default_factory=list)
+
+    def sigmas(self) -> tuple[float, float]:
+        default_h, default_v = (1.0, 1.5) if self.grade == "standard" else (0.02, 0.03)
+        return self.sigma_horizontal or default_h, self.sigma_vertical or default_v
+
+
+class AttitudeSim(StrictModel):
+    enabled: bool = True
+    rate: float = Field(50.0, gt=0)
+    sigma_rad: Vector3 = (0.0035, 0.0035, 0.0175)
+
+
+class OdometrySim(StrictModel):
+    """Doppler-log style body velocity (twist odometry)."""
+
+    enabled: bool = False
+    rate: float = Field(10.0, gt=0)
+    linear_sigma: float = Field(0.03, gt=0)  # m/s
+    angular_sigma: float = Field(0.005, gt=0)  # rad/s
+
+
+class WorldObject(StrictModel):
+    """A landmark in the harbor: docks never move, buoys are moored, vessels may move."""
+
+    id: str
+    object_class: Literal["dock_t", "dock_u", "dock_straight", "buoy", "vessel"]
+    position: Vector3  # map ENU at scenario start, m
+    yaw_deg: float = 0.0
+    length: float = Field(10.0, gt=0)  # m, along the object's x axis
+    width: float = Field(2.0, gt=0)  # m
+    height: float = Field(1.0, gt=0)  # m above water
+    velocity: Vector3 = (0.0, 0.0, 0.0)  # m/s in map ENU; non-zero for a moving vessel
+    moving_from: float = 0.0  # s after scenario start
+
+
+class Scenario(StrictModel):
+    name: str
+    description: str = ""
+    vessel: str = "nautilus"
+    seed: int = 1
+    start_time: float = 1_760_000_000.0  # s since epoch of the first sample
+    datum: Vector3 = (41.1850, -8.7060, 0.0)  # lat deg, lon deg, h m (Leixoes harbour, Porto)
+    initial_position: Vector3 = (0.0, 0.0, 0.0)  # map ENU, m
+    initial_heading_deg: float = 0.0  # ENU yaw: 0 east, 90 north
+    turn_transition: float = Field(2.0, gt=0)  # s to ramp speed and yaw rate between legs
+    legs: list[Leg]
+    waves: Waves = Waves()
+    imu: ImuSim = ImuSim()
+    gps: GpsSim = GpsSim()
+    attitude: AttitudeSim = AttitudeSim()
+    odometry: OdometrySim = OdometrySim()
+    objects: list[WorldObject] = Field(default_factory=list)
+    ground_truth_rate: float = Field(20.0, gt=0)  # Hz in ground_truth.tum
+
+    @property
+    def duration(self) -> float:
+        return sum(leg.duration for leg in self.legs)

@@ -1,0 +1,179 @@
+"""Typed configuration: one pydantic model per subsystem, defaults everywhere, unknown keys refused.
+
+Units are SI throughout; angles in config are radians unless the field name says `_deg`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class StrictModel(BaseModel):
+    """Base for every config section: a misspelt key is an error, not a silent default."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+Vector3 = tuple[float, float, float]
+Quaternion = tuple[float, float, float, float]
+
+
+class FrameTransform(StrictModel):
+    """A static transform sensor -> base_link, like a ROS static_transform_publisher.
+
+    `translation` is the sensor origin in base_link (m); `rotation_xyzw` rotates sensor axes into
+    base_link axes.
+    """
+
+    translation: Vector3 = (0.0, 0.0, 0.0)
+    rotation_xyzw: Quaternion = (0.0, 0.0, 0.0, 1.0)
+
+
+class ImuNoise(StrictModel):
+    """Continuous-time IMU noise densities and bias random walks (defaults: Xsens MTi-630)."""
+
+    # MTi-630 datasheet: gyro noise density 0.007 deg/s/sqrt(Hz); accel 60 ug/sqrt(Hz).
+    gyro_noise_density: float = Field(1.2e-4, gt=0)  # rad/s/sqrt(Hz)
+    accel_noise_density: float = Field(6.0e-4, gt=0)  # m/s^2/sqrt(Hz)
+    # In-run bias instability 8 deg/h (gyro) and 10 ug (accel), modelled as random walks.
+    gyro_bias_random_walk: float = Field(4.0e-6, gt=0)  # rad/s^2/sqrt(Hz)
+    accel_bias_random_walk: float = Field(1.0e-4, gt=0)  # m/s^3/sqrt(Hz)
+    integration_sigma: float = Field(1.0e-4, gt=0)  # m/s^2/sqrt(Hz), discretisation error
+    initial_gyro_bias_sigma: float = Field(1.0e-3, gt=0)  # rad/s
+    initial_accel_bias_sigma: float = Field(0.05, gt=0)  # m/s^2
+    gravity: float = Field(9.81, gt=9.7, lt=9.9)  # m/s^2
+
+
+class ImuConfig(StrictModel):
+    enabled: bool = True
+    frame_id: str = "imu_link"
+    noise: ImuNoise = ImuNoise()
+    # Largest gap between two samples that is still integrated; a longer one is a dropout.
+    max_sample_gap: float = Field(0.1, gt=0)  # s
+
+
+class AttitudeConfig(StrictModel):
+    """AHRS orientation (roll, pitch, yaw) from the IMU's own filter."""
+
+    enabled: bool = True
+    frame_id: str = "imu_link"
+    # A yaw factor per keyframe trusts the AHRS heading; near steel a magnetometer may not earn it.
+    use_yaw: bool = True
+    # Covariance used when a message carries none; roll/pitch 0.2 deg, yaw 1 deg (MTi-630).
+    default_sigma_rad: Vector3 = (0.0035, 0.0035, 0.0175)
+    # AHRS errors are correlated in time; keyframe factors are inflated by this factor.
+    correlation_inflation: float = Field(3.0, ge=1.0)
+    max_time_offset: float = Field(0.05, gt=0)  # s, attitude to keyframe
+
+
+class GpsConfig(StrictModel):
+    enabled: bool = True
+    frame_id: str = "gps_antenna"
+    # Chi-square gate on the 3-D innovation (probability of wrongly refusing a good fix).
+    gate_probability: float = Field(0.9999, gt=0.5, lt=1.0)
+    robust_kernel: Literal["huber", "cauchy", "none"] = "huber"
+    robust_kernel_width: float = Field(1.345, gt=0)
+    # A fix whose reported sigma lies outside these bounds is refused as absurd.
+    min_sigma: float = Field(0.002, gt=0)  # m
+    max_sigma: float = Field(50.0, gt=0)  # m
+    # Fixes of lower quality than this are refused (0 none, 1 single, 2 DGPS, 4 RTK fixed, 5 float).
+    min_fix_type: int = Field(1, ge=0)
+    # After this long refusing every fix the gate re-opens (robust kernel still on): the estimate,
+    # not the receiver, is then the likely culprit (e.g. after a long outage with a biased IMU).
+    gate_reset_after: float = Field(10.0, gt=0)  # s
+
+
+class OdometryConfig(StrictModel):
+    enabled: bool = True
+    frame_id: str = "odom"
+    child_frame_id: str = "base_link"
+    # Floor on the relative-motion covariance between two keyframes (per second of motion).
+    min_translation_sigma: float = Field(0.01, gt=0)  # m/sqrt(s)
+    min_rotation_sigma: float = Field(0.002, gt=0)  # rad/sqrt(s)
+    max_interpolation_gap: float = Field(0.5, gt=0)  # s between two odometry messages
+
+
+class DatumConfig(StrictModel):
+    """Origin of the map frame (local ENU). Unset: the first good GPS fix."""
+
+    latitude_deg: float | None = Field(None, ge=-90, le=90)
+    longitude_deg: float | None = Field(None, ge=-180, le=180)
+    altitude_m: float = 0.0
+
+    @model_validator(mode="after")
+    def _both_or_neither(self) -> DatumConfig:
+        if (self.latitude_deg is None) != (self.longitude_deg is None):
+            raise ValueError("datum needs both latitude_deg and longitude_deg, or neither")
+        return self
+
+
+class KeyframePolicy(StrictModel):
+    """Thesis 3.3.1: minimum time, minimum distance, forced keyframe past a maximum distance."""
+
+    min_interval: float = Field(0.5, gt=0)  # s since the last keyframe
+    min_distance: float = Field(0.5, ge=0)  # m travelled since the last keyframe
+    max_distance: float = Field(5.0, gt=0)  # m; forces a keyframe regardless of min_interval
+    # A stationary vessel still needs keyframes so IMU preintegration stays short.
+    max_interval: float = Field(2.0, gt=0)  # s
+
+
+class InitializationConfig(StrictModel):
+    # Without an AHRS, heading comes from GPS course once the vessel has moved this far.
+    min_course_baseline: float = Field(4.0, gt=0)  # m between the two fixes
+    initial_velocity_sigma: float = Field(1.0, gt=0)  # m/s
+    initial_position_sigma: float = Field(0.1, gt=0)  # m, odometry-only start at the map origin
+    initial_yaw_sigma: float = Field(0.2, gt=0)  # rad, for the GPS-course heading
+    gravity_alignment_samples: int = Field(20, ge=1)
+
+
+class EstimatorConfig(StrictModel):
+    # Measurements may arrive up to this late (capture time behind the newest one seen).
+    lag: float = Field(1.0, gt=0)  # s
+    # Capture times further ahead of the receive time than this are refused.
+    max_future: float = Field(0.5, gt=0)  # s
+    keyframes: KeyframePolicy = KeyframePolicy()
+    initialization: InitializationConfig = InitializationConfig()
+    relinearize_threshold: float = Field(0.01, gt=0)
+    relinearize_skip: int = Field(1, ge=1)
+    # Fallback motion model between keyframes that no IMU or odometry covers.
+    fallback_velocity_sigma: float = Field(2.0, gt=0)  # m/s per sqrt(s)
+    fallback_rotation_sigma: float = Field(0.5, gt=0)  # rad per sqrt(s)
+
+
+class VesselConfig(StrictModel):
+    name: str = "nautilus"
+    description: str = "Nautilus ASV (thesis 3.1): Ouster OS1-128, Xsens MTi-630, Holybro F9P"
+    base_frame: str = "base_link"
+    map_frame: str = "map"
+    # Sensor frames -> base_link. base_link itself is implicit.
+    frames: dict[str, FrameTransform] = Field(
+        default_factory=lambda: {
+            "imu_link": FrameTransform(translation=(0.0, 0.0, 0.2)),
+            "gps_antenna": FrameTransform(translation=(-0.5, 0.0, 1.2)),
+        }
+    )
+
+
+class SlamConfig(StrictModel):
+    """Everything one vessel's daemon or replay needs."""
+
+    vessel: VesselConfig = VesselConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
+    datum: DatumConfig = DatumConfig()
+    imu: ImuConfig = ImuConfig()
+    attitude: AttitudeConfig = AttitudeConfig()
+    gps: GpsConfig = GpsConfig()
+    odometry: OdometryConfig = OdometryConfig()
+
+    @model_validator(mode="after")
+    def _sensor_frames_known(self) -> SlamConfig:
+        known = set(self.vessel.frames) | {self.vessel.base_frame}
+        for section in (self.imu, self.attitude, self.gps):
+            if section.enabled and section.frame_id not in known:
+                raise ValueError(
+                    f"{type(section).__name__}.frame_id {section.frame_id!r} is not among "
+                    f"vessel.frames {sorted(known)}"
+                )
+        return self

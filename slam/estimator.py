@@ -1,0 +1,747 @@
+"""The estimator: measurements in, one at a time; an iSAM2 graph of keyframes out. No I/O.
+
+Keyframe k holds X(k) (Pose3 of base_link in map), V(k) (velocity in map, m/s) and B(k) (IMU
+bias). Between keyframes: a CombinedImuFactor from preintegrated IMU samples, a BetweenFactorPose3
+from external odometry, or a weak fallback motion model when neither covers the interval. On a
+keyframe: GPS factors (lever arm, robust kernel, chi-square gated) and an AHRS rotation prior.
+
+Measurements pass through a reorder buffer (`EstimatorConfig.lag`) and are processed strictly in
+capture-time order, so late and shuffled arrivals give the same graph as in-order ones.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+from scipy.stats import chi2
+
+from slam.config import SlamConfig
+from slam.geodesy import Datum, LocalFrame
+from slam.measurements import (
+    Attitude,
+    Decision,
+    GpsFix,
+    ImuSample,
+    Measurement,
+    Odometry,
+    kind_name,
+)
+from slam.odometry import OdometryAccumulator, pose_from
+from slam.reorder import ReorderBuffer
+from slam.validation import (
+    FUTURE_TIMESTAMP,
+    GPS_OUTLIER,
+    IMU_GAP,
+    NOT_GEOREFERENCED,
+    OPTIMIZER_FAILURE,
+    TOO_OLD,
+    Refusal,
+    validate,
+)
+
+log = logging.getLogger(__name__)
+
+# How recently a GPS fix must have been used for GPS, not IMU samples, to time the keyframes.
+GPS_LIVE_WINDOW = 1.0  # s
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """State of base_link in the map frame at `stamp` (s since epoch).
+
+    covariance: 6x6 in order (x y z rx ry rz), position in map axes, rotation about map axes.
+    """
+
+    stamp: float
+    pose: gtsam.Pose3
+    velocity: np.ndarray
+    covariance: np.ndarray
+    keyframe: int
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.pose.translation()
+
+    @property
+    def yaw(self) -> float:
+        return float(self.pose.rotation().yaw())
+
+
+@dataclass
+class KeyframeTiming:
+    keyframe: int
+    stamp: float
+    update_seconds: float
+    factors: int
+
+
+@dataclass
+class _PendingFix:
+    stamp: float
+    antenna_map: np.ndarray  # measured antenna position in map ENU
+    covariance: np.ndarray  # 3x3, map ENU
+    predicted_antenna: np.ndarray  # predicted antenna position at the fix's stamp
+
+
+@dataclass
+class _StartupData:
+    """What the estimator has seen before it can place its first keyframe."""
+
+    imu: deque = field(default_factory=lambda: deque(maxlen=200))
+    attitude: Attitude | None = None
+    fixes: list[tuple[GpsFix, np.ndarray]] = field(default_factory=list)
+    first_stamp: float | None = None
+
+
+def world_covariance(pose: gtsam.Pose3, tangent_covariance: np.ndarray) -> np.ndarray:
+    """GTSAM's body-tangent Pose3 covariance (rx ry rz x y z) -> map axes (x y z rx ry rz)."""
+    rotation = pose.rotation().matrix()
+    jacobian = np.zeros((6, 6))
+    jacobian[:3, 3:] = rotation  # translation perturbation R*dv
+    jacobian[3:, :3] = rotation  # rotation perturbation R*dw
+    return jacobian @ tangent_covariance @ jacobian.T
+
+
+class Estimator:
+    """Incremental factor-graph estimator for one vessel. Feed it with `add`, read it any time."""
+
+    def __init__(self, config: SlamConfig) -> None:
+        self.config = config
+        self._buffer = ReorderBuffer(config.estimator.lag)
+        self._frames = {
+            name: pose_from(t.translation, t.rotation_xyzw)
+            for name, t in config.vessel.frames.items()
+        }
+        self._frames[config.vessel.base_frame] = gtsam.Pose3()
+        self._lever_arm = self._frames[config.gps.frame_id].translation()
+        self._imu_params = self._make_imu_params()
+        self._gate = float(chi2.ppf(config.gps.gate_probability, 3))
+        self.local_frame: LocalFrame | None = None
+        if config.datum.latitude_deg is not None:
+            self.local_frame = LocalFrame(
+                Datum(
+                    config.datum.latitude_deg, config.datum.longitude_deg, config.datum.altitude_m
+                )
+            )
+        self._isam = self._new_isam()
+        self._last_good_estimate = gtsam.Values()
+        self._graph_all = gtsam.NonlinearFactorGraph()
+        self._startup = _StartupData()
+        self._odometry = OdometryAccumulator(config.odometry)
+        self._initialized = False
+        self._k = -1
+        self.keyframe_stamps: list[float] = []
+        self.decisions: list[Decision] = []
+        self.counts: Counter = Counter()
+        self.timings: list[KeyframeTiming] = []
+        self.filtered: list[PoseEstimate] = []
+        self.inputs_used: Counter = Counter()
+        self._georeferenced = False
+        self._last_fix_used: float = float("-inf")
+        self._rejecting_since: float | None = None
+        self._pending_fixes: list[_PendingFix] = []
+        self._latest_attitude: Attitude | None = None
+        self._last_imu: ImuSample | None = None
+        self._integrated_until: float | None = None
+        self._imu_broken = False
+        self._now = float("-inf")
+
+    # ------------------------------------------------------------------ public API
+
+    def add(self, measurement: Measurement, received_at: float | None = None) -> Decision:
+        """Queue one measurement. `received_at` (s since epoch) enables the future-stamp check.
+
+        Returns the immediate decision: refused (malformed, too old, from the future) or queued.
+        Later refusals (a GPS outlier, an optimizer failure) are appended to `decisions`.
+        """
+        kind = kind_name(measurement)
+        try:
+            validate(self.config, measurement)
+            self._check_time(measurement, received_at)
+        except Refusal as refusal:
+            return self._refuse(measurement, refusal)
+        self._buffer.push(measurement)
+        self.counts[f"{kind}_queued"] += 1
+        for ready in self._buffer.pop_ready():
+            self._process(ready)
+        return Decision(measurement.stamp, kind, True, "queued")
+
+    def flush(self) -> None:
+        """Process everything still held in the reorder buffer (end of a recording, shutdown)."""
+        for ready in self._buffer.drain():
+            self._process(ready)
+        last = self._integrated_until
+        if self._initialized and last is not None and last > self.keyframe_stamps[-1] + 1e-3:
+            self._add_keyframe(last)
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    @property
+    def num_keyframes(self) -> int:
+        return self._k + 1
+
+    def latest(self) -> PoseEstimate | None:
+        """The newest keyframe's estimate with its marginal covariance."""
+        return self.filtered[-1] if self.filtered else None
+
+    def trajectory(self) -> list[tuple[float, gtsam.Pose3]]:
+        """The smoothed trajectory: every keyframe's current (iSAM2) estimate."""
+        if not self._initialized:
+            return []
+        estimate = self._isam.calculateEstimate()
+        return [(stamp, estimate.atPose3(X(k))) for k, stamp in enumerate(self.keyframe_stamps)]
+
+    def filtered_trajectory(self) -> list[tuple[float, gtsam.Pose3]]:
+        """Each keyframe as first estimated, using only measurements up to its own stamp."""
+        return [(p.stamp, p.pose) for p in self.filtered]
+
+    def factor_graph(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """Every factor accepted so far and the current estimate (for a batch re-solve)."""
+        return self._graph_all, self._isam.calculateEstimate()
+
+    def predict(self, stamp: float) -> PoseEstimate | None:
+        """Pose at `stamp`, propagated with IMU samples (processed and still buffered) from the
+        latest keyframe: the fresh pose an autopilot wants between keyframes."""
+        latest = self.latest()
+        if latest is None or self._last_imu is None or stamp <= self._now:
+            return latest
+        samples = [self._last_imu] + [
+            m for m in self._buffer.pending() if isinstance(m, ImuSample) and m.stamp <= stamp
+        ]
+        pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)
+        cursor = self._now
+        for sample, following in zip(samples, [*samples[1:], None], strict=True):
+            until = stamp if following is None else following.stamp
+            if until > cursor:
+                pim.integrateMeasurement(sample.accel, sample.gyro, until - cursor)
+                cursor = until
+        nav = pim.predict(self._predicted_nav(), self._bias)
+        dt = stamp - latest.stamp
+        grown = latest.covariance.copy()
+        grown[:3, :3] += self._velocity_cov * dt * dt
+        return PoseEstimate(stamp, nav.pose(), nav.velocity(), grown, self._k)
+
+    def status(self) -> dict:
+        return {
+            "initialized": self._initialized,
+            "georeferenced": self._georeferenced,
+            "keyframes": self.num_keyframes,
+            "buffered": len(self._buffer),
+            "watermark": self._buffer.watermark,
+            "processed_until": self._now,
+            "inputs_used": sorted(k for k, v in self.inputs_used.items() if v),
+            "mode": "+".join(sorted(k for k, v in self.inputs_used.items() if v)) or "none",
+            "counts": dict(self.counts),
+            "refusals": dict(Counter(d.reason for d in self.decisions if not d.accepted)),
+        }
+
+    # ------------------------------------------------------------------ intake
+
+    def _check_time(self, measurement: Measurement, received_at: float | None) -> None:
+        if (
+            received_at is not None
+            and measurement.stamp > received_at + self.config.estimator.max_future
+        ):
+            raise Refusal(
+                FUTURE_TIMESTAMP,
+                f"stamp {measurement.stamp:.3f} is {measurement.stamp - received_at:.3f} s "
+                "ahead of the receive time",
+            )
+        if self._buffer.is_too_old(measurement.stamp):
+            behind = self._buffer.watermark - measurement.stamp
+            raise Refusal(
+                TOO_OLD,
+                f"stamp {measurement.stamp:.3f} is {behind:.3f} s behind the newest measurement "
+                f"(lag {self.config.estimator.lag} s)",
+            )
+
+    def _refuse(self, measurement: Measurement, refusal: Refusal, **extra) -> Decision:
+        kind = kind_name(measurement)
+        decision = Decision(measurement.stamp, kind, False, refusal.reason, refusal.detail, extra)
+        self.decisions.append(decision)
+        self.counts[f"{kind}_refused"] += 1
+        log.info("refused %s at %.3f: %s", kind, measurement.stamp, refusal)
+        return decision
+
+    def _accept(self, measurement: Measurement, **extra) -> None:
+        kind = kind_name(measurement)
+        self.counts[f"{kind}_used"] += 1
+        self.inputs_used[kind] += 1
+        if kind != "imu":
+            self.decisions.append(Decision(measurement.stamp, kind, True, "used", extra=extra))
+
+    def _process(self, measurement: Measurement) -> None:
+        self._now = measurement.stamp
+        try:
+            match measurement:
+                case ImuSample():
+                    self._process_imu(measurement)
+                case Attitude():
+                    self._process_attitude(measurement)
+                case GpsFix():
+                    self._process_gps(measurement)
+                case Odometry():
+                    self._process_odometry(measurement)
+        except Refusal as refusal:
+            self._refuse(measurement, refusal)
+            return
+        if not self._initialized:
+            self._try_initialize(measurement)
+        elif self._keyframe_due(measurement):
+            self._add_keyframe(measurement.stamp)
+
+    # ------------------------------------------------------------------ per sensor
+
+    def _process_imu(self, sample: ImuSample) -> None:
+        if not self._initialized:
+            self._startup.imu.append(sample)
+            self._last_imu = sample
+            return
+        self._integrate_to(sample.stamp)
+        self._last_imu = sample
+        self._accept(sample)
+
+    def _integrate_to(self, stamp: float) -> None:
+        """Hold the last IMU sample (zero-order) from where integration stopped up to `stamp`."""
+        if self._last_imu is None or self._integrated_until is None:
+            return
+        dt = stamp - self._integrated_until
+        if dt <= 0:
+            return
+        if stamp - self._last_imu.stamp > self.config.imu.max_sample_gap:
+            self._imu_broken = True
+            self._refuse(self._last_imu, Refusal(IMU_GAP, f"no IMU sample for {dt:.3f} s"))
+        else:
+            self._pim.integrateMeasurement(self._last_imu.accel, self._last_imu.gyro, dt)
+        self._integrated_until = stamp
+
+    def _process_attitude(self, attitude: Attitude) -> None:
+        self._latest_attitude = attitude
+        if not self._initialized:
+            self._startup.attitude = attitude
+
+    def _process_odometry(self, odom: Odometry) -> None:
+        self._odometry.add(odom)
+        if self._initialized:
+            self._accept(odom)
+
+    def _process_gps(self, fix: GpsFix) -> None:
+        if self.local_frame is None:
+            if self._initialized:
+                raise Refusal(NOT_GEOREFERENCED, "map started without GPS and has no datum")
+            self.local_frame = LocalFrame(
+                Datum(fix.latitude_deg, fix.longitude_deg, fix.altitude_m)
+            )
+            log.info("map datum set at first fix: %s", self.local_frame.datum)
+        antenna = self.local_frame.to_map(fix.latitude_deg, fix.longitude_deg, fix.altitude_m)
+        covariance = np.asarray(fix.covariance, dtype=float)
+        if not self._initialized:
+            self._startup.fixes.append((fix, antenna))
+            return
+        self._integrate_to(fix.stamp)
+        predicted, predicted_cov = self._predict_antenna()
+        innovation = antenna - predicted
+        nis = float(innovation @ np.linalg.solve(predicted_cov + covariance, innovation))
+        if nis > self._gate and not self._gate_reset_due(fix.stamp):
+            if self._rejecting_since is None:
+                self._rejecting_since = fix.stamp
+            raise Refusal(
+                GPS_OUTLIER,
+                f"innovation {np.linalg.norm(innovation):.2f} m, NIS {nis:.1f} > gate "
+                f"{self._gate:.1f}",
+            )
+        self._rejecting_since = None
+        self._pending_fixes.append(_PendingFix(fix.stamp, antenna, covariance, predicted))
+        self._last_fix_used = fix.stamp
+        self._accept(fix, nis=nis)
+
+    def _gate_reset_due(self, stamp: float) -> bool:
+        """After a long run of rejections the estimate, not the receiver, is the likely culprit."""
+        since = self._rejecting_since
+        return since is not None and stamp - since > self.config.gps.gate_reset_after
+
+    # ------------------------------------------------------------------ prediction
+
+    def _predicted_nav(self) -> gtsam.NavState:
+        latest = self.latest()
+        nav = gtsam.NavState(latest.pose, latest.velocity)
+        if self._pim.deltaTij() > 0 and not self._imu_broken:
+            return self._pim.predict(nav, self._bias)
+        if self._odometry.covers(latest.stamp, self._now):
+            delta, _ = self._odometry.relative_motion(self._now)
+            return gtsam.NavState(latest.pose.compose(delta), latest.velocity)
+        dt = self._now - latest.stamp
+        return gtsam.NavState(
+            gtsam.Pose3(latest.pose.rotation(), latest.position + latest.velocity * dt),
+            latest.velocity,
+        )
+
+    def _predict_antenna(self) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted antenna position in map at the current processing time, and its covariance."""
+        latest = self.latest()
+        nav = self._predicted_nav()
+        dt = self._now - latest.stamp
+        covariance = latest.covariance[:3, :3] + self._velocity_cov * dt * dt
+        if self._pim.deltaTij() > 0:
+            rotation = latest.pose.rotation().matrix()
+            covariance = covariance + rotation @ self._pim.preintMeasCov()[3:6, 3:6] @ rotation.T
+        else:
+            covariance = covariance + np.eye(3) * (
+                self.config.estimator.fallback_velocity_sigma**2 * dt
+            )
+        antenna = nav.pose().transformFrom(self._lever_arm)
+        return antenna, covariance
+
+    # ------------------------------------------------------------------ initialization
+
+    def _try_initialize(self, measurement: Measurement) -> None:
+        startup = self._startup
+        if startup.first_stamp is None:
+            startup.first_stamp = measurement.stamp
+        roll_pitch = self._startup_roll_pitch()
+        if roll_pitch is None:
+            return
+        if startup.fixes:
+            self._try_initialize_on_gps(measurement, roll_pitch)
+        elif not self.config.gps.enabled or self._gps_wait_over(measurement.stamp):
+            self._initialize_without_gps(measurement.stamp, roll_pitch)
+
+    def _gps_wait_over(self, stamp: float) -> bool:
+        return stamp - self._startup.first_stamp > 10.0
+
+    def _startup_roll_pitch(self) -> tuple[float, float] | None:
+        startup = self._startup
+        if startup.attitude is not None:
+            rotation = self._attitude_to_base(startup.attitude)
+            return float(rotation.roll()), float(rotation.pitch())
+        if not self.config.imu.enabled:
+            return 0.0, 0.0
+        if len(startup.imu) < self.config.estimator.initialization.gravity_alignment_samples:
+            return None
+        # Specific force at (near) rest points up: roll and pitch from its direction in base_link.
+        imu_rotation = self._frames[self.config.imu.frame_id].rotation().matrix()
+        force = imu_rotation @ np.mean([s.accel for s in startup.imu], axis=0)
+        roll = float(np.arctan2(force[1], force[2]))
+        pitch = float(np.arctan2(-force[0], np.hypot(force[1], force[2])))
+        return roll, pitch
+
+    def _try_initialize_on_gps(
+        self, measurement: Measurement, roll_pitch: tuple[float, float]
+    ) -> None:
+        fixes = self._startup.fixes
+        (first, first_pos), (last, last_pos) = fixes[0], fixes[-1]
+        if measurement is not last or last.stamp - first.stamp < 1.0:
+            return  # initialize exactly at a fix, after at least 1 s of fixes
+        stamp = last.stamp
+        displacement = last_pos - first_pos
+        baseline = float(np.linalg.norm(displacement[:2]))
+        init = self.config.estimator.initialization
+        if self._startup.attitude is not None and self.config.attitude.use_yaw:
+            yaw = float(self._attitude_to_base(self._startup.attitude).yaw())
+            yaw_sigma = float(self.config.attitude.default_sigma_rad[2]) * 3
+        elif baseline >= init.min_course_baseline:
+            yaw = float(np.arctan2(displacement[1], displacement[0]))
+            yaw_sigma = init.initial_yaw_sigma
+        else:
+            return
+        dt = last.stamp - first.stamp
+        velocity = displacement / dt
+        sigma = np.sqrt(np.trace(np.asarray(last.covariance))) * 2.0 / dt
+        velocity_sigma = max(init.initial_velocity_sigma, float(sigma))
+        rotation = gtsam.Rot3.Ypr(yaw, roll_pitch[1], roll_pitch[0])
+        position = last_pos - rotation.rotate(self._lever_arm)
+        position_sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(last.covariance))))
+        self._georeferenced = True
+        self._start(
+            stamp,
+            gtsam.Pose3(rotation, position),
+            velocity,
+            [0.02, 0.02, yaw_sigma],
+            position_sigma,
+            velocity_sigma,
+        )
+        # The fix the first keyframe sits on is a measurement too.
+        self._pending_fixes.append(
+            _PendingFix(last.stamp, last_pos, np.asarray(last.covariance), last_pos)
+        )
+        self._last_fix_used = last.stamp
+        self._accept(last)
+        self._add_keyframe_factors_only()
+
+    def _initialize_without_gps(self, stamp: float, roll_pitch: tuple[float, float]) -> None:
+        attitude = self._startup.attitude
+        yaw = float(self._attitude_to_base(attitude).yaw()) if attitude is not None else 0.0
+        rotation = gtsam.Rot3.Ypr(yaw, roll_pitch[1], roll_pitch[0])
+        init = self.config.estimator.initialization
+        # With a configured datum but no fix the vessel could be anywhere near it.
+        position_sigma = 1000.0 if self.local_frame is not None else init.initial_position_sigma
+        self._georeferenced = self.local_frame is not None
+        self._start(
+            stamp,
+            gtsam.Pose3(rotation, np.zeros(3)),
+            np.zeros(3),
+            [0.02, 0.02, 0.02 if attitude is not None else 0.01],
+            position_sigma,
+            init.initial_velocity_sigma,
+        )
+        self._add_keyframe_factors_only()
+
+    def _start(
+        self,
+        stamp: float,
+        pose: gtsam.Pose3,
+        velocity: np.ndarray,
+        rotation_sigmas: list[float],
+        position_sigma: float,
+        velocity_sigma: float,
+    ) -> None:
+        noise = self.config.imu.noise
+        pose_noise = gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([*rotation_sigmas, position_sigma, position_sigma, position_sigma])
+        )
+        velocity_noise = gtsam.noiseModel.Isotropic.Sigma(3, velocity_sigma)
+        bias_noise = gtsam.noiseModel.Diagonal.Sigmas(
+            np.array([noise.initial_accel_bias_sigma] * 3 + [noise.initial_gyro_bias_sigma] * 3)
+        )
+        self._k = 0
+        self._bias = gtsam.imuBias.ConstantBias()
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._new_factors.add(gtsam.PriorFactorPose3(X(0), pose, pose_noise))
+        self._new_factors.add(gtsam.PriorFactorVector(V(0), velocity, velocity_noise))
+        self._new_factors.add(gtsam.PriorFactorConstantBias(B(0), self._bias, bias_noise))
+        self._new_values.insert(X(0), pose)
+        self._new_values.insert(V(0), velocity)
+        self._new_values.insert(B(0), self._bias)
+        self.keyframe_stamps.append(stamp)
+        self._initialized = True
+        self._integrated_until = stamp
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)
+        self._velocity_cov = np.eye(3) * velocity_sigma**2
+        self._odometry.reset(stamp)
+        # Provisional estimate so that predictions work before the first update returns.
+        self.filtered.append(PoseEstimate(stamp, pose, velocity, np.eye(6), 0))
+        log.info(
+            "initialized at %.3f: position %s yaw %.1f deg",
+            stamp,
+            np.round(pose.translation(), 2),
+            np.degrees(pose.rotation().yaw()),
+        )
+
+    # ------------------------------------------------------------------ keyframes
+
+    def _keyframe_due(self, measurement: Measurement) -> bool:
+        policy = self.config.estimator.keyframes
+        stamp = measurement.stamp
+        elapsed = stamp - self.keyframe_stamps[-1]
+        if elapsed < 1e-3:
+            return False
+        gps_live = stamp - self._last_fix_used < GPS_LIVE_WINDOW
+        if gps_live and not isinstance(measurement, GpsFix):
+            # Key on GPS fixes while they flow, so the freshest fix needs no time shift.
+            travelled = self._travelled()
+            return travelled >= policy.max_distance or elapsed >= policy.max_interval + 0.5
+        if elapsed >= policy.max_interval:
+            return True
+        travelled = self._travelled()
+        return travelled >= policy.max_distance or (
+            elapsed >= policy.min_interval and travelled >= policy.min_distance
+        )
+
+    def _travelled(self) -> float:
+        return float(np.linalg.norm(self._predicted_nav().position() - self.latest().position))
+
+    def _add_keyframe(self, stamp: float) -> None:
+        self._integrate_to(stamp)
+        k, j = self._k, self._k + 1
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        predicted = self._predicted_nav()
+        self._new_values.insert(X(j), predicted.pose())
+        self._new_values.insert(V(j), predicted.velocity())
+        self._new_values.insert(B(j), self._bias)
+        self._add_motion_factors(k, j, stamp)
+        self._k = j
+        self.keyframe_stamps.append(stamp)
+        self._add_keyframe_factors_only()
+
+    def _add_motion_factors(self, k: int, j: int, stamp: float) -> None:
+        dt = stamp - self.keyframe_stamps[k]
+        imu_ok = self._pim.deltaTij() > 0 and not self._imu_broken
+        if imu_ok:
+            self._new_factors.add(
+                gtsam.CombinedImuFactor(X(k), V(k), X(j), V(j), B(k), B(j), self._pim)
+            )
+        else:
+            noise = self.config.imu.noise
+            walk = gtsam.noiseModel.Diagonal.Sigmas(
+                np.sqrt(dt)
+                * np.array([noise.accel_bias_random_walk] * 3 + [noise.gyro_bias_random_walk] * 3)
+            )
+            self._new_factors.add(
+                gtsam.BetweenFactorConstantBias(B(k), B(j), gtsam.imuBias.ConstantBias(), walk)
+            )
+            velocity_walk = gtsam.noiseModel.Isotropic.Sigma(
+                3, self.config.estimator.fallback_velocity_sigma * np.sqrt(dt)
+            )
+            self._new_factors.add(gtsam.BetweenFactorVector(V(k), V(j), np.zeros(3), velocity_walk))
+        odometry_ok = self._odometry.covers(self.keyframe_stamps[k], stamp)
+        if odometry_ok:
+            delta, covariance = self._odometry.relative_motion(stamp)
+            self._new_factors.add(
+                gtsam.BetweenFactorPose3(
+                    X(k), X(j), delta, gtsam.noiseModel.Gaussian.Covariance(covariance)
+                )
+            )
+        if not imu_ok and not odometry_ok:
+            # Nothing measured the motion: a weak constant-velocity prior keeps X(j) determined.
+            latest = self.latest()
+            guess = gtsam.Pose3(gtsam.Rot3(), latest.pose.rotation().unrotate(latest.velocity * dt))
+            sigma_r = self.config.estimator.fallback_rotation_sigma * np.sqrt(dt)
+            sigma_t = self.config.estimator.fallback_velocity_sigma * dt
+            noise_model = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_r] * 3 + [sigma_t] * 3))
+            self._new_factors.add(gtsam.BetweenFactorPose3(X(k), X(j), guess, noise_model))
+
+    def _add_keyframe_factors_only(self) -> None:
+        """Attach GPS and attitude to the newest keyframe, then run one iSAM2 update."""
+        j = self._k
+        stamp = self.keyframe_stamps[j]
+        self._add_gps_factor(j, stamp)
+        self._add_attitude_factor(j, stamp)
+        started = time.perf_counter()
+        try:
+            self._isam.update(self._new_factors, self._new_values)
+            self._after_update(j, stamp, time.perf_counter() - started)
+        except RuntimeError as error:
+            self._recover(error)
+
+    def _add_gps_factor(self, j: int, stamp: float) -> None:
+        if not self._pending_fixes:
+            return
+        nav = self._predicted_nav() if j > 0 else None
+        keyframe_antenna = nav.pose().transformFrom(self._lever_arm) if nav is not None else None
+        information = np.zeros((3, 3))
+        weighted = np.zeros(3)
+        for fix in self._pending_fixes:
+            # Carry each fix forward to the keyframe's stamp by the IMU-predicted antenna motion.
+            shift = (
+                (keyframe_antenna - fix.predicted_antenna) if keyframe_antenna is not None else 0
+            )
+            fix_information = np.linalg.inv(fix.covariance)
+            information += fix_information
+            weighted += fix_information @ (fix.antenna_map + shift)
+        measured = np.linalg.solve(information, weighted)
+        span = stamp - self._pending_fixes[0].stamp
+        # The shift is only as good as the velocity it was predicted with.
+        covariance = np.linalg.inv(information) + self._velocity_cov * span * span
+        self._new_factors.add(
+            gtsam.GPSFactorArm(X(j), measured, self._lever_arm, self._gps_noise(covariance))
+        )
+        self._pending_fixes = []
+
+    def _gps_noise(self, covariance: np.ndarray) -> gtsam.noiseModel.Base:
+        gaussian = gtsam.noiseModel.Gaussian.Covariance(covariance)
+        kernel = self.config.gps.robust_kernel
+        if kernel == "none":
+            return gaussian
+        estimator = {
+            "huber": gtsam.noiseModel.mEstimator.Huber,
+            "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
+        }[kernel].Create(self.config.gps.robust_kernel_width)
+        return gtsam.noiseModel.Robust.Create(estimator, gaussian)
+
+    def _add_attitude_factor(self, j: int, stamp: float) -> None:
+        attitude = self._latest_attitude
+        config = self.config.attitude
+        if attitude is None or abs(attitude.stamp - stamp) > config.max_time_offset:
+            return
+        covariance = (
+            np.asarray(attitude.covariance)
+            if attitude.covariance is not None
+            else np.diag(np.square(config.default_sigma_rad))
+        ) * config.correlation_inflation**2
+        if not config.use_yaw:
+            covariance[2, 2] = 1e4  # roll and pitch only: yaw left to the other sensors
+        sensor_rotation = self._frames[config.frame_id].rotation()
+        # Covariance is about the sensor axes; the factor's tangent is about base_link axes.
+        rotation = sensor_rotation.matrix()
+        base_covariance = rotation @ covariance @ rotation.T
+        self._new_factors.add(
+            gtsam.PoseRotationPrior3D(
+                X(j),
+                self._attitude_to_base(attitude),
+                gtsam.noiseModel.Gaussian.Covariance(base_covariance),
+            )
+        )
+        self._accept(attitude)
+
+    def _attitude_to_base(self, attitude: Attitude) -> gtsam.Rot3:
+        x, y, z, w = attitude.quaternion_xyzw
+        world_sensor = gtsam.Rot3.Quaternion(w, x, y, z)
+        return world_sensor.compose(self._frames[attitude.frame_id].rotation().inverse())
+
+    def _after_update(self, j: int, stamp: float, seconds: float) -> None:
+        estimate = self._isam.calculateEstimate()
+        pose = estimate.atPose3(X(j))
+        covariance = world_covariance(pose, self._isam.marginalCovariance(X(j)))
+        self._velocity_cov = self._isam.marginalCovariance(V(j))
+        # Only now, with marginals computed, is this update known to be good.
+        self._graph_all.push_back(self._new_factors)
+        self._last_good_estimate = estimate
+        velocity = estimate.atVector(V(j))
+        self._bias = estimate.atConstantBias(B(j))
+        if self.filtered and self.filtered[-1].keyframe == j:
+            self.filtered.pop()  # the provisional start-up estimate
+        self.filtered.append(PoseEstimate(stamp, pose, velocity, covariance, j))
+        self.timings.append(KeyframeTiming(j, stamp, seconds, self._new_factors.size()))
+        self._pim.resetIntegrationAndSetBias(self._bias)
+        self._imu_broken = False
+        self._odometry.reset(stamp)
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+
+    def _recover(self, error: RuntimeError) -> None:
+        """iSAM2 threw: rebuild it from the factors accepted so far and drop this update's."""
+        log.error(
+            "iSAM2 update failed at keyframe %d: %s", self._k, str(error).strip().splitlines()[0:2]
+        )
+        self.decisions.append(
+            Decision(self.keyframe_stamps[-1], "keyframe", False, OPTIMIZER_FAILURE, str(error))
+        )
+        self.counts["optimizer_failures"] += 1
+        self._isam = self._new_isam()
+        self._isam.update(self._graph_all, self._last_good_estimate)
+        self.keyframe_stamps.pop()
+        self._k -= 1
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+
+    # ------------------------------------------------------------------ set-up
+
+    def _new_isam(self) -> gtsam.ISAM2:
+        params = gtsam.ISAM2Params()
+        # Bias random walks (~1e-6) beside metre-level GPS make the Hessian too ill-conditioned for
+        # Cholesky (IndeterminateSystem at b0); QR works on the square-root information instead.
+        params.setFactorization("QR")
+        params.setRelinearizeThreshold(self.config.estimator.relinearize_threshold)
+        params.relinearizeSkip = self.config.estimator.relinearize_skip
+        return gtsam.ISAM2(params)
+
+    def _make_imu_params(self) -> gtsam.PreintegrationCombinedParams:
+        noise = self.config.imu.noise
+        params = gtsam.PreintegrationCombinedParams.MakeSharedU(noise.gravity)
+        params.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density**2)
+        params.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_density**2)
+        params.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
+        params.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_random_walk**2)
+        params.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
+        params.setBodyPSensor(self._frames[self.config.imu.frame_id])
+        return params

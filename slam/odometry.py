@@ -1,0 +1,130 @@
+"""Accumulates external odometry (poses in an odom frame, or body twists) into the relative motion
+between two keyframes, with its covariance, in GTSAM's Pose3 tangent order (rx ry rz x y z)."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from slam.config import OdometryConfig
+from slam.measurements import Odometry
+
+# ROS orders 6x6 covariances (x y z rx ry rz); GTSAM's Pose3 tangent is (rx ry rz x y z).
+_ROS_TO_GTSAM = np.array([3, 4, 5, 0, 1, 2])
+
+
+def ros_to_gtsam_covariance(covariance: np.ndarray) -> np.ndarray:
+    return covariance[np.ix_(_ROS_TO_GTSAM, _ROS_TO_GTSAM)]
+
+
+def _nearest_psd(matrix: np.ndarray) -> np.ndarray:
+    values, vectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    return (vectors * np.clip(values, 0.0, None)) @ vectors.T
+
+
+def pose_from(position: np.ndarray, quaternion_xyzw: np.ndarray) -> gtsam.Pose3:
+    x, y, z, w = quaternion_xyzw
+    return gtsam.Pose3(gtsam.Rot3.Quaternion(w, x, y, z), np.asarray(position, dtype=float))
+
+
+class OdometryAccumulator:
+    """Relative motion of base_link since the last keyframe, from time-ordered odometry."""
+
+    def __init__(self, config: OdometryConfig) -> None:
+        self.config = config
+        self._last: Odometry | None = None
+        self.reset()
+
+    def reset(self, stamp: float | None = None) -> None:
+        """Start a new interval at `stamp` (a keyframe), which may lie past the last message."""
+        self.delta = gtsam.Pose3()
+        self.covariance = np.zeros((6, 6))
+        last = self._last
+        self.covered_from: float | None = None if last is None else last.stamp
+        if last is not None and stamp is not None and stamp > last.stamp:
+            self.covered_from = stamp
+            if last.linear_velocity is not None:
+                # The next increment starts at the last message: pre-subtract the part before stamp.
+                ahead, _ = self._twist_increment(last, stamp - last.stamp)
+                self.delta = ahead.inverse()
+
+    @property
+    def has_data(self) -> bool:
+        return self._last is not None
+
+    def add(self, odom: Odometry) -> None:
+        if self._last is not None:
+            gap = odom.stamp - self._last.stamp
+            if gap > self.config.max_interpolation_gap:
+                # A dropout: the motion across the gap is unknown, so this interval is not covered.
+                self.covered_from = None
+            else:
+                self._compose(*self._increment(self._last, odom))
+        self._last = odom
+        if self.covered_from is None:
+            self.covered_from = odom.stamp
+            self.delta, self.covariance = gtsam.Pose3(), np.zeros((6, 6))
+
+    def covers(self, start: float, end: float) -> bool:
+        """Whether messages without a dropout span [start, end] (end may be just past the last)."""
+        last = self._last
+        return (
+            last is not None
+            and self.covered_from is not None
+            and self.covered_from <= start + 1e-6
+            and end - last.stamp <= self.config.max_interpolation_gap
+        )
+
+    def relative_motion(self, stamp: float) -> tuple[gtsam.Pose3, np.ndarray]:
+        """Delta pose from the last reset to `stamp` and its covariance, extrapolated past the last
+        message with its twist, and floored so a confident odometry cannot lock the graph."""
+        delta, covariance = self.delta, self.covariance
+        last = self._last
+        if stamp > last.stamp and last.linear_velocity is not None:
+            increment, increment_cov = self._twist_increment(last, stamp - last.stamp)
+            delta, covariance = self._composed(delta, covariance, increment, increment_cov)
+        duration = max(stamp - self.covered_from, 1e-3)
+        floor = np.diag(
+            [self.config.min_rotation_sigma**2 * duration] * 3
+            + [self.config.min_translation_sigma**2 * duration] * 3
+        )
+        return delta, covariance + floor
+
+    def _compose(self, increment: gtsam.Pose3, increment_covariance: np.ndarray) -> None:
+        self.delta, self.covariance = self._composed(
+            self.delta, self.covariance, increment, increment_covariance
+        )
+
+    @staticmethod
+    def _composed(
+        delta: gtsam.Pose3,
+        covariance: np.ndarray,
+        increment: gtsam.Pose3,
+        increment_cov: np.ndarray,
+    ) -> tuple[gtsam.Pose3, np.ndarray]:
+        adjoint = increment.inverse().AdjointMap()
+        return delta.compose(increment), adjoint @ covariance @ adjoint.T + increment_cov
+
+    def _increment(self, previous: Odometry, current: Odometry) -> tuple[gtsam.Pose3, np.ndarray]:
+        if previous.position is not None and current.position is not None:
+            return self._pose_increment(previous, current)
+        return self._twist_increment(previous, current.stamp - previous.stamp)
+
+    @staticmethod
+    def _twist_increment(odom: Odometry, dt: float) -> tuple[gtsam.Pose3, np.ndarray]:
+        xi = np.concatenate([odom.angular_velocity, odom.linear_velocity]) * dt
+        covariance = ros_to_gtsam_covariance(odom.twist_covariance) * dt * dt
+        return gtsam.Pose3.Expmap(xi), covariance
+
+    @staticmethod
+    def _pose_increment(previous: Odometry, current: Odometry) -> tuple[gtsam.Pose3, np.ndarray]:
+        start = pose_from(previous.position, previous.quaternion_xyzw)
+        end = pose_from(current.position, current.quaternion_xyzw)
+        # An EKF's absolute covariance only grows; the part added in between is this step's.
+        growth = _nearest_psd(current.pose_covariance - previous.pose_covariance)
+        rotation = start.rotation().matrix().T
+        body = np.zeros((6, 6))
+        body[:3, :3] = rotation
+        body[3:, 3:] = rotation
+        growth_body = body @ growth @ body.T
+        return start.between(end), ros_to_gtsam_covariance(growth_body)

@@ -1,0 +1,156 @@
+"""The `slam` command. Each verb wraps a reusable function; errors become one line on stderr."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from slam.config import SlamConfig
+from slam.errors import SlamError
+from slam.evaluation import trajectory_errors
+from slam.geodesy import Datum, LocalFrame
+from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
+from transport.recording import RECORDING_NAME, read_header
+from transport.replay import replay
+from transport.simulate import simulate
+from transport.tum import read_tum
+
+log = logging.getLogger("slam")
+
+
+def _config_command(args: argparse.Namespace) -> None:
+    config = SlamConfig() if args.default else load_vessel(args.vessel)
+    sys.stdout.write(dump_toml(config))
+
+
+def _simulate_command(args: argparse.Namespace) -> None:
+    scenario = load_scenario(args.scenario)
+    vessel = load_vessel(args.vessel or scenario.vessel)
+    run = simulate(scenario, vessel, Path(args.out))
+    print(
+        f"{scenario.name}: {len(run.measurements)} measurements, {scenario.duration:.0f} s "
+        f"-> {args.out}"
+    )
+
+
+def _replay_command(args: argparse.Namespace) -> None:
+    recording = Path(args.recording)
+    config = load_vessel(args.config or read_header(recording)["vessel"])
+    result = replay(recording, config, Path(args.out))
+    timings = result.summary["timings"]
+    print(
+        f"{result.estimator.num_keyframes} keyframes, "
+        f"{len(result.summary['refusals'])} refusals, "
+        f"{timings['speed_vs_real_time']:.1f}x real time -> {args.out}"
+    )
+
+
+def evaluate_folder(run_dir: Path) -> dict:
+    """Errors of a replay (trajectory.tum, filtered.tum, summary.json) against the simulator's
+    ground truth (ground_truth.tum, ground_truth_map.json) in the same folder."""
+    truth_stamps, truth_poses = read_tum(run_dir / "ground_truth.tum")
+    truth_datum = json.loads((run_dir / "ground_truth_map.json").read_text())["datum"]
+    estimate_datum = json.loads((run_dir / "summary.json").read_text())["datum"]
+    truth_frame, estimate_frame = (
+        LocalFrame(Datum(**truth_datum)),
+        LocalFrame(Datum(**estimate_datum)),
+    )
+    result = {}
+    for name in ("trajectory", "filtered"):
+        stamps, poses = read_tum(run_dir / f"{name}.tum")
+        errors = trajectory_errors(
+            list(zip(stamps, poses, strict=True)),
+            truth_stamps,
+            truth_poses,
+            estimate_frame,
+            truth_frame,
+        )
+        result[name] = {
+            "horizontal_rmse": errors.horizontal_rmse,
+            "rmse_3d": errors.rmse_3d,
+            "max_yaw_error_deg": errors.max_yaw_deg,
+        }
+    return result
+
+
+def _demo_command(args: argparse.Namespace) -> None:
+    out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}")
+    scenario = load_scenario(args.scenario)
+    vessel = load_vessel(scenario.vessel)
+    simulate(scenario, vessel, out)
+    result = replay(out / RECORDING_NAME, vessel, out)
+    metrics = evaluate_folder(out)
+    table = Table(title=f"asv-slam demo: {scenario.name} ({scenario.duration:.0f} s)")
+    for column in ("quantity", "value"):
+        table.add_column(column)
+    timings = result.summary["timings"]
+    rows = [
+        ("inputs used", result.summary["status"]["mode"]),
+        ("keyframes", str(result.estimator.num_keyframes)),
+        ("horizontal RMSE, smoothed", f"{metrics['trajectory']['horizontal_rmse']:.3f} m"),
+        ("horizontal RMSE, real-time", f"{metrics['filtered']['horizontal_rmse']:.3f} m"),
+        ("max heading error", f"{metrics['trajectory']['max_yaw_error_deg']:.2f} deg"),
+        ("refused measurements", str(len(result.summary["refusals"]))),
+        ("update p50 / p99", f"{timings['update_ms_p50']:.2f} / {timings['update_ms_p99']:.2f} ms"),
+        ("speed", f"{timings['speed_vs_real_time']:.0f}x real time"),
+        ("results", str(out)),
+    ]
+    for row in rows:
+        table.add_row(*row)
+    Console().print(table)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="slam", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    verbs = parser.add_subparsers(dest="verb", required=True)
+
+    config = verbs.add_parser("config", help="print a vessel's effective config as TOML")
+    which = config.add_mutually_exclusive_group(required=True)
+    which.add_argument("--default", action="store_true", help="the built-in defaults")
+    which.add_argument("--vessel", help="a vessel name from configs/vessels/ or a TOML path")
+    config.set_defaults(run=_config_command)
+
+    sim = verbs.add_parser("simulate", help="write a simulated scenario's recording and truth")
+    sim.add_argument("scenario", help=f"one of {', '.join(scenario_names())} or a TOML path")
+    sim.add_argument("--out", required=True)
+    sim.add_argument("--vessel", help="override the scenario's vessel config")
+    sim.set_defaults(run=_simulate_command)
+
+    rep = verbs.add_parser("replay", help="run a recording through the estimator offline")
+    rep.add_argument("recording")
+    rep.add_argument("--out", required=True)
+    rep.add_argument("--config", help="vessel config (default: the recording's vessel)")
+    rep.set_defaults(run=_replay_command)
+
+    demo = verbs.add_parser("demo", help="simulate a harbor scenario, estimate, report")
+    demo.add_argument("--scenario", default="open-water")
+    demo.add_argument("--out", help="results folder (default: runs/<timestamp>-<scenario>)")
+    demo.set_defaults(run=_demo_command)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        args.run(args)
+    except SlamError as error:
+        print(f"slam: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,113 @@
+"""Recordings: JSON Lines, one wire message per line, flushed as written (docs/recording.md).
+
+Line 1 is a header {"schema": "asv.recording/1", "vessel": ..., "created": ...}; every other line
+is {"key": <key suffix>, "received": <s since epoch>, "message": <wire message>}.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from slam.errors import RecordingError
+from slam.measurements import ImuSample, Measurement
+from transport.schema import (
+    Message,
+    SchemaError,
+    batch_imu,
+    decode_input,
+    encode,
+    from_measurement,
+    key_for,
+)
+
+RECORDING_SCHEMA = "asv.recording/1"
+RECORDING_NAME = "recording.jsonl"
+
+
+class RecordingWriter:
+    """Appends messages; each line is flushed (and optionally fsync'ed) before `write` returns."""
+
+    def __init__(self, path: Path, vessel: str, fsync: bool = False) -> None:
+        self.path = Path(path)
+        self.fsync = fsync
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        self._file = self.path.open("a", encoding="utf-8")
+        if new:
+            header = {"schema": RECORDING_SCHEMA, "vessel": vessel, "created": time.time()}
+            self._write_line(json.dumps(header))
+
+    def write(self, message: Message, received: float | None = None) -> None:
+        stamp = time.time() if received is None else float(received)
+        line = f'{{"key":"{key_for(message)}","received":{stamp!r},"message":{encode(message)}}}'
+        self._write_line(line)
+
+    def _write_line(self, line: str) -> None:
+        self._file.write(line + "\n")
+        self._file.flush()
+        if self.fsync:
+            os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_measurements(
+    path: Path, vessel: str, measurements: list[Measurement], imu_batch: int = 10
+) -> int:
+    """Write measurements (time-ordered) as wire messages, IMU samples batched; returns lines."""
+    lines = 0
+    pending: list[ImuSample] = []
+    Path(path).unlink(missing_ok=True)
+    with RecordingWriter(path, vessel) as writer:
+        for measurement in measurements:
+            if isinstance(measurement, ImuSample):
+                pending.append(measurement)
+                if len(pending) == imu_batch:
+                    writer.write(batch_imu(pending), received=pending[-1].stamp)
+                    pending, lines = [], lines + 1
+                continue
+            writer.write(from_measurement(measurement), received=measurement.stamp)
+            lines += 1
+        if pending:
+            writer.write(batch_imu(pending), received=pending[-1].stamp)
+            lines += 1
+    return lines
+
+
+def read_header(path: Path) -> dict:
+    try:
+        with Path(path).open(encoding="utf-8") as file:
+            header = json.loads(file.readline())
+    except FileNotFoundError:
+        raise RecordingError(f"recording not found: {path}") from None
+    except json.JSONDecodeError as error:
+        raise RecordingError(f"{path}: header is not JSON: {error}") from None
+    if header.get("schema") != RECORDING_SCHEMA:
+        raise RecordingError(f"{path}: not an asv-slam recording (schema {header.get('schema')!r})")
+    return header
+
+
+def read_messages(path: Path) -> Iterator[tuple[float, Message]]:
+    """(received time, message) for each line; a torn last line (crash mid-write) is skipped."""
+    read_header(path)
+    with Path(path).open(encoding="utf-8") as file:
+        file.readline()
+        for number, line in enumerate(file, start=2):
+            if not line.endswith("\n"):
+                return  # the process died while writing this line: it was never acknowledged
+            try:
+                entry = json.loads(line)
+                message = decode_input(entry["message"])
+            except (json.JSONDecodeError, KeyError, SchemaError) as error:
+                raise RecordingError(f"{path}:{number}: {error}") from None
+            yield float(entry["received"]), message

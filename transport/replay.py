@@ -1,0 +1,84 @@
+"""Offline replay: a recording through the same intake the daemon uses, results to a folder."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from slam.config import SlamConfig
+from slam.estimator import Estimator
+from slam.measurements import Decision
+from transport.configfile import dump_toml
+from transport.recording import read_messages
+from transport.schema import Message, to_measurements
+from transport.tum import write_tum
+
+log = logging.getLogger(__name__)
+
+
+def ingest(estimator: Estimator, message: Message, received: float | None) -> list[Decision]:
+    """Feed one decoded wire message to the estimator: the one intake path of daemon and replay."""
+    return [estimator.add(m, received_at=received) for m in to_measurements(message)]
+
+
+@dataclass
+class ReplayResult:
+    estimator: Estimator
+    summary: dict
+
+
+def run_recording(recording: Path, config: SlamConfig) -> ReplayResult:
+    estimator = Estimator(config)
+    started = time.perf_counter()
+    first = last = None
+    messages = 0
+    for received, message in read_messages(recording):
+        ingest(estimator, message, received)
+        messages += 1
+        first = received if first is None else first
+        last = received
+    estimator.flush()
+    wall = time.perf_counter() - started
+    span = (last - first) if first is not None else 0.0
+    return ReplayResult(estimator, summarize(estimator, messages, span, wall))
+
+
+def summarize(estimator: Estimator, messages: int, span: float, wall: float) -> dict:
+    updates = np.array([t.update_seconds for t in estimator.timings]) * 1e3
+    refusals = [
+        {"stamp": d.stamp, "kind": d.kind, "reason": d.reason, "detail": d.detail}
+        for d in estimator.decisions
+        if not d.accepted
+    ]
+    frame = estimator.local_frame
+    return {
+        "messages": messages,
+        "keyframes": estimator.num_keyframes,
+        "status": estimator.status(),
+        "datum": None if frame is None else vars(frame.datum),
+        "refusals": refusals,
+        "timings": {
+            "wall_seconds": wall,
+            "recording_seconds": span,
+            "speed_vs_real_time": span / wall if wall > 0 else None,
+            "update_ms_p50": float(np.percentile(updates, 50)) if len(updates) else None,
+            "update_ms_p99": float(np.percentile(updates, 99)) if len(updates) else None,
+        },
+    }
+
+
+def replay(recording: Path, config: SlamConfig, out_dir: Path) -> ReplayResult:
+    """Run `recording` and write trajectory.tum, filtered.tum, summary.json and config.toml."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result = run_recording(recording, config)
+    write_tum(out_dir / "trajectory.tum", result.estimator.trajectory())
+    write_tum(out_dir / "filtered.tum", result.estimator.filtered_trajectory())
+    (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, default=float))
+    (out_dir / "config.toml").write_text(dump_toml(config))
+    log.info("replayed %s: %d keyframes -> %s", recording, result.estimator.num_keyframes, out_dir)
+    return result
