@@ -121,10 +121,9 @@ class KeyframePolicy(StrictModel):
 
 class InitializationConfig(StrictModel):
     # Without an AHRS, heading comes from GPS course once the vessel has moved this far.
-    min_course_baseline: float = Field(4.0, gt=0)  # m between the two fixes
+    min_course_baseline: float = Field(12.0, gt=0)  # m between the two fixes
     initial_velocity_sigma: float = Field(1.0, gt=0)  # m/s
     initial_position_sigma: float = Field(0.1, gt=0)  # m, odometry-only start at the map origin
-    initial_yaw_sigma: float = Field(0.2, gt=0)  # rad, for the GPS-course heading
     gravity_alignment_samples: int = Field(20, ge=1)
 
 

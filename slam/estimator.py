@@ -449,7 +449,9 @@ class Estimator:
             yaw_sigma = float(self.config.attitude.default_sigma_rad[2]) * 3
         elif baseline >= init.min_course_baseline:
             yaw = float(np.arctan2(displacement[1], displacement[0]))
-            yaw_sigma = init.initial_yaw_sigma
+            # Cross-track noise of the two fixes over the baseline, doubled for unmodelled sway.
+            cross_track = np.sqrt(np.trace(np.asarray(last.covariance)[:2, :2]))
+            yaw_sigma = float(np.clip(2.0 * cross_track / baseline, 0.02, 0.6))
         else:
             return
         dt = last.stamp - first.stamp

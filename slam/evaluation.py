@@ -26,6 +26,10 @@ class TrajectoryErrors:
         return float(np.sqrt(np.mean(np.sum(self.position**2, axis=1))))
 
     @property
+    def rms_yaw_deg(self) -> float:
+        return float(np.degrees(np.sqrt(np.mean(self.yaw**2))))
+
+    @property
     def max_yaw_deg(self) -> float:
         return float(np.degrees(np.max(np.abs(self.yaw))))
 
