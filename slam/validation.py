@@ -20,7 +20,8 @@ class Refusal(Exception):
         self.detail = detail
 
 
-NON_FINITE = "non_finite"
+NOT_A_NUMBER = "not_a_number"
+INFINITE = "infinite"
 BAD_SHAPE = "bad_shape"
 COVARIANCE_MISSING = "covariance_missing"
 COVARIANCE_NOT_PD = "covariance_not_positive_definite"
@@ -38,12 +39,18 @@ NOT_INITIALIZED = "not_initialized"
 IMU_GAP = "imu_gap"
 
 
+def _finite(name: str, array: np.ndarray) -> None:
+    if np.any(np.isnan(array)):
+        raise Refusal(NOT_A_NUMBER, f"{name} contains NaN: {array.tolist()}")
+    if np.any(np.isinf(array)):
+        raise Refusal(INFINITE, f"{name} contains an infinite value: {array.tolist()}")
+
+
 def _vector(name: str, value: np.ndarray | None, size: int) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
         raise Refusal(BAD_SHAPE, f"{name} has shape {array.shape}, expected ({size},)")
-    if not np.all(np.isfinite(array)):
-        raise Refusal(NON_FINITE, f"{name} contains NaN or infinity: {array.tolist()}")
+    _finite(name, array)
     return array
 
 
@@ -52,8 +59,7 @@ def check_covariance(name: str, value: np.ndarray, size: int) -> np.ndarray:
     matrix = np.asarray(value, dtype=float)
     if matrix.shape != (size, size):
         raise Refusal(BAD_SHAPE, f"{name} has shape {matrix.shape}, expected ({size}, {size})")
-    if not np.all(np.isfinite(matrix)):
-        raise Refusal(NON_FINITE, f"{name} contains NaN or infinity")
+    _finite(name, matrix)
     scale = max(float(np.max(np.abs(matrix))), 1e-300)
     if not np.allclose(matrix, matrix.T, rtol=1e-6, atol=1e-9 * scale):
         raise Refusal(COVARIANCE_NOT_PD, f"{name} is not symmetric")
@@ -85,8 +91,7 @@ def _frame(config: SlamConfig, frame_id: str, expected: str) -> None:
 
 def validate(config: SlamConfig, measurement: Measurement) -> None:
     """Raise Refusal when `measurement` is malformed or not expected by this vessel's config."""
-    if not np.isfinite(measurement.stamp):
-        raise Refusal(NON_FINITE, f"stamp is {measurement.stamp}")
+    _finite("stamp", np.array([measurement.stamp]))
     match measurement:
         case ImuSample():
             _enabled(config.imu.enabled, "imu")

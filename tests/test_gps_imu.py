@@ -14,7 +14,9 @@ def open_water(request):
     scn = scenario(gps={"rate": 10, "grade": "standard", "sigma_horizontal": SIGMA})
     if request.param == "gps_course_heading":
         config.attitude.enabled = False
-        scn = scn.model_copy(update={"attitude": scn.attitude.model_copy(update={"enabled": False})})
+        scn = scn.model_copy(
+            update={"attitude": scn.attitude.model_copy(update={"enabled": False})}
+        )
     run = simulate(scn, config)
     return run, estimate(run, config), request.param
 

@@ -18,10 +18,16 @@ def _gps(**gps):
 def clean_and_multipath():
     runs = [
         simulate(scenario(gps=_gps())),
-        simulate(scenario(gps=_gps(multipath=[
-            Multipath(start=40.0, count=1, offset=(20.0, 0.0, 0.0)),
-            Multipath(start=70.0, count=10, offset=(0.0, 20.0, 0.0)),
-        ]))),
+        simulate(
+            scenario(
+                gps=_gps(
+                    multipath=[
+                        Multipath(start=40.0, count=1, offset=(20.0, 0.0, 0.0)),
+                        Multipath(start=70.0, count=10, offset=(0.0, 20.0, 0.0)),
+                    ]
+                )
+            )
+        ),
     ]
     return [(run, estimate(run)) for run in runs]
 
@@ -29,9 +35,13 @@ def clean_and_multipath():
 def test_outliers_each_refused_with_reason(clean_and_multipath):
     (_, _), (run, estimator) = clean_and_multipath
     outlier_stamps = [
-        m.stamp for m in run.measurements if isinstance(m, GpsFix)
-        and (40.0 <= m.stamp - run.scenario.start_time < 40.1
-             or 70.0 <= m.stamp - run.scenario.start_time < 71.0)
+        m.stamp
+        for m in run.measurements
+        if isinstance(m, GpsFix)
+        and (
+            40.0 <= m.stamp - run.scenario.start_time < 40.1
+            or 70.0 <= m.stamp - run.scenario.start_time < 71.0
+        )
     ]
     assert len(outlier_stamps) == 11
     refused = {d.stamp: d for d in estimator.decisions if not d.accepted and d.kind == "gps"}
@@ -62,7 +72,7 @@ def test_outage_coasts_and_reconverges():
     assert np.all(np.diff(sigma[during]) > 0), "covariance grows through the outage"
     before = sigma[t < start][-1]
     assert sigma[during][-1] > 3 * before
-    after = (t > start + length + 10)
+    after = t > start + length + 10
     assert sigma[after].max() < 1.5 * before, "and shrinks once fixes return"
     err = errors(estimator, run, smoothed=False)
     horizontal = np.linalg.norm(err.position[:, :2], axis=1)
@@ -83,6 +93,9 @@ def test_shuffled_within_lag_gives_same_trajectory():
     out_of_order = estimate(run)
     a, b = in_order.trajectory(), out_of_order.trajectory()
     assert len(a) == len(b)
-    gaps = [np.linalg.norm(p.translation() - q.translation()) for (_, p), (_, q) in zip(a, b)]
+    gaps = [
+        np.linalg.norm(p.translation() - q.translation())
+        for (_, p), (_, q) in zip(a, b, strict=True)
+    ]
     assert max(gaps) < 0.01
     assert not [d for d in out_of_order.decisions if not d.accepted]

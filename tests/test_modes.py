@@ -1,0 +1,71 @@
+"""Any mix of inputs works; a gtsam failure is contained."""
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L
+
+from frontends.sim.scenario import OdometrySim
+from slam.estimator import Estimator
+from slam.evaluation import interpolate_poses
+from slam.validation import OPTIMIZER_FAILURE
+from tests.factories import errors, estimate, scenario, simulate, vessel
+
+
+def _odometry_scenario(**overrides):
+    return scenario(odometry=OdometrySim(enabled=True), **overrides)
+
+
+def test_odometry_alone():
+    config = vessel().model_copy(deep=True)
+    for section in (config.imu, config.gps, config.attitude):
+        section.enabled = False
+    run = simulate(_odometry_scenario(gps={"enabled": False}, attitude={"enabled": False}), config)
+    estimator = Estimator(config)
+    for measurement in run.measurements:
+        estimator.add(measurement)  # IMU samples are refused: the sensor is disabled
+    estimator.flush()
+    assert estimator.status()["mode"] == "odometry"
+    assert not estimator.status()["georeferenced"]
+    trajectory = estimator.trajectory()
+    stamps = np.array([s for s, _ in trajectory])
+    truth_positions, truth_rotations = interpolate_poses(run.truth_times, run.truth_poses, stamps)
+    # The map starts at the first pose: compare in that frame.
+    start = gtsam.Pose3(gtsam.Rot3(truth_rotations[0].as_matrix()), truth_positions[0])
+    aligned = start.compose(trajectory[0][1].inverse())
+    final = aligned.compose(trajectory[-1][1]).translation()
+    travelled = np.sum(np.linalg.norm(np.diff(truth_positions, axis=0), axis=1))
+    assert np.linalg.norm(final - truth_positions[-1]) < 0.03 * travelled
+
+
+def test_odometry_gps_imu_mix():
+    run = simulate(_odometry_scenario())
+    estimator = estimate(run)
+    assert estimator.status()["mode"] == "attitude+gps+imu+odometry"
+    assert errors(estimator, run).horizontal_rmse < 0.5
+
+
+class _FaultyEstimator(Estimator):
+    """Adds, once, a factor on two landmarks nothing else constrains: a real IndeterminateSystem."""
+
+    injected = False
+
+    def _add_attitude_factor(self, j, stamp):
+        super()._add_attitude_factor(j, stamp)
+        if j == 20 and not self.injected:
+            self.injected = True
+            noise = gtsam.noiseModel.Isotropic.Sigma(3, 1.0)
+            self._new_factors.add(gtsam.BetweenFactorPoint3(L(0), L(1), np.zeros(3), noise))
+            self._new_values.insert(L(0), np.zeros(3))
+            self._new_values.insert(L(1), np.ones(3))
+
+
+def test_gtsam_failure_is_refused_and_estimator_goes_on():
+    run = simulate(scenario(legs=scenario().legs[:2]))
+    estimator = _FaultyEstimator(vessel())
+    for measurement in run.measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    failures = [d for d in estimator.decisions if d.reason == OPTIMIZER_FAILURE]
+    assert len(failures) == 1 and "Indeterminate" in failures[0].detail
+    assert estimator.num_keyframes > 50
+    assert errors(estimator, run).horizontal_rmse < 0.5
