@@ -130,7 +130,7 @@ class Estimator:
                 )
             )
         self._isam = self._new_isam()
-        self._last_good_estimate = gtsam.Values()
+        self._good_values = gtsam.Values()
         self._graph_all = gtsam.NonlinearFactorGraph()
         self._startup = _StartupData()
         self._odometry = OdometryAccumulator(config.odometry)
@@ -548,9 +548,12 @@ class Estimator:
             return False
         gps_live = stamp - self._last_fix_used < GPS_LIVE_WINDOW
         if gps_live and not isinstance(measurement, GpsFix):
-            # Key on GPS fixes while they flow, so the freshest fix needs no time shift.
-            travelled = self._travelled()
-            return travelled >= policy.max_distance or elapsed >= policy.max_interval + 0.5
+            # Key on GPS fixes while they flow, so the freshest fix needs no time shift; only a
+            # forced keyframe can come between them (checked only once it is within reach).
+            if elapsed >= policy.max_interval + 0.5:
+                return True
+            reach = elapsed * (np.linalg.norm(self.latest().velocity) + 1.0)
+            return reach >= policy.max_distance and self._travelled() >= policy.max_distance
         if elapsed >= policy.max_interval:
             return True
         travelled = self._travelled()
@@ -691,15 +694,15 @@ class Estimator:
         return world_sensor.compose(self._frames[attitude.frame_id].rotation().inverse())
 
     def _after_update(self, j: int, stamp: float, seconds: float) -> None:
-        estimate = self._isam.calculateEstimate()
-        pose = estimate.atPose3(X(j))
+        # Only the newest state: a full calculateEstimate per keyframe is O(graph size).
+        pose = self._isam.calculateEstimatePose3(X(j))
         covariance = world_covariance(pose, self._isam.marginalCovariance(X(j)))
         self._velocity_cov = self._isam.marginalCovariance(V(j))
+        velocity = self._isam.calculateEstimateVector(V(j))
+        self._bias = self._isam.calculateEstimateConstantBias(B(j))
         # Only now, with marginals computed, is this update known to be good.
         self._graph_all.push_back(self._new_factors)
-        self._last_good_estimate = estimate
-        velocity = estimate.atVector(V(j))
-        self._bias = estimate.atConstantBias(B(j))
+        self._good_values.insert(self._new_values)
         if self.filtered and self.filtered[-1].keyframe == j:
             self.filtered.pop()  # the provisional start-up estimate
         self.filtered.append(PoseEstimate(stamp, pose, velocity, covariance, j))
@@ -720,7 +723,8 @@ class Estimator:
         )
         self.counts["optimizer_failures"] += 1
         self._isam = self._new_isam()
-        self._isam.update(self._graph_all, self._last_good_estimate)
+        # Initial guesses of every accepted variable are enough to relinearize from.
+        self._isam.update(self._graph_all, self._good_values)
         self.keyframe_stamps.pop()
         self._k -= 1
         self._new_factors = gtsam.NonlinearFactorGraph()

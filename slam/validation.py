@@ -5,6 +5,8 @@ Each failure has its own machine-readable reason so diagnostics can be counted a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from slam.config import SlamConfig
@@ -40,6 +42,9 @@ IMU_GAP = "imu_gap"
 
 
 def _finite(name: str, array: np.ndarray) -> None:
+    # NaN and infinity both survive a sum, so one reduction clears the common (good) case.
+    if math.isfinite(array.sum()):
+        return
     if np.any(np.isnan(array)):
         raise Refusal(NOT_A_NUMBER, f"{name} contains NaN: {array.tolist()}")
     if np.any(np.isinf(array)):
