@@ -23,7 +23,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 
 bench: $(STAMP)
-	$(VENV)/bin/python -m benchmarks.run_all
+	taskset -c 0 $(VENV)/bin/python -m benchmarks.estimator_bench
 
 clean:
 	rm -rf $(VENV)

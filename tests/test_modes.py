@@ -7,6 +7,7 @@ from gtsam.symbol_shorthand import L
 from frontends.sim.scenario import OdometrySim
 from slam.estimator import Estimator
 from slam.evaluation import interpolate_poses
+from slam.measurements import Odometry
 from slam.validation import OPTIMIZER_FAILURE
 from tests.factories import errors, estimate, scenario, simulate, vessel
 
@@ -69,3 +70,55 @@ def test_gtsam_failure_is_refused_and_estimator_goes_on():
     assert len(failures) == 1 and "Indeterminate" in failures[0].detail
     assert estimator.num_keyframes > 50
     assert errors(estimator, run).horizontal_rmse < 0.5
+
+
+def _as_pose_odometry(run):
+    """An EKF-style odometry: the noisy twists integrated into poses in `odom`, covariance
+    growing with each step, as a wheel/Doppler EKF would publish them."""
+    pose, covariance, previous, out = gtsam.Pose3(), np.zeros((6, 6)), None, []
+    for m in run.measurements:
+        if not isinstance(m, Odometry):
+            out.append(m)
+            continue
+        if previous is not None:
+            dt = m.stamp - previous.stamp
+            xi = np.concatenate([previous.angular_velocity, previous.linear_velocity]) * dt
+            pose = pose.compose(gtsam.Pose3.Expmap(xi))
+            covariance = covariance + previous.twist_covariance * dt * dt
+        previous = m
+        q = pose.rotation().toQuaternion()
+        out.append(
+            Odometry(
+                m.stamp,
+                m.frame_id,
+                m.child_frame_id,
+                pose.translation(),
+                np.array([q.x(), q.y(), q.z(), q.w()]),
+                covariance + np.eye(6) * 1e-9,
+            )
+        )
+    run.measurements = out
+    return run
+
+
+def test_pose_odometry_from_an_ekf():
+    config = vessel().model_copy(deep=True)
+    for section in (config.imu, config.gps, config.attitude):
+        section.enabled = False
+    twist_run = simulate(
+        _odometry_scenario(gps={"enabled": False}, attitude={"enabled": False}), config
+    )
+    twist_final = Estimator(config)
+    for measurement in twist_run.measurements:
+        twist_final.add(measurement)
+    twist_final.flush()
+    pose_run = _as_pose_odometry(twist_run)
+    estimator = Estimator(config)
+    for measurement in pose_run.measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    assert estimator.status()["mode"] == "odometry"
+    # Same underlying motion, so the same relative trajectory within centimetres.
+    a = twist_final.trajectory()[-1][1].translation()
+    b = estimator.trajectory()[-1][1].translation()
+    assert np.linalg.norm(a - b) < 0.1

@@ -57,6 +57,7 @@ def summarize(estimator: Estimator, messages: int, span: float, wall: float) -> 
     ]
     frame = estimator.local_frame
     return {
+        "final_pose": final_pose(estimator),
         "messages": messages,
         "keyframes": estimator.num_keyframes,
         "status": estimator.status(),
@@ -70,6 +71,26 @@ def summarize(estimator: Estimator, messages: int, span: float, wall: float) -> 
             "update_ms_p99": float(np.percentile(updates, 99)) if len(updates) else None,
         },
     }
+
+
+def final_pose(estimator: Estimator) -> dict | None:
+    """The latest keyframe in map ENU, and (when georeferenced) in WGS84 and UTM."""
+    latest = estimator.latest()
+    if latest is None:
+        return None
+    position = latest.position
+    pose = {
+        "stamp": latest.stamp,
+        "map": position.tolist(),
+        "yaw_rad": latest.yaw,
+        "position_sigma_m": np.sqrt(np.diag(latest.covariance)[:3]).tolist(),
+    }
+    frame = estimator.local_frame
+    if frame is not None and estimator.status()["georeferenced"]:
+        lat, lon, h = frame.to_wgs84(position)
+        pose["wgs84"] = {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h}
+        pose["utm"] = frame.to_utm(position)
+    return pose
 
 
 def replay(recording: Path, config: SlamConfig, out_dir: Path) -> ReplayResult:

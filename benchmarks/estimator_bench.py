@@ -1,0 +1,187 @@
+"""Estimator benchmark: update time as the graph grows, replay speed, accuracy against baselines.
+
+Run: `.venv/bin/python -m benchmarks.estimator_bench` (pin to one core with `taskset -c 0`).
+Writes benchmarks/results/estimator.md.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import platform
+import tempfile
+import time
+from importlib.metadata import version
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import X
+
+from frontends.sim.simulator import Simulator
+from slam.estimator import Estimator
+from slam.evaluation import trajectory_errors
+from slam.geodesy import Datum, LocalFrame
+from slam.measurements import ImuSample
+from transport.configfile import load_scenario, load_vessel
+from transport.recording import RECORDING_NAME
+from transport.replay import run_recording
+from transport.simulate import simulate
+
+RESULTS = Path(__file__).resolve().parent / "results" / "estimator.md"
+GROWTH_KEYFRAMES = 10_000
+
+
+def update_time_growth() -> list[tuple[str, float, float]]:
+    """p50/p99 of the iSAM2 update per keyframe, per 1,000-keyframe band, up to 10,000."""
+    scenario = load_scenario("long-mission")
+    scenario = scenario.model_copy(
+        update={"gps": scenario.gps.model_copy(update={"rate": 10.0}), "legs": scenario.legs * 2}
+    )
+    config = load_vessel(scenario.vessel).model_copy(deep=True)
+    config.estimator.keyframes.min_interval = 0.3
+    run = Simulator(scenario, config).run()
+    estimator = Estimator(config)
+    for measurement in run.measurements:
+        estimator.add(measurement)
+        if estimator.num_keyframes >= GROWTH_KEYFRAMES:
+            break
+    times = np.array([t.update_seconds for t in estimator.timings]) * 1e3
+    bands = []
+    for start in range(0, min(len(times), GROWTH_KEYFRAMES), 1000):
+        band = times[start : start + 1000]
+        bands.append((f"{start}-{start + len(band)}", *np.percentile(band, [50, 99])))
+    return bands
+
+
+def dead_reckoning(estimator: Estimator, measurements: list) -> list[tuple[float, gtsam.Pose3]]:
+    """IMU-only baseline: the estimator's first state integrated with no aiding at all."""
+    first = estimator.filtered[0]
+    params = estimator._imu_params
+    pim = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
+    start = gtsam.NavState(first.pose, first.velocity)
+    stamps = iter(estimator.keyframe_stamps)
+    target = next(stamps)
+    samples = [m for m in measurements if isinstance(m, ImuSample) and m.stamp >= first.stamp]
+    out = []
+    for sample, following in itertools.pairwise(samples):
+        while target is not None and target <= sample.stamp:
+            out.append((target, pim.predict(start, gtsam.imuBias.ConstantBias()).pose()))
+            target = next(stamps, None)
+        pim.integrateMeasurement(sample.accel, sample.gyro, following.stamp - sample.stamp)
+    return out
+
+
+def batch_optimum(estimator: Estimator) -> list[tuple[float, gtsam.Pose3]]:
+    graph, initial = estimator.factor_graph()
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(50)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+    return [(s, result.atPose3(X(k))) for k, s in enumerate(estimator.keyframe_stamps)]
+
+
+def long_mission() -> dict:
+    scenario = load_scenario("long-mission")
+    config = load_vessel(scenario.vessel)
+    with tempfile.TemporaryDirectory() as folder:
+        run = simulate(scenario, config, Path(folder))
+        started = time.process_time()
+        result = run_recording(Path(folder) / RECORDING_NAME, config)
+        cpu = time.process_time() - started
+    estimator = result.estimator
+    truth = LocalFrame(Datum(*scenario.datum))
+
+    def rmse(trajectory):
+        errors = trajectory_errors(
+            trajectory, run.truth_times, run.truth_poses, estimator.local_frame, truth
+        )
+        return errors.horizontal_rmse, errors.rmse_3d
+
+    started = time.perf_counter()
+    batch = batch_optimum(estimator)
+    batch_seconds = time.perf_counter() - started
+    return {
+        "duration": scenario.duration,
+        "keyframes": estimator.num_keyframes,
+        "wall": result.summary["timings"]["wall_seconds"],
+        "cpu": cpu,
+        "speed": result.summary["timings"]["speed_vs_real_time"],
+        "refusals": result.summary["status"]["refusals"],
+        "isam_smoothed": rmse(estimator.trajectory()),
+        "isam_real_time": rmse(estimator.filtered_trajectory()),
+        "batch": rmse(batch),
+        "batch_seconds": batch_seconds,
+        "dead_reckoning": rmse(dead_reckoning(estimator, run.measurements)),
+        "gps_sigma": scenario.gps.sigmas(),
+    }
+
+
+ROW_NAMES = {
+    "isam_smoothed": "iSAM2, smoothed (final)",
+    "isam_real_time": "iSAM2, real-time (each keyframe as first estimated)",
+    "batch": "batch Levenberg-Marquardt, same graph (the limit)",
+    "dead_reckoning": "IMU-only dead reckoning",
+}
+
+
+def _rmse_rows(mission: dict) -> list[str]:
+    return [
+        f"| {name} | {mission[key][0]:.3f} | {mission[key][1]:.3f} |"
+        for key, name in ROW_NAMES.items()
+    ]
+
+
+def report(bands: list, mission: dict) -> str:
+    ratio = mission["isam_smoothed"][0] / mission["batch"][0]
+    lines = [
+        "# Estimator benchmark",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, gtsam {version('gtsam')}. "
+        "Command: `taskset -c 0 .venv/bin/python -m benchmarks.estimator_bench` (one core).",
+        "",
+        "## iSAM2 update per keyframe as the graph grows",
+        "",
+        "long-mission legs twice over, GPS 10 Hz, IMU 100 Hz, AHRS 10 Hz, keyframe min_interval "
+        "0.3 s; time of `isam.update` plus the newest state's marginals.",
+        "",
+        "| keyframes | p50 ms | p99 ms |",
+        "|---|---|---|",
+        *[f"| {name} | {p50:.2f} | {p99:.2f} |" for name, p50, p99 in bands],
+        "",
+        "## 1-hour replay (`long-mission`)",
+        "",
+        f"{mission['keyframes']} keyframes; recording decoded and replayed through "
+        "`transport.replay.run_recording` (the daemon's intake path).",
+        "",
+        "| quantity | value |",
+        "|---|---|",
+        f"| wall time | {mission['wall']:.1f} s |",
+        f"| CPU time | {mission['cpu']:.1f} s |",
+        f"| speed | {mission['speed']:.1f}x real time (goal >= 50x) |",
+        f"| refusals | {mission['refusals']} |",
+        "",
+        "## Accuracy against ground truth (long-mission, GPS sigma "
+        f"{mission['gps_sigma'][0]} m horizontal, two outages of 60 and 90 s)",
+        "",
+        "| estimate | horizontal RMSE m | 3-D RMSE m |",
+        "|---|---|---|",
+        *_rmse_rows(mission),
+        "",
+        f"iSAM2 / batch horizontal RMSE: {ratio:.3f} (goal <= 1.05). "
+        f"Batch solve took {mission['batch_seconds']:.1f} s.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    bands = update_time_growth()
+    mission = long_mission()
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(report(bands, mission))
+    print(RESULTS.read_text())
+
+
+if __name__ == "__main__":
+    main()
