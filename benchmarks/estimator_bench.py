@@ -72,12 +72,15 @@ def dead_reckoning(estimator: Estimator, measurements: list) -> list[tuple[float
     return out
 
 
-def batch_optimum(estimator: Estimator) -> list[tuple[float, gtsam.Pose3]]:
+def batch_optimum(estimator: Estimator) -> tuple[list[tuple[float, gtsam.Pose3]], float, float]:
+    """LM on every factor iSAM2 holds, from iSAM2's estimate; with both graph errors."""
     graph, initial = estimator.factor_graph()
     params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(50)
+    params.setMaxIterations(100)
+    params.setRelativeErrorTol(1e-9)
     result = gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
-    return [(s, result.atPose3(X(k))) for k, s in enumerate(estimator.keyframe_stamps)]
+    trajectory = [(s, result.atPose3(X(k))) for k, s in enumerate(estimator.keyframe_stamps)]
+    return trajectory, graph.error(initial), graph.error(result)
 
 
 def long_mission() -> dict:
@@ -98,7 +101,7 @@ def long_mission() -> dict:
         return errors.horizontal_rmse, errors.rmse_3d
 
     started = time.perf_counter()
-    batch = batch_optimum(estimator)
+    batch, isam_cost, batch_cost = batch_optimum(estimator)
     batch_seconds = time.perf_counter() - started
     return {
         "duration": scenario.duration,
@@ -111,6 +114,8 @@ def long_mission() -> dict:
         "isam_real_time": rmse(estimator.filtered_trajectory()),
         "batch": rmse(batch),
         "batch_seconds": batch_seconds,
+        "isam_cost": isam_cost,
+        "batch_cost": batch_cost,
         "dead_reckoning": rmse(dead_reckoning(estimator, run.measurements)),
         "gps_sigma": scenario.gps.sigmas(),
     }
@@ -169,7 +174,10 @@ def report(bands: list, mission: dict) -> str:
         *_rmse_rows(mission),
         "",
         f"iSAM2 / batch horizontal RMSE: {ratio:.3f} (goal <= 1.05). "
-        f"Batch solve took {mission['batch_seconds']:.1f} s.",
+        f"Batch solve took {mission['batch_seconds']:.1f} s. Graph error (the cost both "
+        f"minimise): iSAM2 {mission['isam_cost']:.1f}, batch {mission['batch_cost']:.1f} "
+        f"({100 * (mission['isam_cost'] / mission['batch_cost'] - 1):.2f}% above the optimum). "
+        "The real-time RMSE includes the two outages, where the estimate coasts on the IMU.",
         "",
     ]
     return "\n".join(lines)

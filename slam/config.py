@@ -135,7 +135,8 @@ class EstimatorConfig(StrictModel):
     keyframes: KeyframePolicy = KeyframePolicy()
     initialization: InitializationConfig = InitializationConfig()
     relinearize_threshold: float = Field(0.01, gt=0)
-    relinearize_skip: int = Field(1, ge=1)
+    # Relinearizing on every update costs O(graph) per keyframe; every 10th is the GTSAM default.
+    relinearize_skip: int = Field(10, ge=1)
     # Fallback motion model between keyframes that no IMU or odometry covers.
     fallback_velocity_sigma: float = Field(2.0, gt=0)  # m/s per sqrt(s)
     fallback_rotation_sigma: float = Field(0.5, gt=0)  # rad per sqrt(s)

@@ -739,6 +739,8 @@ class Estimator:
         params.setFactorization("QR")
         params.setRelinearizeThreshold(self.config.estimator.relinearize_threshold)
         params.relinearizeSkip = self.config.estimator.relinearize_skip
+        # Check for relinearization only where the update reached, not all of a 10k-keyframe graph.
+        params.enablePartialRelinearizationCheck = True
         return gtsam.ISAM2(params)
 
     def _make_imu_params(self) -> gtsam.PreintegrationCombinedParams:
