@@ -185,6 +185,11 @@ class Estimator:
         return self._initialized
 
     @property
+    def newest_stamp(self) -> float:
+        """The newest capture time seen (s since epoch): "now" in sensor time."""
+        return self._buffer.watermark
+
+    @property
     def num_keyframes(self) -> int:
         return self._k + 1
 

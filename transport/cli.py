@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,7 +18,9 @@ from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.evaluation import trajectory_errors
 from slam.geodesy import Datum, LocalFrame
+from transport.client import SlamClient
 from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
+from transport.daemon import Daemon
 from transport.recording import RECORDING_NAME, read_header
 from transport.replay import replay
 from transport.simulate import simulate
@@ -43,7 +47,7 @@ def _simulate_command(args: argparse.Namespace) -> None:
 def _replay_command(args: argparse.Namespace) -> None:
     recording = Path(args.recording)
     config = load_vessel(args.config or read_header(recording)["vessel"])
-    result = replay(recording, config, Path(args.out))
+    result = replay(recording, config, Path(args.out), flush=not args.no_flush)
     timings = result.summary["timings"]
     print(
         f"{result.estimator.num_keyframes} keyframes, "
@@ -108,6 +112,67 @@ def _demo_command(args: argparse.Namespace) -> None:
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
 
 
+def _run_command(args: argparse.Namespace) -> None:
+    config = load_vessel(args.config)
+    if args.listen:
+        config.zenoh.listen = [args.listen]
+    daemon = Daemon(config, Path(args.data_dir) if args.data_dir else None)
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    daemon.recover()
+    daemon.run(stop)
+
+
+def _query_command(args: argparse.Namespace) -> None:
+    with SlamClient(args.connect, args.prefix) as client:
+        client.wait_alive(args.timeout)
+        parameters = args.parameters or ""
+        result = client.query(args.what, parameters, timeout=args.timeout)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return
+    Console().print(_summary_table(args.what, result))
+
+
+def _summary_table(what: str, result: dict) -> Table:
+    table = Table(title=f"slam/{what}")
+    table.add_column("field")
+    table.add_column("value")
+    pose = result if what == "pose" else result.get("pose")
+    if isinstance(pose, dict) and "position" in pose:
+        table.add_row("position (map, m)", ", ".join(f"{v:.2f}" for v in pose["position"]))
+        sigma = [pose["covariance"][i][i] ** 0.5 for i in range(3)]
+        table.add_row("sigma (m)", ", ".join(f"{v:.2f}" for v in sigma))
+        if "wgs84" in pose:
+            table.add_row(
+                "WGS84",
+                f"{pose['wgs84']['latitude_deg']:.7f}, {pose['wgs84']['longitude_deg']:.7f}",
+            )
+    for key, value in result.items():
+        if key not in ("pose", "position", "covariance", "wgs84", "utm", "trajectory"):
+            table.add_row(key, json.dumps(value)[:120])
+    return table
+
+
+def _publish_command(args: argparse.Namespace) -> None:
+    with SlamClient(args.connect, args.prefix) as client:
+        client.wait_alive(args.timeout)
+        sent = client.publish_recording(Path(args.recording), speed=args.speed)
+    print(f"published {sent} messages")
+
+
+def _add_client_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help="daemon endpoint (default tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument("--prefix", default="asv/nautilus")
+    parser.add_argument("--timeout", type=float, default=10.0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="slam", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -129,7 +194,31 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("recording")
     rep.add_argument("--out", required=True)
     rep.add_argument("--config", help="vessel config (default: the recording's vessel)")
+    rep.add_argument(
+        "--no-flush",
+        action="store_true",
+        help="stop where a live daemon would be (last lag seconds unprocessed)",
+    )
     rep.set_defaults(run=_replay_command)
+
+    run = verbs.add_parser("run", help="the daemon: Zenoh in, estimator, Zenoh out")
+    run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")
+    run.add_argument("--data-dir", help="recording and recovery folder (default from config)")
+    run.add_argument("--listen", help="override the Zenoh listen endpoint")
+    run.set_defaults(run=_run_command)
+
+    query = verbs.add_parser("query", help="query a running daemon like an autopilot would")
+    query.add_argument("what", choices=["map", "pose", "status"])
+    query.add_argument("--parameters", help="selector parameters, e.g. trajectory=true")
+    query.add_argument("--json", action="store_true", help="print the raw JSON reply")
+    _add_client_options(query)
+    query.set_defaults(run=_query_command)
+
+    publish = verbs.add_parser("publish", help="play a recording into a running daemon")
+    publish.add_argument("recording")
+    publish.add_argument("--speed", type=float, default=1.0, help="x real time; 0 = no pacing")
+    _add_client_options(publish)
+    publish.set_defaults(run=_publish_command)
 
     demo = verbs.add_parser("demo", help="simulate a harbor scenario, estimate, report")
     demo.add_argument("--scenario", default="open-water")
@@ -140,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "connect", "absent") is None:
+        args.connect = ["tcp/127.0.0.1:7447"]
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",

@@ -35,6 +35,8 @@ class RecordingWriter:
         self.path = Path(path)
         self.fsync = fsync
         new = not self.path.exists() or self.path.stat().st_size == 0
+        if not new:
+            _truncate_torn_tail(self.path)
         self._file = self.path.open("a", encoding="utf-8")
         if new:
             header = {"schema": RECORDING_SCHEMA, "vessel": vessel, "created": time.time()}
@@ -59,6 +61,15 @@ class RecordingWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _truncate_torn_tail(path: Path) -> None:
+    """Cut a last line that a killed process left without its newline, so appends stay whole."""
+    with path.open("rb+") as file:
+        data = file.read()
+        if data.endswith(b"\n"):
+            return
+        file.truncate(data.rfind(b"\n") + 1)
 
 
 def write_measurements(

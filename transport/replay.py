@@ -16,6 +16,7 @@ from slam.measurements import Decision
 from transport.configfile import dump_toml
 from transport.recording import read_messages
 from transport.schema import Message, to_measurements
+from transport.snapshot import map_snapshot
 from transport.tum import write_tum
 
 log = logging.getLogger(__name__)
@@ -32,7 +33,9 @@ class ReplayResult:
     summary: dict
 
 
-def run_recording(recording: Path, config: SlamConfig) -> ReplayResult:
+def run_recording(recording: Path, config: SlamConfig, flush: bool = True) -> ReplayResult:
+    """Replay `recording`. `flush=False` stops where a live daemon would be: the last `lag`
+    seconds still buffered, as a daemon holds them until newer data arrives."""
     estimator = Estimator(config)
     started = time.perf_counter()
     first = last = None
@@ -42,7 +45,8 @@ def run_recording(recording: Path, config: SlamConfig) -> ReplayResult:
         messages += 1
         first = received if first is None else first
         last = received
-    estimator.flush()
+    if flush:
+        estimator.flush()
     wall = time.perf_counter() - started
     span = (last - first) if first is not None else 0.0
     return ReplayResult(estimator, summarize(estimator, messages, span, wall))
@@ -93,12 +97,14 @@ def final_pose(estimator: Estimator) -> dict | None:
     return pose
 
 
-def replay(recording: Path, config: SlamConfig, out_dir: Path) -> ReplayResult:
-    """Run `recording` and write trajectory.tum, filtered.tum, summary.json and config.toml."""
+def replay(recording: Path, config: SlamConfig, out_dir: Path, flush: bool = True) -> ReplayResult:
+    """Run `recording`; write trajectory.tum, filtered.tum, map.json, summary.json, config.toml."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    result = run_recording(recording, config)
+    result = run_recording(recording, config, flush)
     write_tum(out_dir / "trajectory.tum", result.estimator.trajectory())
     write_tum(out_dir / "filtered.tum", result.estimator.filtered_trajectory())
+    snapshot = map_snapshot(result.estimator, include_trajectory=True)
+    (out_dir / "map.json").write_text(json.dumps(snapshot, indent=1))
     (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, default=float))
     (out_dir / "config.toml").write_text(dump_toml(config))
     log.info("replayed %s: %d keyframes -> %s", recording, result.estimator.num_keyframes, out_dir)

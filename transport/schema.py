@@ -118,7 +118,10 @@ def decode_input(
     except ValidationError as error:
         first = error.errors()[0]
         location = ".".join(str(p) for p in first["loc"] if p not in INPUT_SCHEMAS) or "message"
-        raise SchemaError(location.replace("schema_", "schema"), first["msg"]) from None
+        if first["type"] in ("union_tag_invalid", "union_tag_not_found"):
+            location = "schema"
+        message = first["msg"].replace("'schema_' | ", "")
+        raise SchemaError(location.replace("schema_", "schema"), message) from None
 
 
 def encode(message: Message) -> str:
@@ -236,3 +239,36 @@ def key_for(message: Message) -> str:
         GpsFixMsg: "sensors/gps",
         OdometryMsg: "sensors/odom",
     }[type(message)]
+
+
+class PoseMsg(Message):
+    """The vessel's pose (`<prefix>/slam/pose`): base_link in map (ENU at the datum).
+
+    covariance: 6x6, order x y z rx ry rz, position in map axes, rotation about map axes.
+    propagated: true when IMU-propagated past the newest keyframe (`keyframe_stamp`).
+    """
+
+    schema_: Literal["asv.pose/1"] = Field("asv.pose/1", alias="schema")
+    stamp: Stamp
+    frame_id: str = "map"
+    position: Vec3
+    quaternion_xyzw: Quat
+    velocity: Vec3
+    covariance: Cov6
+    keyframe: int
+    keyframe_stamp: Stamp
+    propagated: bool
+    wgs84: dict | None = None  # latitude_deg, longitude_deg, altitude_m
+    utm: dict | None = None  # epsg, zone, easting, northing, altitude
+
+
+class DiagnosticMsg(Message):
+    """A refused input (`<prefix>/slam/diagnostics`). `stamp` is the receive time."""
+
+    schema_: Literal["asv.diagnostic/1"] = Field("asv.diagnostic/1", alias="schema")
+    stamp: Stamp
+    key: str
+    reason: str
+    field: str | None = None
+    detail: str
+    capture_stamp: float | None = None

@@ -1,0 +1,148 @@
+"""End-to-end: real daemon processes on loopback, fed by publishers, queried by clients."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
+from tests.factories import scenario, vessel
+from transport.client import SlamClient
+from transport.recording import RECORDING_NAME, read_messages
+from transport.replay import run_recording
+from transport.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sim")
+    simulate(scenario(legs=scenario().legs[:3]), vessel(), folder)
+    path = folder / RECORDING_NAME
+    return path, sum(1 for _ in read_messages(path))
+
+
+def _trajectory(snapshot: dict) -> np.ndarray:
+    return np.array(snapshot["trajectory"])
+
+
+def _offline(recording_path) -> np.ndarray:
+    """What `slam replay --no-flush` makes of the same messages."""
+    estimator = run_recording(recording_path, vessel(), flush=False).estimator
+    return np.array([[s, *p.translation()] for s, p in estimator.trajectory()])
+
+
+def test_published_run_equals_offline_replay(tmp_path, recording):
+    path, count = recording
+    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as pub:
+        poses = []
+        subscription = daemon.client.subscribe_pose(poses.append)
+        assert pub.publish_recording(path, speed=40.0) == count
+        daemon.wait_received(count)
+        snapshot = daemon.client.map(trajectory=True)
+        pose = daemon.client.pose()
+        wait_until(lambda: len(poses) > 5, 10, "pose publications")
+        subscription.undeclare()
+    live = _trajectory(snapshot)[:, :4]
+    offline = _offline(path)
+    assert live.shape == offline.shape
+    assert np.abs(live - offline).max() < 1e-6
+    assert pose.propagated and pose.wgs84 is not None
+    # Published poses are propagated with IMU past the newest keyframe and move forward in time.
+    stamps = [p.stamp for p in poses]
+    assert stamps == sorted(stamps) and any(p.propagated for p in poses)
+    # The daemon's own recording holds exactly what it accepted, in order.
+    recorded = sum(
+        1 for f in (tmp_path / "data").glob("recording-*.jsonl") for _ in read_messages(f)
+    )
+    assert recorded == count
+
+
+def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
+    path, count = recording
+    half = count // 2
+    daemon = DaemonProcess(tmp_path / "data").start()
+    with SlamClient([daemon.endpoint], PREFIX) as pub:
+        pub.publish_recording(path, speed=40.0, stop=half)
+    daemon.wait_received(half)
+    assert daemon.kill(signal.SIGKILL) == -signal.SIGKILL
+    daemon = DaemonProcess(tmp_path / "data", port=daemon.port).start()
+    try:
+        assert daemon.client.status()["daemon"]["recovered_messages"] == half
+        with SlamClient([daemon.endpoint], PREFIX) as pub:
+            pub.publish_recording(path, speed=40.0, start=half)
+        wait_until(lambda: daemon.received() >= count - half, 60, "second half received")
+        snapshot = daemon.client.map(trajectory=True)
+    finally:
+        daemon.kill(signal.SIGTERM)
+    live = _trajectory(snapshot)[:, :4]
+    offline = _offline(path)
+    assert live.shape == offline.shape
+    assert np.abs(live[:, 1:] - offline[:, 1:]).max() < 1e-3
+
+
+def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):
+    path, count = recording
+    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as pub:
+        pub.publish_recording(path, speed=40.0, stop=count // 2)
+        daemon.wait_received(count // 2)
+        before = daemon.client.map(trajectory=True)
+        diagnostics = []
+        subscription = daemon.client.subscribe_diagnostics(diagnostics.append)
+        gps = f"{PREFIX}/sensors/gps"
+        good = json.loads(
+            next(m for _, m in read_messages(path) if m.schema_ == "asv.gps_fix/1").model_dump_json(
+                by_alias=True
+            )
+        )
+        bad = [
+            (gps, b'{"schema": "asv.gps_fix/1", "stamp": 17', "message"),
+            (gps, json.dumps({**good, "schema": "asv.gps_fix/9"}).encode(), "schema"),
+            (gps, json.dumps({**good, "latitude_deg": 123.0}).encode(), "latitude_deg"),
+            (gps, json.dumps({**good, "covariance": [[1, 0], [0, 1]]}).encode(), "covariance"),
+            (f"{PREFIX}/sensors/imu", np.random.default_rng(1).bytes(1 << 20), "payload"),
+        ]
+        for key, payload, _ in bad:
+            pub.session.put(key, payload)
+        wait_until(lambda: len(diagnostics) >= len(bad), 20, "diagnostics")
+        after = daemon.client.map(trajectory=True)
+        assert daemon.process.poll() is None
+        subscription.undeclare()
+    assert [d["field"] for d in diagnostics[: len(bad)]] == [field for _, _, field in bad]
+    assert all(d["reason"] == "invalid_message" and d["detail"] for d in diagnostics)
+    assert after == before
+
+
+def test_third_party_zenoh_cli_reads_pose(tmp_path, recording):
+    path, count = recording
+    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as pub:
+        pub.publish_recording(path, speed=40.0, stop=count // 2)
+        daemon.wait_received(count // 2)
+        # The `zenoh` command of the zenoh-cli package (PyPI), installed beside this interpreter.
+        zenoh_cli = shutil.which("zenoh", path=str(Path(sys.executable).parent))
+        out = subprocess.run(
+            [
+                zenoh_cli,
+                "--mode",
+                "peer",
+                "--connect",
+                daemon.endpoint,
+                "--cfg",
+                "scouting/multicast/enabled:false",
+                "get",
+                "-s",
+                f"{PREFIX}/slam/pose",
+                "--decoder",
+                "json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=True,
+        ).stdout
+    assert '"schema": "asv.pose/1"' in out or '"schema":"asv.pose/1"' in out
+    assert "position" in out

@@ -1,0 +1,103 @@
+"""A small client for the daemon: wait for it, query it, subscribe to its pose, publish to it."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+
+from slam.errors import SlamError
+from transport.recording import read_messages
+from transport.schema import PoseMsg, encode, key_for
+from transport.zenoh_session import client_config, json_encoding
+
+
+class DaemonUnavailable(SlamError):
+    """No daemon answered under the prefix in time."""
+
+
+class SlamClient:
+    """`with SlamClient(["tcp/127.0.0.1:7447"], "asv/nautilus") as client: client.pose()`."""
+
+    def __init__(self, connect: list[str], prefix: str, settings: dict | None = None) -> None:
+        self.prefix = prefix.rstrip("/")
+        self.session = zenoh.open(client_config(connect, settings))
+
+    def __enter__(self) -> SlamClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.session.close()
+
+    def wait_alive(self, timeout: float = 10.0) -> None:
+        """Block until the daemon's liveliness token is visible (its readiness signal)."""
+        deadline = time.monotonic() + timeout
+        key = f"{self.prefix}/slam/alive"
+        while time.monotonic() < deadline:
+            replies = self.session.liveliness().get(key, timeout=min(1.0, timeout))
+            if any(reply.ok is not None for reply in replies):
+                return
+        raise DaemonUnavailable(f"no daemon alive at {key} after {timeout} s")
+
+    def query(self, what: str, parameters: str = "", timeout: float = 5.0) -> dict:
+        selector = f"{self.prefix}/slam/{what}" + (f"?{parameters}" if parameters else "")
+        for reply in self.session.get(selector, timeout=timeout):
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            raise SlamError(f"{selector}: {reply.err.payload.to_string()}")
+        raise DaemonUnavailable(f"no reply to {selector} within {timeout} s")
+
+    def pose(self) -> PoseMsg:
+        return PoseMsg.model_validate(self.query("pose"))
+
+    def map(self, trajectory: bool = False) -> dict:
+        return self.query("map", "trajectory=true" if trajectory else "")
+
+    def status(self) -> dict:
+        return self.query("status")
+
+    def subscribe_pose(self, callback: Callable[[PoseMsg], None]) -> zenoh.Subscriber:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(PoseMsg.model_validate_json(sample.payload.to_bytes()))
+
+        return self.session.declare_subscriber(f"{self.prefix}/slam/pose", on_sample)
+
+    def subscribe_diagnostics(self, callback: Callable[[dict], None]) -> zenoh.Subscriber:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(json.loads(sample.payload.to_bytes()))
+
+        return self.session.declare_subscriber(f"{self.prefix}/slam/diagnostics", on_sample)
+
+    def publish_recording(
+        self, recording: Path, speed: float = 1.0, start: int = 0, stop: int | None = None
+    ) -> int:
+        """Play messages [start, stop) of a recording into the daemon, paced by their receive
+        times divided by `speed` (0: as fast as possible). Returns the messages sent."""
+        publishers: dict[str, zenoh.Publisher] = {}
+        sent = 0
+        origin_wall = origin_stamp = None
+        for index, (received, message) in enumerate(read_messages(recording)):
+            if index < start:
+                continue
+            if stop is not None and index >= stop:
+                break
+            if speed > 0:
+                if origin_wall is None:
+                    origin_wall, origin_stamp = time.monotonic(), received
+                delay = origin_wall + (received - origin_stamp) / speed - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)  # pacing a real-time replay, not waiting for readiness
+            key = key_for(message)
+            if key not in publishers:
+                publishers[key] = self.session.declare_publisher(
+                    f"{self.prefix}/{key}", encoding=json_encoding(message.schema_)
+                )
+            publishers[key].put(encode(message))
+            sent += 1
+        return sent

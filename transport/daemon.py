@@ -1,0 +1,311 @@
+"""The daemon: Zenoh in, one estimator worker, Zenoh out, every accepted input recorded first.
+
+Zenoh callbacks only enqueue. The worker (the thread that calls `run`) owns the estimator: it
+answers queries, decodes and records inputs, feeds them to the estimator, publishes refusals on
+the diagnostics key, the pose at `pose_rate` and the status at `status_rate`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from slam.config import SlamConfig
+from slam.estimator import Estimator
+from transport.recording import RecordingWriter, read_messages
+from transport.replay import ingest
+from transport.schema import DiagnosticMsg, Message, SchemaError, decode_input, encode, key_for
+from transport.snapshot import map_snapshot, pose_message
+from transport.zenoh_session import json_encoding, session_config
+
+log = logging.getLogger(__name__)
+
+SEGMENT_GLOB = "recording-*.jsonl"
+ACCEPTED_ENCODINGS = ("application/json", "text/json", "zenoh/bytes", "zenoh/string", "text/plain")
+
+
+@dataclass(frozen=True)
+class _Input:
+    key: str
+    payload: bytes
+    encoding: str
+    received: float
+
+
+def segment_paths(data_dir: Path) -> list[Path]:
+    return sorted(data_dir.glob(SEGMENT_GLOB))
+
+
+class Daemon:
+    """One vessel's SLAM service. `recover()` then `run(stop)`; `stop.set()` ends it cleanly."""
+
+    def __init__(self, config: SlamConfig, data_dir: Path | None = None) -> None:
+        self.config = config
+        self.prefix = config.daemon.prefix.rstrip("/")
+        self.data_dir = Path(data_dir or config.daemon.data_dir)
+        self.estimator = Estimator(config)
+        self.inputs: queue.Queue[_Input] = queue.Queue(maxsize=config.daemon.queues.inputs)
+        self.queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(
+            maxsize=config.daemon.queues.queries
+        )
+        self.dropped: Counter = Counter()
+        self.counts: Counter = Counter()
+        self.max_depth = 0
+        self.recovered = 0
+        self._published_decisions = 0
+        self._reported_drops: Counter = Counter()
+        self._writer: RecordingWriter | None = None
+        self._session: zenoh.Session | None = None
+
+    # ---------------------------------------------------------------- recovery and recording
+
+    def recover(self) -> int:
+        """Replay every recorded segment, in order, into a fresh estimator; returns messages."""
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        for segment in segment_paths(self.data_dir):
+            for received, message in read_messages(segment):
+                ingest(self.estimator, message, received)
+                self.recovered += 1
+        self._published_decisions = len(self.estimator.decisions)
+        log.info(
+            "recovered %d messages, %d keyframes from %s",
+            self.recovered,
+            self.estimator.num_keyframes,
+            self.data_dir,
+        )
+        self._open_segment()
+        return self.recovered
+
+    def _open_segment(self) -> None:
+        segments = segment_paths(self.data_dir)
+        path = segments[-1] if segments else self.data_dir / "recording-000001.jsonl"
+        if path.exists() and path.stat().st_size >= self.config.daemon.rotate_bytes:
+            index = int(path.stem.split("-")[1]) + 1
+            path = self.data_dir / f"recording-{index:06d}.jsonl"
+        if self._writer is not None:
+            self._writer.close()
+        self._writer = RecordingWriter(path, self.config.vessel.name, self.config.daemon.fsync)
+
+    def _record(self, message: Message, received: float) -> None:
+        self._writer.write(message, received)
+        if self._writer.path.stat().st_size >= self.config.daemon.rotate_bytes:
+            self._open_segment()
+
+    # ---------------------------------------------------------------- callbacks: enqueue only
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        item = _Input(
+            str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), time.time()
+        )
+        try:
+            self.inputs.put_nowait(item)
+        except queue.Full:
+            self.dropped[item.key] += 1
+
+    def _on_query(self, kind: str):
+        def enqueue(query: zenoh.Query) -> None:
+            try:
+                self.queries.put_nowait((kind, query))
+            except queue.Full:
+                query.reply_err("busy: query queue full")
+                self.dropped["queries"] += 1
+
+        return enqueue
+
+    # ---------------------------------------------------------------- worker
+
+    def run(self, stop: threading.Event, ready: threading.Event | None = None) -> None:
+        key = f"{self.prefix}/slam"
+        with zenoh.open(session_config(self.config.zenoh)) as session:
+            self._session = session
+            subscriber = session.declare_subscriber(f"{self.prefix}/sensors/**", self._on_sample)
+            queryables = [
+                session.declare_queryable(f"{key}/{kind}", self._on_query(kind))
+                for kind in ("pose", "map", "status")
+            ]
+            self._pose_pub = session.declare_publisher(
+                f"{key}/pose", encoding=json_encoding("asv.pose/1")
+            )
+            self._diag_pub = session.declare_publisher(
+                f"{key}/diagnostics", encoding=json_encoding("asv.diagnostic/1")
+            )
+            self._status_pub = session.declare_publisher(
+                f"{key}/status", encoding=json_encoding("asv.status/1")
+            )
+            token = session.liveliness().declare_token(f"{key}/alive")
+            if ready is not None:
+                ready.set()
+            log.info("serving under %s/ on %s", self.prefix, self.config.zenoh.listen)
+            try:
+                self._loop(stop)
+            finally:
+                self._drain()
+                token.undeclare()
+                subscriber.undeclare()
+                for queryable in queryables:
+                    queryable.undeclare()
+                self._publish_status()
+                self._writer.close()
+                log.info("stopped: %s", json.dumps(self.status()["daemon"]))
+
+    def _loop(self, stop: threading.Event) -> None:
+        pose_period = 1.0 / self.config.daemon.pose_rate
+        status_period = 1.0 / self.config.daemon.status_rate
+        next_pose = next_status = time.monotonic()
+        while not stop.is_set():
+            self._answer_queries()
+            with contextlib.suppress(queue.Empty):
+                self._handle(self.inputs.get(timeout=0.002))
+            self._report_drops()
+            now = time.monotonic()
+            if now >= next_pose:
+                self._publish_pose()
+                next_pose = now + pose_period
+            if now >= next_status:
+                self._publish_status()
+                next_status = now + status_period
+
+    def _drain(self) -> None:
+        """Shutdown: everything already queued is still recorded and applied."""
+        while True:
+            try:
+                self._handle(self.inputs.get_nowait())
+            except queue.Empty:
+                return
+
+    def _handle(self, item: _Input) -> None:
+        self.max_depth = max(self.max_depth, self.inputs.qsize() + 1)
+        self.counts["received"] += 1
+        try:
+            message = self._decode(item)
+        except SchemaError as error:
+            self._diagnose(item, "invalid_message", str(error), field=error.field)
+            return
+        self._record(message, item.received)
+        ingest(self.estimator, message, item.received)
+        self.counts["accepted"] += 1
+        self._publish_refusals(item.key)
+
+    def _decode(self, item: _Input) -> Message:
+        if len(item.payload) > self.config.daemon.max_payload_bytes:
+            raise SchemaError(
+                "payload",
+                f"{len(item.payload)} bytes exceeds {self.config.daemon.max_payload_bytes}",
+            )
+        mime = item.encoding.split(";")[0]
+        if mime not in ACCEPTED_ENCODINGS:
+            raise SchemaError("encoding", f"{item.encoding!r} is not JSON")
+        message = decode_input(item.payload)
+        expected = f"{self.prefix}/{key_for(message)}"
+        if item.key != expected:
+            raise SchemaError("schema", f"a {message.schema_} message belongs on {expected}")
+        declared = item.encoding.split(";", 1)[1] if ";" in item.encoding else None
+        if declared and declared != message.schema_:
+            raise SchemaError(
+                "encoding", f"declares schema {declared}, payload is {message.schema_}"
+            )
+        return message
+
+    # ---------------------------------------------------------------- outputs
+
+    def _diagnose(
+        self,
+        item: _Input,
+        reason: str,
+        detail: str,
+        field: str | None = None,
+        capture_stamp: float | None = None,
+    ) -> None:
+        self.counts[f"refused_{reason}"] += 1
+        log.warning("refused %s: %s %s", item.key, reason, detail)
+        diagnostic = DiagnosticMsg(
+            stamp=item.received,
+            key=item.key,
+            reason=reason,
+            field=field,
+            detail=detail[:500],
+            capture_stamp=capture_stamp,
+        )
+        self._diag_pub.put(encode(diagnostic))
+
+    def _publish_refusals(self, key: str) -> None:
+        decisions = self.estimator.decisions
+        for decision in decisions[self._published_decisions :]:
+            if not decision.accepted:
+                item = _Input(key, b"", "", time.time())
+                self._diagnose(item, decision.reason, decision.detail, capture_stamp=decision.stamp)
+        self._published_decisions = len(decisions)
+
+    def _report_drops(self) -> None:
+        """A full queue refused messages in a callback: say so here, once per batch of drops."""
+        for key, count in list(self.dropped.items()):
+            new = count - self._reported_drops[key]
+            if new > 0:
+                item = _Input(key, b"", "", time.time())
+                self._diagnose(
+                    item,
+                    "queue_full",
+                    f"{new} messages refused, input queue full "
+                    f"({self.inputs.maxsize}); {count} in all",
+                )
+                self._reported_drops[key] = count
+
+    def _publish_pose(self) -> None:
+        estimate = self.estimator.predict(self.estimator.newest_stamp)
+        if estimate is not None:
+            self._pose_pub.put(encode(pose_message(self.estimator, estimate)))
+
+    def _publish_status(self) -> None:
+        self._status_pub.put(json.dumps(self.status()))
+
+    def status(self) -> dict:
+        return {
+            "schema": "asv.status/1",
+            "stamp": time.time(),
+            "estimator": self.estimator.status(),
+            "daemon": {
+                "queue_depth": self.inputs.qsize(),
+                "queue_capacity": self.inputs.maxsize,
+                "queue_max_depth": self.max_depth,
+                "dropped": dict(self.dropped),
+                "counts": dict(self.counts),
+                "recovered_messages": self.recovered,
+                "recording": str(self._writer.path) if self._writer else None,
+            },
+        }
+
+    def _answer_queries(self) -> None:
+        while True:
+            try:
+                kind, query = self.queries.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self._answer(kind, query)
+            finally:
+                query.drop()
+
+    def _answer(self, kind: str, query: zenoh.Query) -> None:
+        parameters = query.parameters
+        if kind == "pose":
+            estimate = self.estimator.predict(self.estimator.newest_stamp)
+            if estimate is None:
+                query.reply_err("not initialized")
+                return
+            payload, schema = encode(pose_message(self.estimator, estimate)), "asv.pose/1"
+        elif kind == "map":
+            trajectory = parameters.get("trajectory") in ("true", "1", "yes")
+            payload = json.dumps(map_snapshot(self.estimator, include_trajectory=trajectory))
+            schema = "asv.map/1"
+        else:
+            payload, schema = json.dumps(self.status()), "asv.status/1"
+        query.reply(query.key_expr, payload, encoding=json_encoding(schema))
