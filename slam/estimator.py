@@ -201,8 +201,13 @@ class Estimator:
         """The smoothed trajectory: every keyframe's current (iSAM2) estimate."""
         if not self._initialized:
             return []
-        estimate = self._isam.calculateEstimate()
+        estimate = self._smoothed()
         return [(stamp, estimate.atPose3(X(k))) for k, stamp in enumerate(self.keyframe_stamps)]
+
+    def _smoothed(self) -> gtsam.Values:
+        # A full back-substitution: the per-update estimate stops where the wildfire threshold
+        # says changes are small, and those small changes add up along a long graph.
+        return self._isam.calculateBestEstimate()
 
     def filtered_trajectory(self) -> list[tuple[float, gtsam.Pose3]]:
         """Each keyframe as first estimated, using only measurements up to its own stamp."""
@@ -210,7 +215,7 @@ class Estimator:
 
     def factor_graph(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """Every factor accepted so far and the current estimate (for a batch re-solve)."""
-        return self._graph_all, self._isam.calculateEstimate()
+        return self._graph_all, self._smoothed()
 
     def predict(self, stamp: float) -> PoseEstimate | None:
         """Pose at `stamp`, propagated with IMU samples (processed and still buffered) from the

@@ -94,6 +94,16 @@ def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):
         diagnostics = []
         subscription = daemon.client.subscribe_diagnostics(diagnostics.append)
         gps = f"{PREFIX}/sensors/gps"
+
+        probe = f"{PREFIX}/sensors/probe"
+
+        def answered() -> bool:
+            # Readiness: the daemon knows of our subscriber once a probe's diagnostic comes back.
+            pub.session.put(probe, b"probe")
+            return any(d["key"] == probe for d in diagnostics)
+
+        wait_until(answered, 20, "diagnostics subscription")
+        diagnostics.clear()
         good = json.loads(
             next(m for _, m in read_messages(path) if m.schema_ == "asv.gps_fix/1").model_dump_json(
                 by_alias=True
@@ -108,12 +118,13 @@ def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):
         ]
         for key, payload, _ in bad:
             pub.session.put(key, payload)
-        wait_until(lambda: len(diagnostics) >= len(bad), 20, "diagnostics")
+        real = lambda: [d for d in diagnostics if d["key"] != probe]  # noqa: E731
+        wait_until(lambda: len(real()) >= len(bad), 20, "diagnostics")
         after = daemon.client.map(trajectory=True)
         assert daemon.process.poll() is None
         subscription.undeclare()
-    assert [d["field"] for d in diagnostics[: len(bad)]] == [field for _, _, field in bad]
-    assert all(d["reason"] == "invalid_message" and d["detail"] for d in diagnostics)
+    assert [d["field"] for d in real()] == [field for _, _, field in bad]
+    assert all(d["reason"] == "invalid_message" and d["detail"] for d in real())
     assert after == before
 
 

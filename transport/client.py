@@ -95,8 +95,10 @@ class SlamClient:
                     time.sleep(delay)  # pacing a real-time replay, not waiting for readiness
             key = key_for(message)
             if key not in publishers:
+                # BLOCK: a congested link slows the sender instead of dropping measurements.
                 publishers[key] = self.session.declare_publisher(
-                    f"{self.prefix}/{key}", encoding=json_encoding(message.schema_)
+                    f"{self.prefix}/{key}", encoding=json_encoding(message.schema_),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
                 )
             publishers[key].put(encode(message))
             sent += 1
