@@ -21,7 +21,8 @@ from slam.geodesy import Datum, LocalFrame
 from transport.client import SlamClient
 from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
 from transport.daemon import Daemon
-from transport.recording import RECORDING_NAME, read_header
+from transport.demo import run_demo
+from transport.recording import read_header
 from transport.replay import replay
 from transport.simulate import simulate
 from transport.tum import read_tum
@@ -86,30 +87,7 @@ def evaluate_folder(run_dir: Path) -> dict:
 
 def _demo_command(args: argparse.Namespace) -> None:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}")
-    scenario = load_scenario(args.scenario)
-    vessel = load_vessel(scenario.vessel)
-    simulate(scenario, vessel, out)
-    result = replay(out / RECORDING_NAME, vessel, out)
-    metrics = evaluate_folder(out)
-    table = Table(title=f"asv-slam demo: {scenario.name} ({scenario.duration:.0f} s)")
-    for column in ("quantity", "value"):
-        table.add_column(column)
-    timings = result.summary["timings"]
-    rows = [
-        ("inputs used", result.summary["status"]["mode"]),
-        ("keyframes", str(result.estimator.num_keyframes)),
-        ("horizontal RMSE, smoothed", f"{metrics['trajectory']['horizontal_rmse']:.3f} m"),
-        ("horizontal RMSE, real-time", f"{metrics['filtered']['horizontal_rmse']:.3f} m"),
-        ("max heading error", f"{metrics['trajectory']['max_yaw_error_deg']:.2f} deg"),
-        ("refused measurements", str(len(result.summary["refusals"]))),
-        ("update p50 / p99", f"{timings['update_ms_p50']:.2f} / {timings['update_ms_p99']:.2f} ms"),
-        ("speed", f"{timings['speed_vs_real_time']:.0f}x real time"),
-        ("results", str(out)),
-    ]
-    for row in rows:
-        table.add_row(*row)
-    Console().print(table)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    run_demo(args.scenario, out, args.speed)
 
 
 def _run_command(args: argparse.Namespace) -> None:
@@ -223,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = verbs.add_parser("demo", help="simulate a harbor scenario, estimate, report")
     demo.add_argument("--scenario", default="open-water")
     demo.add_argument("--out", help="results folder (default: runs/<timestamp>-<scenario>)")
+    demo.add_argument("--speed", type=float, default=20.0, help="x real time")
     demo.set_defaults(run=_demo_command)
     return parser
 

@@ -97,7 +97,8 @@ class SlamClient:
             if key not in publishers:
                 # BLOCK: a congested link slows the sender instead of dropping measurements.
                 publishers[key] = self.session.declare_publisher(
-                    f"{self.prefix}/{key}", encoding=json_encoding(message.schema_),
+                    f"{self.prefix}/{key}",
+                    encoding=json_encoding(message.schema_),
                     congestion_control=zenoh.CongestionControl.BLOCK,
                 )
             publishers[key].put(encode(message))

@@ -17,6 +17,7 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from slam.config import SlamConfig
@@ -279,9 +280,17 @@ class Daemon:
                 "dropped": dict(self.dropped),
                 "counts": dict(self.counts),
                 "recovered_messages": self.recovered,
+                "update_ms": self._update_percentiles(),
                 "recording": str(self._writer.path) if self._writer else None,
             },
         }
+
+    def _update_percentiles(self) -> dict:
+        recent = [t.update_seconds * 1e3 for t in self.estimator.timings[-1000:]]
+        if not recent:
+            return {"p50": None, "p99": None}
+        p50, p99 = np.percentile(recent, [50, 99])
+        return {"p50": float(p50), "p99": float(p99)}
 
     def _answer_queries(self) -> None:
         while True:

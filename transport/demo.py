@@ -1,0 +1,151 @@
+"""`slam demo`: the daemon and the simulated front-ends as separate processes on loopback, a
+harbor scenario faster than real time, and the map queried as an autopilot would."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from slam.evaluation import reframe, trajectory_errors
+from slam.geodesy import Datum, LocalFrame
+from transport.client import SlamClient
+from transport.configfile import load_scenario, load_vessel
+from transport.recording import RECORDING_NAME, read_messages
+from transport.render import render_map
+from transport.simulate import simulate
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _cli(*args: str, log: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "transport.cli", *args],
+        stdout=log.open("wb"),
+        stderr=subprocess.STDOUT,
+    )
+
+
+def _wait(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"demo: {what} not reached within {timeout} s")
+        time.sleep(0.05)  # polling a condition, with a deadline
+
+
+def run_demo(scenario_name: str, out: Path, speed: float) -> dict:
+    scenario = load_scenario(scenario_name)
+    vessel = load_vessel(scenario.vessel)
+    out.mkdir(parents=True, exist_ok=True)
+    run = simulate(scenario, vessel, out / "sim")
+    recording = out / "sim" / RECORDING_NAME
+    messages = sum(1 for _ in read_messages(recording))
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    daemon = _cli(
+        "run",
+        "--config",
+        scenario.vessel,
+        "--data-dir",
+        str(out / "daemon"),
+        "--listen",
+        endpoint,
+        log=out / "daemon.log",
+    )
+    poses = []
+    try:
+        with SlamClient([endpoint], vessel.daemon.prefix) as client:
+            client.wait_alive(timeout=30)
+            subscription = client.subscribe_pose(poses.append)
+            started = time.monotonic()
+            publisher = _cli(
+                "publish",
+                str(recording),
+                "--speed",
+                str(speed),
+                "--connect",
+                endpoint,
+                "--prefix",
+                vessel.daemon.prefix,
+                log=out / "publisher.log",
+            )
+            publisher.wait(timeout=scenario.duration / speed * 3 + 60)
+            received = lambda: client.status()["daemon"]["counts"].get("received", 0)  # noqa: E731
+            _wait(lambda: received() >= messages, 120, "all messages received")
+            elapsed = time.monotonic() - started
+            snapshot = client.map(trajectory=True)
+            status = client.status()
+            subscription.undeclare()
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=30)
+    return _report(scenario, run, snapshot, status, poses, elapsed, out)
+
+
+def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
+    trajectory = [
+        (row[0], gtsam.Pose3(gtsam.Rot3.Quaternion(row[7], row[4], row[5], row[6]), row[1:4]))
+        for row in snapshot["trajectory"]
+    ]
+    truth_frame = LocalFrame(Datum(*scenario.datum))
+    map_frame = LocalFrame(Datum(**snapshot["datum"]))
+    errors = trajectory_errors(trajectory, run.truth_times, run.truth_poses, map_frame, truth_frame)
+    # Ground truth drawn in the daemon's map frame (its datum is the first fix).
+    truth = np.array([p.translation() for p in run.truth_poses[::10]])
+    truth_xy = reframe(truth, truth_frame, map_frame)[:, :2]
+    pictures = render_map(snapshot, out / "map", truth_xy, title=f"asv-slam: {scenario.name}")
+    daemon = status["daemon"]
+    metrics = {
+        "scenario": scenario.name,
+        "inputs": status["estimator"]["mode"],
+        "keyframes": snapshot["keyframes"],
+        "horizontal_rmse_m": errors.horizontal_rmse,
+        "final_error_m": float(np.linalg.norm(errors.position[-1, :2])),
+        "max_heading_error_deg": errors.max_yaw_deg,
+        "refusals": status["estimator"]["refusals"],
+        "update_ms": daemon["update_ms"],
+        "queue_max_depth": daemon["queue_max_depth"],
+        "dropped": daemon["dropped"],
+        "poses_received": len(poses),
+        "speed_vs_real_time": scenario.duration / elapsed,
+        "pictures": [str(p) for p in pictures],
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    table = Table(
+        title=f"asv-slam demo: {scenario.name}, {scenario.duration:.0f} s "
+        f"at {metrics['speed_vs_real_time']:.0f}x real time"
+    )
+    table.add_column("quantity")
+    table.add_column("value")
+    rows = [
+        ("inputs used", metrics["inputs"]),
+        ("keyframes", str(metrics["keyframes"])),
+        ("drift: horizontal RMSE vs truth", f"{metrics['horizontal_rmse_m']:.3f} m"),
+        ("drift: final position error", f"{metrics['final_error_m']:.3f} m"),
+        ("max heading error", f"{metrics['max_heading_error_deg']:.2f} deg"),
+        ("refused measurements", json.dumps(metrics["refusals"])),
+        (
+            "iSAM2 update p50 / p99",
+            f"{daemon['update_ms']['p50']:.2f} / {daemon['update_ms']['p99']:.2f} ms",
+        ),
+        ("queue max depth / drops", f"{metrics['queue_max_depth']} / {metrics['dropped'] or 0}"),
+        ("pose messages received", str(metrics["poses_received"])),
+        ("map picture", ", ".join(metrics["pictures"])),
+    ]
+    for row in rows:
+        table.add_row(*row)
+    Console().print(table)
+    return metrics
