@@ -142,6 +142,51 @@ class EstimatorConfig(StrictModel):
     fallback_rotation_sigma: float = Field(0.5, gt=0)  # rad per sqrt(s)
 
 
+OBJECT_CLASSES = ("dock_t", "dock_u", "dock_straight", "buoy", "vessel", "unknown")
+
+
+class DetectorConfig(StrictModel):
+    """One detector's parameters (thesis 3.3.2: each detector has its own)."""
+
+    frame_id: str
+    planar: bool = False
+    # Added in quadrature to every reported covariance: detectors are optimistic.
+    noise_floor_sigma: float = Field(0.05, ge=0)  # m
+    min_confidence: float = Field(0.3, ge=0, le=1)
+    classes: list[str] = Field(default_factory=lambda: list(OBJECT_CLASSES))
+    # Classes whose objects may move; others (docks) are static whatever their estimate says.
+    movable_classes: list[str] = Field(default_factory=lambda: ["vessel", "unknown"])
+    # Sigma on the unseen axis of a planar sensor (effectively unconstrained).
+    planar_height_sigma: float = Field(100.0, gt=0)
+
+
+class LandmarkConfig(StrictModel):
+    """Data association, confirmation, and moving-object tracking."""
+
+    gate_probability: float = Field(0.999, gt=0.5, lt=1.0)  # Mahalanobis gate on 3-D innovation
+    # A new object enters the graph after this many consistent observations within the window;
+    # a tentative unseen for a whole window expires.
+    confirm_observations: int = Field(3, ge=1)
+    confirm_window: float = Field(5.0, gt=0)  # s
+    # Rate limit (thesis "minimum feature distance"): landmark factors only after this much travel,
+    # or this much time, since the last keyframe that carried landmark factors.
+    min_travel: float = Field(1.0, ge=0)  # m
+    max_interval: float = Field(3.0, gt=0)  # s
+    # Moving test: velocity significant at this probability, and faster than min_speed.
+    moving_probability: float = Field(0.999, gt=0.5, lt=1.0)
+    min_speed: float = Field(0.25, ge=0)  # m/s
+    # A movable-class object (a vessel) stays tentative this long before it may be mapped as
+    # static, so one that moves is caught before its factors enter the graph.
+    movable_confirm_time: float = Field(2.0, ge=0)  # s
+    history: int = Field(20, ge=3)  # observations kept per landmark for the motion test
+    # Constant-velocity tracks: white-acceleration process noise, and when unseen tracks leave.
+    track_acceleration_sigma: float = Field(0.3, gt=0)  # m/s^2
+    track_timeout: float = Field(10.0, gt=0)  # s
+    track_id_bonus: float = Field(0.5, gt=0, le=1)  # cost factor when a detector track id agrees
+    robust_kernel_width: float = Field(2.5, gt=0)  # Huber, in sigmas
+    marginal_refresh: int = Field(10, ge=1)  # iSAM2 updates between landmark marginal refreshes
+
+
 class VesselConfig(StrictModel):
     name: str = "nautilus"
     description: str = "Nautilus ASV (thesis 3.1): Ouster OS1-128, Xsens MTi-630, Holybro F9P"
@@ -152,6 +197,11 @@ class VesselConfig(StrictModel):
         default_factory=lambda: {
             "imu_link": FrameTransform(translation=(0.0, 0.0, 0.2)),
             "gps_antenna": FrameTransform(translation=(-0.5, 0.0, 1.2)),
+            "lidar": FrameTransform(translation=(0.6, 0.0, 1.0)),
+            # Optical axes: x right, y down, z forward.
+            "camera": FrameTransform(
+                translation=(0.7, 0.0, 0.9), rotation_xyzw=(-0.5, 0.5, -0.5, 0.5)
+            ),
         }
     )
 
@@ -205,6 +255,17 @@ class SlamConfig(StrictModel):
     odometry: OdometryConfig = OdometryConfig()
     zenoh: ZenohConfig = ZenohConfig()
     daemon: DaemonConfig = DaemonConfig()
+    landmarks: LandmarkConfig = LandmarkConfig()
+    detectors: dict[str, DetectorConfig] = Field(
+        default_factory=lambda: {
+            "lidar_docks": DetectorConfig(
+                frame_id="lidar", classes=["dock_t", "dock_u", "dock_straight", "unknown"]
+            ),
+            "camera_objects": DetectorConfig(
+                frame_id="camera", classes=["buoy", "vessel", "unknown"], noise_floor_sigma=0.2
+            ),
+        }
+    )
 
     @model_validator(mode="after")
     def _sensor_frames_known(self) -> SlamConfig:
@@ -213,6 +274,12 @@ class SlamConfig(StrictModel):
             if section.enabled and section.frame_id not in known:
                 raise ValueError(
                     f"{type(section).__name__}.frame_id {section.frame_id!r} is not among "
+                    f"vessel.frames {sorted(known)}"
+                )
+        for name, detector in self.detectors.items():
+            if detector.frame_id not in known:
+                raise ValueError(
+                    f"detectors.{name}.frame_id {detector.frame_id!r} is not among "
                     f"vessel.frames {sorted(known)}"
                 )
         return self

@@ -18,14 +18,23 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, V, X
+from gtsam.symbol_shorthand import B, L, V, X
 from scipy.stats import chi2
 
 from slam.config import SlamConfig
 from slam.geodesy import Datum, LocalFrame
+from slam.landmarks import (
+    AMBIGUOUS,
+    MOVING,
+    STATIC,
+    Landmark,
+    LandmarkBook,
+    Observation,
+)
 from slam.measurements import (
     Attitude,
     Decision,
+    FeatureArray,
     GpsFix,
     ImuSample,
     Measurement,
@@ -39,6 +48,7 @@ from slam.validation import (
     GPS_OUTLIER,
     IMU_GAP,
     NOT_GEOREFERENCED,
+    NOT_INITIALIZED,
     OPTIMIZER_FAILURE,
     TOO_OLD,
     Refusal,
@@ -151,6 +161,14 @@ class Estimator:
         self._integrated_until: float | None = None
         self._imu_broken = False
         self._now = float("-inf")
+        self.landmarks = LandmarkBook(config.landmarks)
+        self.associations: list[tuple[float, int, int]] = []  # (stamp, feature index, landmark)
+        self._pending_landmarks: list[tuple[Landmark, Observation, bool]] = []
+        self._landmark_cache: dict[int, tuple[int, np.ndarray]] = {}
+        self._landmark_slots: list[tuple[int, Landmark, int]] = []
+        self._graph_positions: dict[int, list[int]] = {}
+        self._updates = 0
+        self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ public API
 
@@ -251,6 +269,7 @@ class Estimator:
             "mode": "+".join(sorted(k for k, v in self.inputs_used.items() if v)) or "none",
             "counts": dict(self.counts),
             "refusals": dict(Counter(d.reason for d in self.decisions if not d.accepted)),
+            "landmarks": dict(Counter(lm.state for lm in self.landmarks.live())),
         }
 
     # ------------------------------------------------------------------ intake
@@ -300,6 +319,9 @@ class Estimator:
                     self._process_gps(measurement)
                 case Odometry():
                     self._process_odometry(measurement)
+                case FeatureArray():
+                    self._process_features(measurement)
+                    return  # features time their own keyframes
         except Refusal as refusal:
             self._refuse(measurement, refusal)
             return
@@ -377,6 +399,182 @@ class Estimator:
         """After a long run of rejections the estimate, not the receiver, is the likely culprit."""
         since = self._rejecting_since
         return since is not None and stamp - since > self.config.gps.gate_reset_after
+
+    # ------------------------------------------------------------------ landmarks
+
+    def _process_features(self, array: FeatureArray) -> None:
+        if not self._initialized:
+            raise Refusal(NOT_INITIALIZED, "no pose yet to place the detections from")
+        self._integrate_to(array.stamp)
+        pose = self._predicted_nav().pose()
+        detector = self.config.detectors[array.detector]
+        observations = [
+            self._observation(array, i, pose)
+            for i, feature in enumerate(array.features)
+            if feature.confidence >= detector.min_confidence
+        ]
+        book = self.landmarks
+        matches = book.associate(observations, self._static_estimate)
+        factors_allowed = self._landmark_factors_allowed(array.stamp, pose)
+        for observation, match in zip(observations, matches, strict=True):
+            movable = observation.object_class in detector.movable_classes
+            if match == AMBIGUOUS:
+                self.counts["detections_ambiguous"] += 1
+                self.associations.append((array.stamp, observation.index, AMBIGUOUS))
+                continue
+            if match is None:
+                landmark = book.new_landmark(observation)
+            else:
+                landmark = book.landmarks[match]
+                book.record(landmark, observation)
+            self.associations.append((array.stamp, observation.index, landmark.id))
+            self._advance(landmark, observation, movable, factors_allowed)
+        book.expire(array.stamp)
+        self._accept(array, detections=len(observations))
+        if self._pending_landmarks:
+            self._add_landmark_factors_at(array.stamp, pose)
+
+    def _advance(
+        self, landmark: Landmark, observation: Observation, movable: bool, factors_allowed: bool
+    ) -> None:
+        """What one more observation does to a tentative, static or moving object."""
+        book, config = self.landmarks, self.config.landmarks
+        if landmark.state == MOVING:
+            book.update_track(landmark, observation)
+        elif landmark.state == STATIC:
+            if book.is_moving(landmark, movable):
+                self._make_moving(landmark)
+            elif factors_allowed:
+                self._pending_landmarks.append((landmark, observation, False))
+        elif book.recent_observations(landmark, observation.stamp) >= config.confirm_observations:
+            span = observation.stamp - landmark.first_seen
+            if book.is_moving(landmark, movable):
+                book.start_track(landmark)
+            elif not movable or span >= config.movable_confirm_time:
+                # Confirmed: only now does the object touch the graph.
+                landmark.state = STATIC
+                self._pending_landmarks.append((landmark, observation, True))
+
+    def _observation(self, array: FeatureArray, index: int, pose: gtsam.Pose3) -> Observation:
+        """A detection in base_link and in map, with its covariance (detection + pose)."""
+        feature = array.features[index]
+        detector = self.config.detectors[array.detector]
+        mount = self._frames[array.frame_id]
+        sensor_covariance = (
+            np.asarray(feature.covariance) + np.eye(3) * detector.noise_floor_sigma**2
+        )
+        if array.planar:
+            sensor_covariance[2, 2] += detector.planar_height_sigma**2  # height unseen
+        mount_rotation = mount.rotation().matrix()
+        body = mount.transformFrom(np.asarray(feature.position, dtype=float))
+        body_covariance = mount_rotation @ sensor_covariance @ mount_rotation.T
+        rotation = pose.rotation().matrix()
+        world = pose.transformFrom(body)
+        pose_covariance = self.latest().covariance
+        lever = rotation @ body
+        skew = np.array(
+            [[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]]
+        )
+        covariance = (
+            rotation @ body_covariance @ rotation.T
+            + pose_covariance[:3, :3]
+            + skew @ pose_covariance[3:, 3:] @ skew.T
+        )
+        return Observation(
+            array.stamp,
+            world,
+            covariance,
+            body,
+            body_covariance,
+            feature.object_class,
+            feature.track_id,
+            index,
+            None if feature.extent is None else np.asarray(feature.extent, dtype=float),
+        )
+
+    def mapped_landmarks(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Every static landmark's smoothed position and marginal covariance (map frame)."""
+        static = [lm for lm in self.landmarks.live(STATIC)]
+        if not static:
+            return {}
+        estimate = self._smoothed()
+        return {
+            lm.id: (estimate.atPoint3(L(lm.id)), self._isam.marginalCovariance(L(lm.id)))
+            for lm in static
+        }
+
+    def _static_estimate(self, landmark: Landmark) -> tuple[np.ndarray, np.ndarray]:
+        """Current position and marginal covariance of a mapped landmark. The marginal (ms each)
+        is refreshed every `marginal_refresh` updates; a slightly stale one only over-states
+        the uncertainty, since observations only shrink it."""
+        key = L(landmark.id)
+        cached = self._landmark_cache.get(landmark.id)
+        if cached is None or self._updates - cached[0] >= self.config.landmarks.marginal_refresh:
+            cached = (self._updates, self._isam.marginalCovariance(key))
+            self._landmark_cache[landmark.id] = cached
+        return self._isam.calculateEstimatePoint3(key), cached[1]
+
+    def _landmark_factors_allowed(self, stamp: float, pose: gtsam.Pose3) -> bool:
+        """Thesis "minimum feature distance" as a rate limit on landmark keyframes."""
+        last = self._last_landmark_keyframe
+        if last is None:
+            return True
+        config = self.config.landmarks
+        travelled = float(np.linalg.norm(pose.translation() - last[1]))
+        return travelled >= config.min_travel or stamp - last[0] >= config.max_interval
+
+    def _add_landmark_factors_at(self, stamp: float, pose: gtsam.Pose3) -> None:
+        self._last_landmark_keyframe = (stamp, pose.translation())
+        if stamp - self.keyframe_stamps[-1] > 1e-3:
+            self._add_keyframe(stamp)  # the landmark factors ride on this keyframe's update
+            return
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._add_landmark_factors(self._k)
+        self._run_update(self._k, self.keyframe_stamps[-1], new_keyframe=False)
+
+    def _add_landmark_factors(self, j: int) -> None:
+        kernel = gtsam.noiseModel.mEstimator.Huber.Create(self.config.landmarks.robust_kernel_width)
+        for landmark, observation, new in self._pending_landmarks:
+            body = observation.body_position
+            distance = float(np.linalg.norm(body))
+            bearing = gtsam.Unit3(body)
+            # Cartesian covariance -> (bearing tangent, range): J = [B^T / r; d^T].
+            jacobian = np.vstack([bearing.basis().T / distance, body / distance])
+            covariance = jacobian @ observation.body_covariance @ jacobian.T
+            noise = gtsam.noiseModel.Robust.Create(
+                kernel, gtsam.noiseModel.Gaussian.Covariance(covariance)
+            )
+            position = self._new_factors.size()
+            self._new_factors.add(
+                gtsam.BearingRangeFactor3D(X(j), L(landmark.id), bearing, distance, noise)
+            )
+            self._landmark_slots.append((position, landmark, j))
+            if new:
+                initial, _ = landmark.tentative_estimate()
+                self._new_values.insert(L(landmark.id), initial)
+        self._pending_landmarks = []
+
+    def _make_moving(self, landmark: Landmark) -> None:
+        """A mapped object turned out to move: its factors leave iSAM2 and it becomes a track."""
+        key = L(landmark.id)
+        mean, _ = self._static_estimate(landmark)
+        # A weak prior keeps the now factor-less variable determined; it constrains nothing else.
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPoint3(key, mean, gtsam.noiseModel.Isotropic.Sigma(3, 1e3)))
+        self._isam.update(graph, gtsam.Values(), landmark.factor_indices)
+        for position in self._graph_positions.pop(landmark.id, []):
+            self._graph_all.remove(position)
+        self._graph_all.push_back(graph)
+        self._updates += 1
+        self.counts["landmark_factors_removed"] += len(landmark.factor_indices)
+        landmark.factor_indices = []
+        self.landmarks.start_track(landmark)
+        log.info(
+            "landmark %d (%s) is moving: factors removed, now a track",
+            landmark.id,
+            landmark.object_class,
+        )
 
     # ------------------------------------------------------------------ prediction
 
@@ -626,17 +824,31 @@ class Estimator:
             self._new_factors.add(gtsam.BetweenFactorPose3(X(k), X(j), guess, noise_model))
 
     def _add_keyframe_factors_only(self) -> None:
-        """Attach GPS and attitude to the newest keyframe, then run one iSAM2 update."""
+        """Attach GPS, attitude and landmarks to the newest keyframe, then one iSAM2 update."""
         j = self._k
         stamp = self.keyframe_stamps[j]
         self._add_gps_factor(j, stamp)
         self._add_attitude_factor(j, stamp)
+        self._add_landmark_factors(j)
+        self._run_update(j, stamp, new_keyframe=True)
+
+    def _run_update(self, j: int, stamp: float, new_keyframe: bool) -> None:
         started = time.perf_counter()
         try:
-            self._isam.update(self._new_factors, self._new_values)
+            result = self._isam.update(self._new_factors, self._new_values)
+            self._record_landmark_factors(result)
             self._after_update(j, stamp, time.perf_counter() - started)
         except RuntimeError as error:
-            self._recover(error)
+            self._recover(error, new_keyframe)
+
+    def _record_landmark_factors(self, result: gtsam.ISAM2Result) -> None:
+        indices = result.getNewFactorsIndices()
+        offset = self._graph_all.size()
+        for position, landmark, j in self._landmark_slots:
+            landmark.factor_indices.append(int(indices[position]))
+            landmark.keyframes.append(j)
+            self._graph_positions.setdefault(landmark.id, []).append(offset + position)
+        self._landmark_slots = []
 
     def _add_gps_factor(self, j: int, stamp: float) -> None:
         if not self._pending_fixes:
@@ -713,6 +925,7 @@ class Estimator:
         # Only now, with marginals computed, is this update known to be good.
         self._graph_all.push_back(self._new_factors)
         self._good_values.insert(self._new_values)
+        self._updates += 1
         if self.filtered and self.filtered[-1].keyframe == j:
             self.filtered.pop()  # the provisional start-up estimate
         self.filtered.append(PoseEstimate(stamp, pose, velocity, covariance, j))
@@ -723,7 +936,7 @@ class Estimator:
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
 
-    def _recover(self, error: RuntimeError) -> None:
+    def _recover(self, error: RuntimeError, new_keyframe: bool = True) -> None:
         """iSAM2 threw: rebuild it from the factors accepted so far and drop this update's."""
         log.error(
             "iSAM2 update failed at keyframe %d: %s", self._k, str(error).strip().splitlines()[0:2]
@@ -735,8 +948,11 @@ class Estimator:
         self._isam = self._new_isam()
         # Initial guesses of every accepted variable are enough to relinearize from.
         self._isam.update(self._graph_all, self._good_values)
-        self.keyframe_stamps.pop()
-        self._k -= 1
+        self._updates += 1
+        self._landmark_slots = []
+        if new_keyframe:
+            self.keyframe_stamps.pop()
+            self._k -= 1
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
 

@@ -75,17 +75,55 @@ class Odometry:
     twist_covariance: np.ndarray | None = None
 
 
-Measurement = ImuSample | Attitude | GpsFix | Odometry
+@dataclass(frozen=True)
+class Feature:
+    """One detected object (thesis 3.2.3, extended), in its detector's sensor frame.
+
+    object_class: "dock_t", "dock_u", "dock_straight", "buoy", "vessel", ... or "unknown".
+    position: (3,) m in the sensor frame; covariance: 3x3 m^2 in the sensor frame.
+    velocity: (3,) m/s in the sensor frame, if the detector measures it.
+    extent: (3,) m, length/width/height of the bounding box, if known.
+    """
+
+    object_class: str
+    position: np.ndarray
+    covariance: np.ndarray
+    confidence: float = 1.0
+    orientation_xyzw: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    track_id: str | None = None
+    extent: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class FeatureArray:
+    """Everything one detector found in one sensor frame captured at `stamp`.
+
+    planar: the sensor cannot see height (marine radar, 2-D LiDAR); z stays unconstrained.
+    """
+
+    stamp: float
+    detector: str
+    frame_id: str
+    features: tuple[Feature, ...]
+    planar: bool = False
+
+
+Measurement = ImuSample | Attitude | GpsFix | Odometry | FeatureArray
 
 # Ties in capture time are broken by kind, so processing order never depends on arrival order:
 # inertial data first (it moves the state to the stamp), then the aiding sensors.
-KIND_RANK: dict[type, int] = {ImuSample: 0, Attitude: 1, Odometry: 2, GpsFix: 3}
+KIND_RANK: dict[type, int] = {ImuSample: 0, Attitude: 1, Odometry: 2, GpsFix: 3, FeatureArray: 4}
 
 
 def kind_name(measurement: Measurement) -> str:
-    return {ImuSample: "imu", Attitude: "attitude", GpsFix: "gps", Odometry: "odometry"}[
-        type(measurement)
-    ]
+    return {
+        ImuSample: "imu",
+        Attitude: "attitude",
+        GpsFix: "gps",
+        Odometry: "odometry",
+        FeatureArray: "features",
+    }[type(measurement)]
 
 
 @dataclass(frozen=True)

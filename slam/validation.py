@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from slam.config import SlamConfig
-from slam.measurements import Attitude, GpsFix, ImuSample, Measurement, Odometry
+from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Measurement, Odometry
 
 
 class Refusal(Exception):
@@ -113,6 +113,8 @@ def validate(config: SlamConfig, measurement: Measurement) -> None:
             _validate_gps(config, measurement)
         case Odometry():
             _validate_odometry(config, measurement)
+        case FeatureArray():
+            _validate_features(config, measurement)
         case _:
             raise Refusal(BAD_SHAPE, f"unsupported measurement type {type(measurement).__name__}")
 
@@ -173,3 +175,32 @@ def _validate_odometry(config: SlamConfig, odom: Odometry) -> None:
         if odom.twist_covariance is None:
             raise Refusal(COVARIANCE_MISSING, "odometry twist needs its 6x6 covariance")
         check_covariance("twist_covariance", odom.twist_covariance, 6)
+
+
+UNKNOWN_DETECTOR = "unknown_detector"
+UNKNOWN_CLASS = "unknown_class"
+
+
+def _validate_features(config: SlamConfig, array: FeatureArray) -> None:
+    detector = config.detectors.get(array.detector)
+    if detector is None:
+        raise Refusal(
+            UNKNOWN_DETECTOR, f"detector {array.detector!r} is not among {sorted(config.detectors)}"
+        )
+    _frame(config, array.frame_id, detector.frame_id)
+    for i, feature in enumerate(array.features):
+        if feature.object_class not in detector.classes:
+            raise Refusal(
+                UNKNOWN_CLASS,
+                f"features[{i}].class {feature.object_class!r} is not among {detector.classes}",
+            )
+        _vector(f"features[{i}].position", feature.position, 3)
+        check_covariance(f"features[{i}].covariance", feature.covariance, 3)
+        if not 0.0 <= feature.confidence <= 1.0:
+            raise Refusal(BAD_SHAPE, f"features[{i}].confidence {feature.confidence} not in [0, 1]")
+        for name in ("velocity", "extent"):
+            value = getattr(feature, name)
+            if value is not None:
+                _vector(f"features[{i}].{name}", value, 3)
+        if feature.orientation_xyzw is not None:
+            _quaternion(f"features[{i}].orientation_xyzw", feature.orientation_xyzw)

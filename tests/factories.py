@@ -22,7 +22,8 @@ LEGS = [
 
 
 def scenario(name: str = "test", **overrides) -> Scenario:
-    data = {"name": name, "seed": 7, "initial_heading_deg": 20.0, "legs": LEGS}
+    # No detectors unless a test asks: these runs are about navigation, not landmarks.
+    data = {"name": name, "seed": 7, "initial_heading_deg": 20.0, "legs": LEGS, "detectors": {}}
     data.update(overrides)
     return Scenario.model_validate(data)
 

@@ -11,18 +11,20 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
 from slam.config import SlamConfig
 from slam.errors import SlamError
-from slam.evaluation import trajectory_errors
+from slam.evaluation import reframe, trajectory_errors
 from slam.geodesy import Datum, LocalFrame
 from transport.client import SlamClient
 from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
 from transport.daemon import Daemon
 from transport.demo import run_demo
 from transport.recording import read_header
+from transport.render import render_map
 from transport.replay import replay
 from transport.simulate import simulate
 from transport.tum import read_tum
@@ -88,6 +90,25 @@ def evaluate_folder(run_dir: Path) -> dict:
 def _demo_command(args: argparse.Namespace) -> None:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}")
     run_demo(args.scenario, out, args.speed)
+
+
+def _render_command(args: argparse.Namespace) -> None:
+    snapshot = json.loads(Path(args.map).read_text())
+    truth_xy = truth_objects = None
+    if args.truth:
+        truth = json.loads(Path(args.truth).read_text())
+        frames = LocalFrame(Datum(**truth["datum"])), LocalFrame(Datum(**snapshot["datum"]))
+        truth_objects = [
+            {**obj, "position": reframe(np.array([obj["position"]]), *frames)[0].tolist()}
+            for obj in truth["objects"]
+        ]
+        tum = Path(args.truth).with_name("ground_truth.tum")
+        if tum.exists():
+            _, poses = read_tum(tum)
+            positions = np.array([p.translation() for p in poses[::10]])
+            truth_xy = reframe(positions, *frames)[:, :2]
+    written = render_map(snapshot, Path(args.out), truth_xy, truth_objects=truth_objects)
+    print("wrote " + ", ".join(str(p) for p in written))
 
 
 def _run_command(args: argparse.Namespace) -> None:
@@ -179,6 +200,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.set_defaults(run=_replay_command)
 
+    render = verbs.add_parser("render", help="draw a map.json to PNG and SVG")
+    render.add_argument("map")
+    render.add_argument("--out", required=True, help="output path (suffix replaced)")
+    render.add_argument("--truth", help="ground_truth_map.json to overlay (and its .tum beside)")
+    render.set_defaults(run=_render_command)
+
     run = verbs.add_parser("run", help="the daemon: Zenoh in, estimator, Zenoh out")
     run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")
     run.add_argument("--data-dir", help="recording and recovery folder (default from config)")
@@ -186,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(run=_run_command)
 
     query = verbs.add_parser("query", help="query a running daemon like an autopilot would")
-    query.add_argument("what", choices=["map", "pose", "status"])
+    query.add_argument("what", choices=["map", "pose", "obstacles", "graph", "status"])
     query.add_argument("--parameters", help="selector parameters, e.g. trajectory=true")
     query.add_argument("--json", action="store_true", help="print the raw JSON reply")
     _add_client_options(query)

@@ -25,7 +25,7 @@ from slam.estimator import Estimator
 from transport.recording import RecordingWriter, read_messages
 from transport.replay import ingest
 from transport.schema import DiagnosticMsg, Message, SchemaError, decode_input, encode, key_for
-from transport.snapshot import map_snapshot, pose_message
+from transport.snapshot import graph, map_snapshot, obstacles, pose_message
 from transport.zenoh_session import json_encoding, session_config
 
 log = logging.getLogger(__name__)
@@ -128,10 +128,17 @@ class Daemon:
         key = f"{self.prefix}/slam"
         with zenoh.open(session_config(self.config.zenoh)) as session:
             self._session = session
-            subscriber = session.declare_subscriber(f"{self.prefix}/sensors/**", self._on_sample)
+            # indirect=False: run the (enqueue-only) callback on Zenoh's own receive thread.
+            # The default hands each subscriber its own Python thread, which reorders samples
+            # of different keys that arrived in order on the same link.
+            on_sample = zenoh.handlers.Callback(self._on_sample, indirect=False)
+            subscribers = [
+                session.declare_subscriber(f"{self.prefix}/{inputs}/**", on_sample)
+                for inputs in ("sensors", "features")
+            ]
             queryables = [
                 session.declare_queryable(f"{key}/{kind}", self._on_query(kind))
-                for kind in ("pose", "map", "status")
+                for kind in ("pose", "map", "obstacles", "graph", "status")
             ]
             self._pose_pub = session.declare_publisher(
                 f"{key}/pose", encoding=json_encoding("asv.pose/1")
@@ -151,7 +158,8 @@ class Daemon:
             finally:
                 self._drain()
                 token.undeclare()
-                subscriber.undeclare()
+                for subscriber in subscribers:
+                    subscriber.undeclare()
                 for queryable in queryables:
                     queryable.undeclare()
                 self._publish_status()
@@ -315,6 +323,12 @@ class Daemon:
             trajectory = parameters.get("trajectory") in ("true", "1", "yes")
             payload = json.dumps(map_snapshot(self.estimator, include_trajectory=trajectory))
             schema = "asv.map/1"
+        elif kind == "obstacles":
+            selection = {name: parameters.get(name) for name in ("radius", "class")}
+            selection = {name: value for name, value in selection.items() if value}
+            payload, schema = json.dumps(obstacles(self.estimator, selection)), "asv.obstacles/1"
+        elif kind == "graph":
+            payload, schema = json.dumps(graph(self.estimator)), "asv.graph/1"
         else:
             payload, schema = json.dumps(self.status()), "asv.status/1"
         query.reply(query.key_expr, payload, encoding=json_encoding(schema))

@@ -73,24 +73,30 @@ def _truncate_torn_tail(path: Path) -> None:
 
 
 def write_measurements(
-    path: Path, vessel: str, measurements: list[Measurement], imu_batch: int = 10
+    path: Path,
+    vessel: str,
+    measurements: list[Measurement],
+    arrivals: list[float] | None = None,
+    imu_batch: int = 10,
 ) -> int:
-    """Write measurements (time-ordered) as wire messages, IMU samples batched; returns lines."""
+    """Write measurements (in arrival order) as wire messages, IMU samples batched; `arrivals`
+    are the receive times (default: the capture stamps). Returns the lines written."""
+    received = arrivals or [m.stamp for m in measurements]
     lines = 0
     pending: list[ImuSample] = []
     Path(path).unlink(missing_ok=True)
     with RecordingWriter(path, vessel) as writer:
-        for measurement in measurements:
+        for measurement, arrival in zip(measurements, received, strict=True):
             if isinstance(measurement, ImuSample):
                 pending.append(measurement)
                 if len(pending) == imu_batch:
-                    writer.write(batch_imu(pending), received=pending[-1].stamp)
+                    writer.write(batch_imu(pending), received=arrival)
                     pending, lines = [], lines + 1
                 continue
-            writer.write(from_measurement(measurement), received=measurement.stamp)
+            writer.write(from_measurement(measurement), received=arrival)
             lines += 1
         if pending:
-            writer.write(batch_imu(pending), received=pending[-1].stamp)
+            writer.write(batch_imu(pending), received=received[-1])
             lines += 1
     return lines
 

@@ -12,8 +12,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Ellipse
 
+# The thesis's legend (3.3.3).
 ODOMETRY_GREEN = "#2ca02c"
+STATIC_TURQUOISE = "#1fc8c8"
+MOVING_PURPLE = "#8e44ad"
 EDGE_YELLOW = "#e6c200"
+EDGE_ORANGE = "#ff8c00"
+EDGE_RED = "#d62728"
 
 
 def covariance_ellipse(
@@ -27,10 +32,16 @@ def covariance_ellipse(
 
 
 def render_map(
-    snapshot: dict, out: Path, truth_xy: np.ndarray | None = None, title: str = "asv-slam map"
+    snapshot: dict,
+    out: Path,
+    truth_xy: np.ndarray | None = None,
+    title: str = "asv-slam map",
+    truth_objects: list[dict] | None = None,
 ) -> list[Path]:
-    """Draw the trajectory (odometry nodes as green arrows, yellow edges), the latest pose's 3-sigma
-    ellipse and the ground truth; write `out` as .png and .svg."""
+    """Draw the map with the thesis's legend (3.3.3): odometry nodes as green arrows joined by
+    yellow edges, landmarks as turquoise (static) or purple (moving) spheres with 3-sigma
+    ellipses and orange/red edges to the keyframes that saw them, node annotations, and the
+    ground truth when known. Writes `out` as .png and .svg."""
     figure, axes = plt.subplots(figsize=(9, 8))
     trajectory = np.array(snapshot.get("trajectory") or [])
     if truth_xy is not None:
@@ -51,6 +62,16 @@ def render_map(
             width=0.004,
             label="odometry nodes",
         )
+    _draw_landmarks(axes, snapshot, trajectory)
+    for number, obj in enumerate(truth_objects or []):
+        axes.plot(
+            *obj["position"][:2],
+            marker="x",
+            color="0.35",
+            ms=7,
+            ls="none",
+            label="true object" if number == 0 else None,
+        )
     pose = snapshot.get("pose")
     if pose:
         center = np.array(pose["position"][:2])
@@ -68,12 +89,14 @@ def render_map(
             xytext=(8, 8),
             fontsize=8,
         )
+    handles, labels = axes.get_legend_handles_labels()
+    unique = dict(zip(labels, handles, strict=True))
+    axes.legend(unique.values(), unique.keys(), loc="best", fontsize=8)
     axes.set_aspect("equal", adjustable="datalim")
     axes.set_xlabel("east (m)")
     axes.set_ylabel("north (m)")
     axes.set_title(title)
     axes.grid(True, lw=0.3)
-    axes.legend(loc="best", fontsize=8)
     written = []
     for suffix in (".png", ".svg"):
         path = Path(out).with_suffix(suffix)
@@ -81,3 +104,52 @@ def render_map(
         written.append(path)
     plt.close(figure)
     return written
+
+
+def _draw_landmarks(axes, snapshot: dict, trajectory: np.ndarray) -> None:
+    positions = {}
+    for landmark in snapshot.get("landmarks", []):
+        static = landmark["state"] == "static"
+        color = STATIC_TURQUOISE if static else MOVING_PURPLE
+        xy = np.array(landmark["position"][:2])
+        positions[f"l{landmark['id']}"] = xy
+        axes.plot(
+            *xy,
+            "o",
+            color=color,
+            ms=8,
+            mec="k",
+            mew=0.5,
+            label="static landmark" if static else "moving landmark",
+        )
+        axes.add_patch(
+            covariance_ellipse(
+                xy, np.array(landmark["covariance"])[:2, :2], fill=False, ec="0.3", lw=0.8
+            )
+        )
+        if not static:
+            velocity = landmark["velocity"]
+            axes.arrow(*xy, velocity[0] * 5, velocity[1] * 5, color=color, width=0.3)
+        axes.annotate(
+            f"{landmark['class']} #{landmark['id']}",
+            xy,
+            textcoords="offset points",
+            xytext=(6, -10),
+            fontsize=7,
+        )
+    graph = snapshot.get("graph")
+    if not graph or not len(trajectory):
+        return
+    for edge in graph["edges"]:
+        if edge["type"] == "odometry-odometry" or edge["to"] not in positions:
+            continue
+        start, end = trajectory[int(edge["from"][1:]), 1:3], positions[edge["to"]]
+        static = edge["type"] == "odometry-static"
+        axes.plot(
+            [start[0], end[0]],
+            [start[1], end[1]],
+            lw=0.3,
+            alpha=0.5,
+            color=EDGE_ORANGE if static else EDGE_RED,
+            label="odometry-static edges" if static else "odometry-moving edges",
+        )

@@ -15,6 +15,7 @@ from slam.estimator import Estimator
 from slam.measurements import Decision
 from transport.configfile import dump_toml
 from transport.recording import read_messages
+from transport.render import render_map
 from transport.schema import Message, to_measurements
 from transport.snapshot import map_snapshot
 from transport.tum import write_tum
@@ -103,8 +104,9 @@ def replay(recording: Path, config: SlamConfig, out_dir: Path, flush: bool = Tru
     result = run_recording(recording, config, flush)
     write_tum(out_dir / "trajectory.tum", result.estimator.trajectory())
     write_tum(out_dir / "filtered.tum", result.estimator.filtered_trajectory())
-    snapshot = map_snapshot(result.estimator, include_trajectory=True)
+    snapshot = map_snapshot(result.estimator, include_trajectory=True, include_graph=True)
     (out_dir / "map.json").write_text(json.dumps(snapshot, indent=1))
+    render_map(snapshot, out_dir / "map", title=f"asv-slam: {recording.parent.name}")
     (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, default=float))
     (out_dir / "config.toml").write_text(dump_toml(config))
     log.info("replayed %s: %d keyframes -> %s", recording, result.estimator.num_keyframes, out_dir)

@@ -13,7 +13,15 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from slam.measurements import Attitude, GpsFix, ImuSample, Measurement, Odometry
+from slam.measurements import (
+    Attitude,
+    Feature,
+    FeatureArray,
+    GpsFix,
+    ImuSample,
+    Measurement,
+    Odometry,
+)
 
 
 def _finite(value: float) -> float:
@@ -92,11 +100,42 @@ class OdometryMsg(Message):
     twist_covariance: Cov6 | None = None  # vx vy vz wx wy wz
 
 
+class FeatureMsg(Message):
+    """One detected object (thesis 3.2.3, extended). Positions in the array's sensor frame."""
+
+    object_class: str = Field(alias="class", min_length=1, max_length=32)
+    position: Vec3  # m
+    covariance: Cov3  # m^2
+    confidence: Annotated[Finite, Field(ge=0, le=1)] = 1.0
+    orientation_xyzw: Quat | None = None
+    velocity: Vec3 | None = None  # m/s in the sensor frame
+    track_id: str | None = Field(None, max_length=64)  # the detector's own tracker: a hint
+    extent: Vec3 | None = None  # m: length, width, height of the bounding box
+
+
+class FeatureArrayMsg(Message):
+    """A detector's output for one sensor frame (`<prefix>/features/<detector>`)."""
+
+    schema_: Literal["asv.feature_array/1"] = Field("asv.feature_array/1", alias="schema")
+    stamp: Stamp  # capture time of the sensor data, not the detector's finishing time
+    detector: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")
+    frame_id: str = Field(min_length=1, max_length=64)
+    planar: bool = False  # 2-D sensor (radar, 2-D LiDAR): height is unobserved
+    features: list[FeatureMsg] = Field(max_length=512)
+
+
 InputMessage = Annotated[
-    ImuBatchMsg | AttitudeMsg | GpsFixMsg | OdometryMsg, Field(discriminator="schema_")
+    ImuBatchMsg | AttitudeMsg | GpsFixMsg | OdometryMsg | FeatureArrayMsg,
+    Field(discriminator="schema_"),
 ]
 _INPUT = TypeAdapter(InputMessage)
-INPUT_SCHEMAS = ("asv.imu_batch/1", "asv.attitude/1", "asv.gps_fix/1", "asv.odometry/1")
+INPUT_SCHEMAS = (
+    "asv.imu_batch/1",
+    "asv.attitude/1",
+    "asv.gps_fix/1",
+    "asv.odometry/1",
+    "asv.feature_array/1",
+)
 
 
 class SchemaError(ValueError):
@@ -107,9 +146,7 @@ class SchemaError(ValueError):
         self.field = field
 
 
-def decode_input(
-    payload: bytes | str | dict,
-) -> ImuBatchMsg | AttitudeMsg | GpsFixMsg | OdometryMsg:
+def decode_input(payload: bytes | str | dict) -> Message:
     """Validate a JSON payload (or an already parsed object) as one of the input messages."""
     try:
         if isinstance(payload, dict):
@@ -162,6 +199,25 @@ def to_measurements(message: Message) -> list[Measurement]:
                     message.satellites,
                 )
             ]
+        case FeatureArrayMsg():
+            features = tuple(
+                Feature(
+                    f.object_class,
+                    np.array(f.position),
+                    np.array(f.covariance),
+                    f.confidence,
+                    _array(f.orientation_xyzw),
+                    _array(f.velocity),
+                    f.track_id,
+                    _array(f.extent),
+                )
+                for f in message.features
+            )
+            return [
+                FeatureArray(
+                    message.stamp, message.detector, message.frame_id, features, message.planar
+                )
+            ]
         case OdometryMsg():
             return [
                 Odometry(
@@ -186,6 +242,28 @@ def _list(value: np.ndarray | None):
 def from_measurement(measurement: Measurement) -> Message:
     """Estimator measurement -> wire message (IMU samples one per batch; see `batch_imu`)."""
     match measurement:
+        case FeatureArray():
+            return FeatureArrayMsg(
+                stamp=measurement.stamp,
+                detector=measurement.detector,
+                frame_id=measurement.frame_id,
+                planar=measurement.planar,
+                features=[
+                    FeatureMsg.model_validate(
+                        {
+                            "class": f.object_class,
+                            "position": _list(f.position),
+                            "covariance": _list(f.covariance),
+                            "confidence": f.confidence,
+                            "orientation_xyzw": _list(f.orientation_xyzw),
+                            "velocity": _list(f.velocity),
+                            "track_id": f.track_id,
+                            "extent": _list(f.extent),
+                        }
+                    )
+                    for f in measurement.features
+                ],
+            )
         case ImuSample():
             return batch_imu([measurement])
         case Attitude():
@@ -232,6 +310,8 @@ def batch_imu(samples: list[ImuSample]) -> ImuBatchMsg:
 
 
 def key_for(message: Message) -> str:
+    if isinstance(message, FeatureArrayMsg):
+        return f"features/{message.detector}"
     """Key suffix under the vessel prefix, e.g. 'sensors/gps'."""
     return {
         ImuBatchMsg: "sensors/imu",

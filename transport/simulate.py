@@ -17,7 +17,7 @@ def simulate(scenario: Scenario, vessel: SlamConfig, out_dir: Path) -> Simulated
     """Writes recording.jsonl, ground_truth.tum, ground_truth_map.json and scenario.toml."""
     out_dir.mkdir(parents=True, exist_ok=True)
     run = Simulator(scenario, vessel).run()
-    write_measurements(out_dir / RECORDING_NAME, vessel.vessel.name, run.measurements)
+    write_measurements(out_dir / RECORDING_NAME, vessel.vessel.name, run.measurements, run.arrivals)
     write_tum(
         out_dir / "ground_truth.tum", list(zip(run.truth_times, run.truth_poses, strict=True))
     )

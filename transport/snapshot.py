@@ -28,8 +28,11 @@ def pose_message(estimator: Estimator, estimate: PoseEstimate) -> PoseMsg:
     return PoseMsg.model_validate(message)
 
 
-def map_snapshot(estimator: Estimator, include_trajectory: bool = False) -> dict:
-    """The map (`asv.map/1`): datum, latest pose, and on request every keyframe's estimate."""
+def map_snapshot(
+    estimator: Estimator, include_trajectory: bool = False, include_graph: bool = False
+) -> dict:
+    """The map (`asv.map/1`): datum, latest pose, landmarks and tracks, and on request every
+    keyframe's estimate."""
     latest = estimator.latest()
     frame = estimator.local_frame
     snapshot = {
@@ -43,6 +46,9 @@ def map_snapshot(estimator: Estimator, include_trajectory: bool = False) -> dict
             mode="json", by_alias=True, exclude_none=True
         ),
     }
+    snapshot["landmarks"] = landmark_entries(estimator)
+    if include_graph:
+        snapshot["graph"] = graph(estimator)
     if include_trajectory:
         snapshot["trajectory"] = [
             [stamp, *pose.translation().tolist(), *_xyzw(pose)]
@@ -54,3 +60,114 @@ def map_snapshot(estimator: Estimator, include_trajectory: bool = False) -> dict
 def _xyzw(pose) -> list[float]:
     q = pose.rotation().toQuaternion()
     return [q.x(), q.y(), q.z(), q.w()]
+
+
+def _georeference(estimator: Estimator, position: np.ndarray) -> dict:
+    frame = estimator.local_frame
+    if frame is None or not estimator.status()["georeferenced"]:
+        return {}
+    lat, lon, h = frame.to_wgs84(position)
+    return {
+        "wgs84": {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h},
+        "utm": frame.to_utm(position),
+    }
+
+
+def ellipse(covariance: np.ndarray, sigmas: float = 3.0) -> dict:
+    """Horizontal covariance ellipse: semi-axes (m) at `sigmas` and the major axis's ENU angle."""
+    values, vectors = np.linalg.eigh(np.asarray(covariance)[:2, :2])
+    major = vectors[:, 1]
+    return {
+        "sigmas": sigmas,
+        "semi_major": float(sigmas * np.sqrt(max(values[1], 0.0))),
+        "semi_minor": float(sigmas * np.sqrt(max(values[0], 0.0))),
+        "angle_rad": float(np.arctan2(major[1], major[0])),
+    }
+
+
+def landmark_entries(estimator: Estimator, stamp: float | None = None) -> list[dict]:
+    """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`)."""
+    stamp = estimator.newest_stamp if stamp is None else stamp
+    entries = []
+    mapped = estimator.mapped_landmarks()
+    for landmark in estimator.landmarks.live():
+        if landmark.state == "tentative":
+            continue
+        entry = {
+            "id": landmark.id,
+            "class": landmark.object_class,
+            "state": landmark.state,
+            "observations": landmark.observations,
+            "first_seen": landmark.first_seen,
+            "last_seen": landmark.last_seen,
+            "extent": None if landmark.extent is None else landmark.extent.tolist(),
+        }
+        if landmark.state == "static":
+            position, covariance = mapped[landmark.id]
+            velocity = np.zeros(3)
+        else:
+            state, full = estimator.landmarks.track_at(landmark, stamp)
+            position, covariance, velocity = state[:3], full[:3, :3], state[3:]
+            entry["velocity_covariance"] = full[3:, 3:].tolist()
+            entry["predicted_to"] = stamp
+        entry.update(
+            position=position.tolist(),
+            covariance=covariance.tolist(),
+            velocity=velocity.tolist(),
+            ellipse=ellipse(covariance),
+            **_georeference(estimator, position),
+        )
+        entries.append(entry)
+    return entries
+
+
+def obstacles(estimator: Estimator, parameters: dict) -> dict:
+    """`asv.obstacles/1`: what an obstacle-avoidance method (AVOA) needs, filtered by the selector
+    parameters `radius` (m from the vessel) and `class` (comma-separated)."""
+    pose = estimator.predict(estimator.newest_stamp)
+    entries = landmark_entries(estimator)
+    if "class" in parameters:
+        wanted = set(parameters["class"].split(","))
+        entries = [e for e in entries if e["class"] in wanted or e["class"].split("_")[0] in wanted]
+    if "radius" in parameters and pose is not None:
+        radius = float(parameters["radius"])
+        entries = [
+            e
+            for e in entries
+            if np.linalg.norm(np.array(e["position"][:2]) - pose.position[:2]) <= radius
+        ]
+    return {
+        "schema": "asv.obstacles/1",
+        "stamp": estimator.newest_stamp,
+        "frame_id": "map",
+        "vessel_position": None if pose is None else pose.position.tolist(),
+        "obstacles": entries,
+    }
+
+
+def graph(estimator: Estimator) -> dict:
+    """`asv.graph/1`: the topological map, nodes and edges (thesis 3.3)."""
+    trajectory = estimator.trajectory()
+    nodes = [
+        {"id": f"x{k}", "type": "odometry", "stamp": stamp, "position": pose.translation().tolist()}
+        for k, (stamp, pose) in enumerate(trajectory)
+    ]
+    edges = [
+        {"from": f"x{k}", "to": f"x{k + 1}", "type": "odometry-odometry"}
+        for k in range(len(trajectory) - 1)
+    ]
+    for entry in landmark_entries(estimator):
+        landmark = estimator.landmarks.landmarks[entry["id"]]
+        node_type = "static_landmark" if entry["state"] == "static" else "moving_landmark"
+        nodes.append(
+            {
+                "id": f"l{entry['id']}",
+                "type": node_type,
+                "class": entry["class"],
+                "position": entry["position"],
+            }
+        )
+        edge_type = "odometry-static" if entry["state"] == "static" else "odometry-moving"
+        for keyframe in sorted(set(landmark.keyframes)):
+            edges.append({"from": f"x{keyframe}", "to": f"l{entry['id']}", "type": edge_type})
+    return {"schema": "asv.graph/1", "frame_id": "map", "nodes": nodes, "edges": edges}

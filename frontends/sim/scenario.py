@@ -86,6 +86,68 @@ class WorldObject(StrictModel):
     velocity: Vector3 = (0.0, 0.0, 0.0)  # m/s in map ENU; non-zero for a moving vessel
     moving_from: float = 0.0  # s after scenario start
 
+    def position_at(self, t: float):
+        """Map position at `t` s after scenario start."""
+        moved = max(0.0, t - self.moving_from)
+        return tuple(p + v * moved for p, v in zip(self.position, self.velocity, strict=True))
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * max(self.length, self.width)
+
+
+class DetectorSim(StrictModel):
+    """A simulated detector: which objects it sees, how far, how well, how late."""
+
+    enabled: bool = True
+    rate: float = Field(10.0, gt=0)  # Hz
+    range: float = Field(80.0, gt=0)  # m
+    fov_deg: float = Field(360.0, gt=0, le=360)  # horizontal, centred on the sensor's forward
+    classes: list[str] = Field(default_factory=lambda: ["dock_t", "dock_u", "dock_straight"])
+    sigma_along: float = Field(0.10, gt=0)  # m at zero range, along the line of sight
+    sigma_across: float = Field(0.10, gt=0)  # m at zero range, across it
+    sigma_per_meter: float = Field(0.004, ge=0)  # growth of both with range
+    miss_probability: float = Field(0.05, ge=0, le=1)
+    latency: float = Field(0.05, ge=0)  # s from capture to delivery
+    dropouts: list[Outage] = Field(default_factory=list)  # detector silent
+    track_ids: bool = False  # whether the detector reports its own track ids
+
+
+class FalseDetection(StrictModel):
+    """A misdetection: at `start` (for `count` frames) `object_id` is also reported as
+    `as_class`, displaced by `offset` (map frame) - the thesis's ship stern seen as a U dock."""
+
+    detector: str
+    start: float
+    count: int = Field(1, ge=1)
+    object_id: str
+    as_class: str
+    offset: Vector3 = (0.0, 0.0, 0.0)
+
+
+class LateDetection(StrictModel):
+    """The frame of `detector` captured at `start` arrives `delay` seconds late (thesis 4.2.4)."""
+
+    detector: str
+    start: float
+    delay: float = Field(0.2, gt=0)
+
+
+def _default_detectors() -> dict[str, DetectorSim]:
+    return {
+        "lidar_docks": DetectorSim(),
+        "camera_objects": DetectorSim(
+            rate=15.0,
+            fov_deg=80.0,
+            classes=["buoy", "vessel"],
+            sigma_along=0.15,
+            sigma_across=0.05,
+            sigma_per_meter=0.005,
+            latency=0.08,
+            track_ids=True,
+        ),
+    }
+
 
 class Scenario(StrictModel):
     name: str
@@ -104,6 +166,9 @@ class Scenario(StrictModel):
     attitude: AttitudeSim = AttitudeSim()
     odometry: OdometrySim = OdometrySim()
     objects: list[WorldObject] = Field(default_factory=list)
+    detectors: dict[str, DetectorSim] = Field(default_factory=_default_detectors)
+    false_detections: list[FalseDetection] = Field(default_factory=list)
+    late_detections: list[LateDetection] = Field(default_factory=list)
     ground_truth_rate: float = Field(20.0, gt=0)  # Hz in ground_truth.tum
 
     @property

@@ -8,17 +8,26 @@ All randomness comes from one seeded generator, so a scenario is the same data e
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 from scipy.spatial.transform import Rotation
 
+from frontends.sim.detections import DetectionTruth, DetectorSimulator
 from frontends.sim.scenario import Scenario
 from slam.config import SlamConfig
 from slam.geodesy import Datum, LocalFrame
-from slam.measurements import KIND_RANK, Attitude, GpsFix, ImuSample, Measurement, Odometry
+from slam.measurements import (
+    KIND_RANK,
+    Attitude,
+    FeatureArray,
+    GpsFix,
+    ImuSample,
+    Measurement,
+    Odometry,
+)
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 _GRID_STEP = 0.01  # s, for integrating heading and position
@@ -150,6 +159,8 @@ class SimulatedRun:
     truth_times: np.ndarray  # s since epoch
     truth_poses: list[gtsam.Pose3]
     trajectory: Trajectory
+    detection_truth: list[DetectionTruth] = field(default_factory=list)
+    arrivals: list[float] = field(default_factory=list)  # s since epoch, parallel to measurements
 
     def truth_at(self, stamps: np.ndarray) -> TruthState:
         """True state at capture times (s since epoch)."""
@@ -197,12 +208,26 @@ class Simulator:
             measurements += self._gps()
         if self.scenario.odometry.enabled:
             measurements += self._odometry()
-        measurements.sort(key=lambda m: (m.stamp, KIND_RANK[type(m)]))
+        arrivals = [(m.stamp, KIND_RANK[type(m)], m) for m in measurements]
+        detections, detection_truth = DetectorSimulator(
+            self.scenario, self.vessel, self.trajectory, self.rng
+        ).run()
+        arrivals += [(arrival, KIND_RANK[FeatureArray], array) for arrival, array in detections]
+        # The list is in arrival order: detections come after their capture by their latency.
+        arrivals.sort(key=lambda entry: (entry[0], entry[1]))
+        measurements = [entry[2] for entry in arrivals]
+        arrival_times = [float(entry[0]) for entry in arrivals]
         truth_t = np.arange(0.0, self.scenario.duration, 1.0 / self.scenario.ground_truth_rate)
         truth = self.trajectory.state(truth_t)
         poses = [truth.pose(i) for i in range(len(truth_t))]
         return SimulatedRun(
-            self.scenario, measurements, truth_t + self.scenario.start_time, poses, self.trajectory
+            self.scenario,
+            measurements,
+            truth_t + self.scenario.start_time,
+            poses,
+            self.trajectory,
+            detection_truth,
+            arrival_times,
         )
 
     def _times(self, rate: float, offset: float = 0.0) -> np.ndarray:

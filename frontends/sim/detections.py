@@ -1,0 +1,170 @@
+"""Simulated detectors: standardized feature arrays from the world's objects, with the defects of
+real ones (range-dependent noise, misses, occlusion, dropouts, misclassification, late delivery)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from frontends.sim.scenario import DetectorSim, Scenario, WorldObject
+from slam.config import SlamConfig
+from slam.measurements import Feature, FeatureArray
+
+
+@dataclass(frozen=True)
+class DetectionTruth:
+    """Which world object each feature of a frame really is (None: a false detection)."""
+
+    detector: str
+    stamp: float
+    object_ids: tuple[str | None, ...]
+
+
+def _occluded(
+    sensor: np.ndarray, target: np.ndarray, blockers: list[WorldObject], t: float, target_id: str
+) -> bool:
+    """Line of sight sensor -> target crosses another object's footprint (a circle)."""
+    ray = target[:2] - sensor[:2]
+    length = float(np.linalg.norm(ray))
+    if length < 1e-6:
+        return False
+    direction = ray / length
+    for blocker in blockers:
+        if blocker.id == target_id:
+            continue
+        center = np.array(blocker.position_at(t)[:2]) - sensor[:2]
+        along = float(center @ direction)
+        if 0.0 < along < length - blocker.radius:
+            across = abs(float(center[0] * direction[1] - center[1] * direction[0]))
+            if across < blocker.radius:
+                return True
+    return False
+
+
+class DetectorSimulator:
+    def __init__(self, scenario: Scenario, vessel: SlamConfig, trajectory, rng) -> None:
+        self.scenario = scenario
+        self.vessel = vessel
+        self.trajectory = trajectory
+        self.rng = rng
+
+    def run(self) -> tuple[list[tuple[float, FeatureArray]], list[DetectionTruth]]:
+        """(arrival time, feature array) pairs and the truth behind each array."""
+        arrays, truths = [], []
+        for name, sim in self.scenario.detectors.items():
+            if not sim.enabled or name not in self.vessel.detectors:
+                continue
+            for arrival, array, truth in self._detector(name, sim):
+                arrays.append((arrival, array))
+                truths.append(truth)
+        return arrays, truths
+
+    def _detector(self, name: str, sim: DetectorSim):
+        frame_id = self.vessel.detectors[name].frame_id
+        mount = self.vessel.vessel.frames[frame_id]
+        lever = np.array(mount.translation)
+        mount_rotation = Rotation.from_quat(mount.rotation_xyzw).as_matrix()
+        times = np.arange(0.5 / sim.rate, self.scenario.duration, 1.0 / sim.rate)
+        truth = self.trajectory.state(times)
+        start = self.scenario.start_time
+        for i, t in enumerate(times):
+            if any(o.start <= t < o.start + o.duration for o in sim.dropouts):
+                continue
+            rotation = truth.rotation[i] @ mount_rotation  # sensor -> map
+            sensor = truth.position[i] + truth.rotation[i] @ lever
+            features, ids = self._frame(name, sim, t, sensor, rotation, truth.rotation[i])
+            stamp = float(start + t)
+            delay = sim.latency + sum(
+                late.delay
+                for late in self.scenario.late_detections
+                if late.detector == name and abs(late.start - t) < 0.5 / sim.rate
+            )
+            yield (
+                stamp + delay,
+                FeatureArray(stamp, name, frame_id, tuple(features)),
+                DetectionTruth(name, stamp, tuple(ids)),
+            )
+
+    def _frame(self, name, sim, t, sensor, rotation, body_rotation):
+        features, ids = [], []
+        for obj in self.scenario.objects:
+            if obj.object_class not in sim.classes:
+                continue
+            target = np.array(obj.position_at(t))
+            feature = self._detect(
+                sim, obj.object_class, target, sensor, rotation, body_rotation, obj, t
+            )
+            if feature is not None:
+                features.append(feature)
+                ids.append(obj.id)
+        for false in self.scenario.false_detections:
+            frames = 1.0 / sim.rate
+            if false.detector == name and false.start <= t < false.start + false.count * frames:
+                source = next(o for o in self.scenario.objects if o.id == false.object_id)
+                target = np.array(source.position_at(t)) + np.array(false.offset)
+                feature = self._detect(
+                    sim,
+                    false.as_class,
+                    target,
+                    sensor,
+                    rotation,
+                    body_rotation,
+                    None,
+                    t,
+                    always=True,
+                )
+                if feature is not None:
+                    features.append(feature)
+                    ids.append(None)
+        return features, ids
+
+    def _detect(
+        self,
+        sim,
+        object_class,
+        target,
+        sensor,
+        rotation,
+        body_rotation,
+        obj,
+        t,
+        always: bool = False,
+    ) -> Feature | None:
+        offset = target - sensor
+        distance = float(np.linalg.norm(offset))
+        if distance > sim.range or distance < 1.0:
+            return None
+        forward = body_rotation[:, 0]
+        bearing = np.degrees(
+            np.arctan2(forward[0] * offset[1] - forward[1] * offset[0], forward[:2] @ offset[:2])
+        )
+        if abs(bearing) > sim.fov_deg / 2:
+            return None
+        if obj is not None and _occluded(sensor, target, self.scenario.objects, t, obj.id):
+            return None
+        if not always and self.rng.random() < sim.miss_probability:
+            return None
+        growth = sim.sigma_per_meter * distance
+        along, across = sim.sigma_along + growth, sim.sigma_across + growth
+        direction = offset / distance
+        helper = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([1.0, 0, 0])
+        side = np.cross(direction, helper)
+        side /= np.linalg.norm(side)
+        up = np.cross(direction, side)
+        axes = np.column_stack([direction, side, up])
+        covariance_map = axes @ np.diag([along**2, across**2, across**2]) @ axes.T
+        noisy = target + axes @ (self.rng.normal(size=3) * np.array([along, across, across]))
+        position = rotation.T @ (noisy - sensor)
+        covariance = rotation.T @ covariance_map @ rotation
+        track_id = f"trk-{obj.id}" if (sim.track_ids and obj is not None) else None
+        extent = None if obj is None else np.array([obj.length, obj.width, obj.height])
+        return Feature(
+            object_class,
+            position,
+            0.5 * (covariance + covariance.T),
+            0.9,
+            track_id=track_id,
+            extent=extent,
+        )

@@ -1,0 +1,274 @@
+"""Landmarks: data association, tentatives, static or moving, constant-velocity tracks.
+
+No I/O and no graph here: the estimator asks `associate` what each detection is, and owns the
+iSAM2 side (factors, marginals, removal). Positions are in the map frame (ENU), covariances 3x3.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from slam.config import LandmarkConfig
+
+STATIC, MOVING, TENTATIVE = "static", "moving", "tentative"
+AMBIGUOUS = -1  # association result: an outlier of a mapped object, used for nothing
+DOCK_CLASSES = ("dock_t", "dock_u", "dock_straight")
+
+
+def classes_compatible(a: str, b: str) -> bool:
+    return a == b or "unknown" in (a, b)
+
+
+@dataclass
+class Observation:
+    """One detection in the map frame, as placed with the pose estimate of its capture time."""
+
+    stamp: float
+    position: np.ndarray  # map, m
+    covariance: np.ndarray  # map, m^2 (detection and pose uncertainty)
+    body_position: np.ndarray  # base_link, m
+    body_covariance: np.ndarray  # base_link, m^2
+    object_class: str
+    track_id: str | None = None
+    index: int = -1  # position in its FeatureArray
+    extent: np.ndarray | None = None  # m, length/width/height if the detector gave one
+
+
+@dataclass
+class Landmark:
+    """An object on the map: static (a Point3 in the graph), or moving (a track), or tentative."""
+
+    id: int
+    object_class: str
+    state: str
+    first_seen: float
+    last_seen: float
+    observations: int = 0
+    history: deque = field(default_factory=lambda: deque(maxlen=20))
+    track_ids: set = field(default_factory=set)
+    # static: graph bookkeeping (iSAM2 factor indices, keyframes that observe it)
+    factor_indices: list[int] = field(default_factory=list)
+    keyframes: list[int] = field(default_factory=list)
+    # moving: constant-velocity Kalman filter state [x y z vx vy vz] at `track_stamp`
+    track_state: np.ndarray | None = None
+    track_covariance: np.ndarray | None = None
+    track_stamp: float = 0.0
+    became_moving: float | None = None
+    extent: np.ndarray | None = None
+
+    def tentative_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Information-weighted mean of the observations so far."""
+        information = sum(np.linalg.inv(o.covariance) for o in self.history)
+        weighted = sum(np.linalg.inv(o.covariance) @ o.position for o in self.history)
+        covariance = np.linalg.inv(information)
+        return covariance @ weighted, covariance
+
+
+class ConstantVelocity:
+    """White-acceleration constant-velocity model in the map frame (thesis eq. 3.1, done right)."""
+
+    def __init__(self, acceleration_sigma: float) -> None:
+        self.q = acceleration_sigma**2
+
+    def predict(self, state: np.ndarray, covariance: np.ndarray, dt: float):
+        transition = np.eye(6)
+        transition[:3, 3:] = np.eye(3) * dt
+        noise = np.zeros((6, 6))
+        noise[:3, :3] = np.eye(3) * dt**3 / 3
+        noise[:3, 3:] = noise[3:, :3] = np.eye(3) * dt**2 / 2
+        noise[3:, 3:] = np.eye(3) * dt
+        return transition @ state, transition @ covariance @ transition.T + self.q * noise
+
+    @staticmethod
+    def update(state, covariance, position, position_covariance):
+        observation = np.hstack([np.eye(3), np.zeros((3, 3))])
+        innovation = position - observation @ state
+        s = observation @ covariance @ observation.T + position_covariance
+        gain = covariance @ observation.T @ np.linalg.inv(s)
+        state = state + gain @ innovation
+        covariance = (np.eye(6) - gain @ observation) @ covariance
+        return state, 0.5 * (covariance + covariance.T)
+
+
+def fit_velocity(history) -> tuple[np.ndarray, np.ndarray] | None:
+    """Weighted least-squares horizontal velocity (m/s) of the observations, with covariance."""
+    if len(history) < 3 or history[-1].stamp - history[0].stamp < 1.0:
+        return None
+    t = np.array([o.stamp for o in history])
+    t = t - t.mean()
+    weights = np.array([2.0 / np.trace(o.covariance[:2, :2]) for o in history])
+    positions = np.array([o.position[:2] for o in history])
+    design = np.column_stack([np.ones_like(t), t])
+    normal = design.T @ (design * weights[:, None])
+    coefficients = np.linalg.solve(normal, design.T @ (positions * weights[:, None]))
+    velocity = coefficients[1]
+    velocity_variance = np.linalg.inv(normal)[1, 1]
+    # Inflate by the fit's own scatter so an unmodelled error is not read as certainty.
+    residuals = positions - design @ coefficients
+    dof = max(len(t) - 2, 1)
+    scatter = float(np.sum(weights[:, None] * residuals**2) / (2 * dof))
+    return velocity, np.eye(2) * velocity_variance * max(scatter, 1.0)
+
+
+class LandmarkBook:
+    """All objects seen so far and the association of new detections to them."""
+
+    def __init__(self, config: LandmarkConfig) -> None:
+        self.config = config
+        self.landmarks: dict[int, Landmark] = {}
+        self.dropped_tracks: list[Landmark] = []
+        self.motion = ConstantVelocity(config.track_acceleration_sigma)
+        self._next_id = 0
+        self._gate = float(chi2.ppf(config.gate_probability, 3))
+        # An unmatched detection this close to a mapped object is its outlier, not a new object.
+        self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
+        self._moving_gate = float(chi2.ppf(config.moving_probability, 2))
+
+    def new_landmark(self, observation: Observation, state: str = TENTATIVE) -> Landmark:
+        landmark = Landmark(
+            self._next_id,
+            observation.object_class,
+            state,
+            observation.stamp,
+            observation.stamp,
+            history=deque(maxlen=self.config.history),
+        )
+        self._next_id += 1
+        self.landmarks[landmark.id] = landmark
+        self.record(landmark, observation)
+        return landmark
+
+    def record(self, landmark: Landmark, observation: Observation) -> None:
+        landmark.history.append(observation)
+        landmark.observations += 1
+        landmark.last_seen = max(landmark.last_seen, observation.stamp)
+        if observation.track_id is not None:
+            landmark.track_ids.add(observation.track_id)
+        if observation.extent is not None:
+            landmark.extent = observation.extent
+        if landmark.object_class == "unknown":
+            landmark.object_class = observation.object_class
+
+    def recent_observations(self, landmark: Landmark, stamp: float) -> int:
+        """Observations within the confirmation window before `stamp`."""
+        window = self.config.confirm_window
+        return sum(1 for o in landmark.history if stamp - o.stamp <= window)
+
+    def live(self, state: str | None = None) -> list[Landmark]:
+        return [lm for lm in self.landmarks.values() if state is None or lm.state == state]
+
+    def track_at(self, landmark: Landmark, stamp: float) -> tuple[np.ndarray, np.ndarray]:
+        return self.motion.predict(
+            landmark.track_state, landmark.track_covariance, stamp - landmark.track_stamp
+        )
+
+    # ------------------------------------------------------------------ association
+
+    def associate(self, observations: list[Observation], static_estimate) -> list[int | None]:
+        """One-to-one assignment of a frame's detections (Hungarian on the negative
+        log-likelihood, gated, classes compatible; a matching detector track id lowers the
+        cost). Returns for each detection a landmark id, None for a new object, or AMBIGUOUS
+        for an unmatched detection too close to a mapped object to be a new one.
+
+        `static_estimate(landmark)` gives a static landmark's (position, marginal covariance).
+        """
+        candidates = [lm for lm in self.landmarks.values()]
+        if not candidates or not observations:
+            return [None] * len(observations)
+        big = 1e9
+        cost = np.full((len(observations), len(candidates)), big)
+        # distance from each detection to each mapped (static/moving) candidate, for exclusion
+        mapped_distance = np.full((len(observations), len(candidates)), np.inf)
+        for j, landmark in enumerate(candidates):
+            mean, covariance = self._candidate_estimate(
+                landmark, observations[0].stamp, static_estimate
+            )
+            for i, observation in enumerate(observations):
+                if not classes_compatible(observation.object_class, landmark.object_class):
+                    continue
+                innovation = observation.position - mean
+                if innovation @ innovation > 400.0 + 25 * np.trace(covariance):
+                    continue  # far beyond any gate: skip the solve
+                innovation_covariance = observation.covariance + covariance
+                distance = float(innovation @ np.linalg.solve(innovation_covariance, innovation))
+                if landmark.state != TENTATIVE:
+                    mapped_distance[i, j] = distance
+                if distance > self._gate:
+                    continue
+                # Negative log-likelihood, not bare Mahalanobis distance: otherwise a vague
+                # tentative (large covariance) steals detections from a well-known landmark.
+                likelihood_cost = distance + float(np.linalg.slogdet(innovation_covariance)[1])
+                if observation.track_id is not None and observation.track_id in landmark.track_ids:
+                    likelihood_cost += 2.0 * np.log(self.config.track_id_bonus)
+                cost[i, j] = likelihood_cost
+        rows, cols = linear_sum_assignment(cost)
+        result: list[int | None] = [None] * len(observations)
+        taken = np.zeros(len(candidates), dtype=bool)
+        for i, j in zip(rows, cols, strict=True):
+            if cost[i, j] < big:
+                result[i] = candidates[j].id
+                taken[j] = True
+        for i in range(len(observations)):
+            # Near a mapped object that no other detection of this frame claimed: its outlier.
+            # Near one already claimed: a second object beside it, which may be new.
+            if result[i] is None and np.any(mapped_distance[i, ~taken] < self._exclusion):
+                result[i] = AMBIGUOUS
+        return result
+
+    def _candidate_estimate(self, landmark: Landmark, stamp: float, static_estimate):
+        if landmark.state == STATIC:
+            return static_estimate(landmark)
+        if landmark.state == MOVING:
+            state, covariance = self.track_at(landmark, stamp)
+            return state[:3], covariance[:3, :3]
+        return landmark.tentative_estimate()
+
+    # ------------------------------------------------------------------ motion
+
+    def is_moving(self, landmark: Landmark, movable: bool) -> bool:
+        """Significance test on the fitted velocity, gated by the class prior (docks never move)."""
+        if not movable or landmark.object_class in DOCK_CLASSES:
+            return False
+        fit = fit_velocity(landmark.history)
+        if fit is None:
+            return False
+        velocity, covariance = fit
+        statistic = float(velocity @ np.linalg.solve(covariance, velocity))
+        return statistic > self._moving_gate and np.linalg.norm(velocity) > self.config.min_speed
+
+    def start_track(self, landmark: Landmark) -> None:
+        last = landmark.history[-1]
+        fit = fit_velocity(landmark.history)
+        velocity = np.zeros(3)
+        velocity_covariance = np.eye(3) * 4.0
+        if fit is not None:
+            velocity[:2] = fit[0]
+            velocity_covariance[:2, :2] = fit[1] + np.eye(2) * 0.01
+        landmark.state = MOVING
+        landmark.became_moving = last.stamp
+        landmark.track_state = np.concatenate([last.position, velocity])
+        landmark.track_covariance = np.zeros((6, 6))
+        landmark.track_covariance[:3, :3] = last.covariance
+        landmark.track_covariance[3:, 3:] = velocity_covariance
+        landmark.track_stamp = last.stamp
+
+    def update_track(self, landmark: Landmark, observation: Observation) -> None:
+        state, covariance = self.track_at(landmark, observation.stamp)
+        landmark.track_state, landmark.track_covariance = self.motion.update(
+            state, covariance, observation.position, observation.covariance
+        )
+        landmark.track_stamp = observation.stamp
+
+    def expire(self, stamp: float) -> None:
+        """Unconfirmed tentatives expire; unseen tracks leave the live map (kept in history)."""
+        for landmark in list(self.landmarks.values()):
+            age = stamp - landmark.last_seen
+            if landmark.state == TENTATIVE and age > self.config.confirm_window:
+                del self.landmarks[landmark.id]
+            elif landmark.state == MOVING and age > self.config.track_timeout:
+                self.dropped_tracks.append(self.landmarks.pop(landmark.id))
