@@ -1,0 +1,76 @@
+"""Scoring a landmark map against the simulator's world (used by tests and benchmarks)."""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+
+from frontends.sim.simulator import SimulatedRun
+from slam.estimator import Estimator
+from slam.evaluation import reframe
+from slam.geodesy import Datum, LocalFrame
+
+
+@dataclass
+class MapScore:
+    matched: dict[str, int]  # true object id -> landmark id
+    errors: dict[str, np.ndarray]  # true object id -> landmark - truth (m, truth frame)
+    sigmas: dict[str, np.ndarray]  # true object id -> marginal sigmas (m)
+    unmatched_landmarks: list[int]  # landmarks with no true object within 3 sigma (false)
+    duplicates: list[str]  # true objects with more than one landmark
+    expected: list[str]  # static objects seen often enough to be mapped
+
+    @property
+    def rmse(self) -> float:
+        return float(np.sqrt(np.mean([np.sum(e[:2] ** 2) for e in self.errors.values()])))
+
+
+def observed_counts(run: SimulatedRun) -> Counter:
+    return Counter(i for truth in run.detection_truth for i in truth.object_ids if i is not None)
+
+
+def score_map(estimator: Estimator, run: SimulatedRun, min_observations: int = 30) -> MapScore:
+    truth_frame = LocalFrame(Datum(*run.scenario.datum))
+    static_truth = {o.id: np.array(o.position) for o in run.scenario.objects if not any(o.velocity)}
+    seen = observed_counts(run)
+    expected = [i for i in static_truth if seen[i] >= min_observations]
+    mapped = estimator.mapped_landmarks()
+    claims: dict[str, list[int]] = defaultdict(list)
+    errors, sigmas, unmatched = {}, {}, []
+    for landmark_id, (position, covariance) in mapped.items():
+        here = reframe(np.array([position]), estimator.local_frame, truth_frame)[0]
+        sigma = np.sqrt(np.diag(covariance))
+        best = min(
+            static_truth, key=lambda i: np.linalg.norm(static_truth[i][:2] - here[:2]), default=None
+        )
+        error = here - static_truth[best] if best else None
+        if best is None or np.any(np.abs(error[:2]) > 3 * sigma[:2] + 1e-9):
+            unmatched.append(landmark_id)
+            continue
+        claims[best].append(landmark_id)
+        errors[best], sigmas[best] = error, sigma
+    duplicates = [i for i, ids in claims.items() if len(ids) > 1]
+    matched = {i: ids[0] for i, ids in claims.items()}
+    return MapScore(matched, errors, sigmas, unmatched, duplicates, expected)
+
+
+def association_accuracy(estimator: Estimator, run: SimulatedRun) -> tuple[float, int]:
+    """Share of associated detections whose landmark is (by majority) their true object."""
+    truth = {(t.stamp, t.detector): t.object_ids for t in run.detection_truth}
+    by_stamp = {}
+    for t in run.detection_truth:
+        by_stamp.setdefault(t.stamp, []).append(t)
+    labelled = []
+    for stamp, index, landmark_id in estimator.associations:
+        frames = by_stamp.get(stamp, [])
+        if len(frames) != 1 or landmark_id < 0:
+            continue
+        labelled.append((landmark_id, frames[0].object_ids[index]))
+    votes: dict[int, Counter] = defaultdict(Counter)
+    for landmark_id, object_id in labelled:
+        votes[landmark_id][object_id] += 1
+    correct = sum(1 for lid, oid in labelled if votes[lid].most_common(1)[0][0] == oid)
+    del truth
+    return correct / max(len(labelled), 1), len(labelled)

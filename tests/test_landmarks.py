@@ -1,0 +1,166 @@
+"""Landmarks on the thesis's experiments (simulated): one landmark per object, tracks for movers,
+association in clutter, pose correction by re-observation, late detections."""
+
+import numpy as np
+import pytest
+
+from frontends.sim.scenario import Outage, WorldObject
+from frontends.sim.simulator import Simulator
+from slam.estimator import Estimator
+from slam.measurements import FeatureArray
+from tests.factories import errors
+from tests.landmark_eval import association_accuracy, score_map
+from transport.configfile import load_scenario, load_vessel
+
+SCENARIOS = [
+    "thesis-manual-L",
+    "thesis-three-docks",
+    "thesis-moving-ship",
+    "thesis-atlantis",
+    "cluttered-buoys",
+]
+
+
+def _run(scenario, measurements=None):
+    vessel = load_vessel(scenario.vessel)
+    run = Simulator(scenario, vessel).run()
+    estimator = Estimator(vessel)
+    for measurement in measurements(run) if measurements else run.measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    return run, estimator
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = _run(load_scenario(name))
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_each_static_object_once_within_3_sigma(runs, name):
+    run, estimator = runs(name)
+    score = score_map(estimator, run)
+    assert score.expected, "the scenario shows the detectors something"
+    assert not score.unmatched_landmarks, "no false landmarks"
+    assert not score.duplicates, "no object mapped twice"
+    assert sorted(score.matched) == sorted(score.expected), "every object seen is mapped"
+
+
+def test_moving_ship_is_a_track_and_leaves_the_pose_alone(runs):
+    run, estimator = runs("thesis-moving-ship")
+    ship = next(o for o in run.scenario.objects if o.id == "ship")
+    tracks = [lm for lm in estimator.landmarks.live() if lm.state == "moving"]
+    assert len(tracks) == 1 and tracks[0].object_class == "vessel"
+    velocity = tracks[0].track_state[3:5]
+    assert np.linalg.norm(velocity - np.array(ship.velocity[:2])) < 0.3
+    assert not tracks[0].factor_indices, "a moving object has no factors in the graph"
+    without = run.scenario.model_copy(
+        update={
+            "objects": [o for o in run.scenario.objects if o.id != "ship"],
+            "false_detections": [],
+        }
+    )
+    run_without, estimator_without = _run(without)
+    assert (
+        errors(estimator, run).horizontal_rmse
+        <= 1.05 * errors(estimator_without, run_without).horizontal_rmse + 1e-3
+    )
+
+
+def test_false_dock_from_ship_stern_never_enters_the_graph(runs):
+    run, estimator = runs("thesis-moving-ship")
+    false_stamps = {t.stamp for t in run.detection_truth if None in t.object_ids}
+    assert false_stamps
+    landmarks = {lid for stamp, _, lid in estimator.associations if stamp in false_stamps}
+    mapped = estimator.mapped_landmarks()
+    classes = [estimator.landmarks.landmarks[i].object_class for i in mapped]
+    assert classes.count("dock_u") == 1
+    # The stern detection went to a tentative that expired, or to nothing.
+    false_index = {
+        (t.stamp, i) for t in run.detection_truth for i, o in enumerate(t.object_ids) if o is None
+    }
+    false_landmarks = {lid for s, i, lid in estimator.associations if (s, i) in false_index}
+    assert not (false_landmarks & set(mapped))
+    assert landmarks
+
+
+def test_cluttered_buoys_association_above_99_percent(runs):
+    run, estimator = runs("cluttered-buoys")
+    accuracy, count = association_accuracy(estimator, run)
+    assert count > 5000
+    assert accuracy >= 0.99
+
+
+def test_reobservation_corrects_pose_without_gps():
+    scenario = load_scenario("thesis-three-docks")
+    denied = scenario.model_copy(
+        update={
+            "gps": scenario.gps.model_copy(
+                update={"outages": [Outage(start=40.0, duration=scenario.duration)]}
+            )
+        }
+    )
+    run, with_landmarks = _run(denied)
+    _, without = _run(
+        denied, lambda r: [m for m in r.measurements if not isinstance(m, FeatureArray)]
+    )
+    final_with = np.linalg.norm(errors(with_landmarks, run).position[-1, :2])
+    final_without = np.linalg.norm(errors(without, run).position[-1, :2])
+    assert final_without > 1.0, "the outage really hurts without landmarks"
+    assert final_with <= final_without / 3
+
+
+def test_late_detection_lands_at_capture_time_and_changes_nothing(runs):
+    run, estimator = runs("thesis-atlantis")
+    late = run.scenario.late_detections[0]
+    stamp = next(
+        t.stamp
+        for t in run.detection_truth
+        if t.detector == late.detector
+        and abs(t.stamp - run.scenario.start_time - late.start) < 0.04
+    )
+    # It arrived after frames captured later than it, yet was used, at its own capture time.
+    index = next(
+        i
+        for i, m in enumerate(run.measurements)
+        if isinstance(m, FeatureArray) and m.stamp == stamp
+    )
+    assert any(m.stamp > stamp for m in run.measurements[:index])
+    refused = [d for d in estimator.decisions if d.stamp == stamp and not d.accepted]
+    assert not refused
+    assert any(s == stamp and lid >= 0 for s, _, lid in estimator.associations)
+    on_time = run.scenario.model_copy(update={"late_detections": []})
+    _, estimator_on_time = _run(on_time)
+    a, b = estimator.mapped_landmarks(), estimator_on_time.mapped_landmarks()
+    assert a.keys() == b.keys()
+    assert max(np.linalg.norm(a[k][0] - b[k][0]) for k in a) < 1e-3
+
+
+def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
+    scenario = load_scenario("thesis-manual-L")
+    leaving = WorldObject(
+        id="leaver",
+        object_class="vessel",
+        position=(92.0, 18.0, 0.5),
+        length=8.0,
+        width=3.0,
+        velocity=(0.0, 1.2, 0.0),
+        moving_from=40.0,
+    )
+    scenario = scenario.model_copy(update={"objects": [*scenario.objects, leaving]})
+    run, estimator = _run(scenario)
+    assert estimator.counts["landmark_factors_removed"] > 0
+    tracks = [
+        lm
+        for lm in [*estimator.landmarks.live(), *estimator.landmarks.dropped_tracks]
+        if lm.state == "moving" and lm.became_moving is not None
+    ]
+    assert tracks
+    assert errors(estimator, run).horizontal_rmse < 0.1
