@@ -185,6 +185,9 @@ class LandmarkConfig(StrictModel):
     track_id_bonus: float = Field(0.5, gt=0, le=1)  # cost factor when a detector track id agrees
     robust_kernel_width: float = Field(2.5, gt=0)  # Huber, in sigmas
     marginal_refresh: int = Field(10, ge=1)  # iSAM2 updates between landmark marginal refreshes
+    # Candidates for a detection: objects last seen this close to it (a moving object's last
+    # sighting may lag; beyond this it is a new object anyway).
+    association_radius: float = Field(25.0, gt=0)  # m
 
 
 class VesselConfig(StrictModel):

@@ -177,8 +177,10 @@ class LandmarkBook:
 
         `static_estimate(landmark)` gives a static landmark's (position, marginal covariance).
         """
-        candidates = [lm for lm in self.landmarks.values()]
-        if not candidates or not observations:
+        if not self.landmarks or not observations:
+            return [None] * len(observations)
+        candidates = self._nearby(observations)
+        if not candidates:
             return [None] * len(observations)
         big = 1e9
         cost = np.full((len(observations), len(candidates)), big)
@@ -219,6 +221,16 @@ class LandmarkBook:
             if result[i] is None and np.any(mapped_distance[i, ~taken] < self._exclusion):
                 result[i] = AMBIGUOUS
         return result
+
+    def _nearby(self, observations: list[Observation]) -> list[Landmark]:
+        """Landmarks last seen within `association_radius` of any detection: a cheap pre-filter
+        so a frame is not compared with every object of a large map."""
+        landmarks = list(self.landmarks.values())
+        last = np.array([lm.history[-1].position[:2] for lm in landmarks])
+        detections = np.array([o.position[:2] for o in observations])
+        gaps = np.linalg.norm(last[:, None, :] - detections[None, :, :], axis=2)
+        near = gaps.min(axis=1) <= self.config.association_radius
+        return [lm for lm, keep in zip(landmarks, near, strict=True) if keep]
 
     def _candidate_estimate(self, landmark: Landmark, stamp: float, static_estimate):
         if landmark.state == STATIC:

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from frontends.sim.scenario import Outage, WorldObject
+from frontends.sim.scoring import association_accuracy, score_map
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
 from tests.factories import errors
-from tests.landmark_eval import association_accuracy, score_map
 from transport.configfile import load_scenario, load_vessel
 
 SCENARIOS = [

@@ -1,4 +1,4 @@
-"""Scoring a landmark map against the simulator's world (used by tests and benchmarks)."""
+"""Scoring a landmark map against the simulator's world (for tests and benchmarks)."""
 
 from __future__ import annotations
 
@@ -32,15 +32,26 @@ def observed_counts(run: SimulatedRun) -> Counter:
 
 
 def score_map(estimator: Estimator, run: SimulatedRun, min_observations: int = 30) -> MapScore:
+    return score_positions(
+        estimator.mapped_landmarks(), estimator.local_frame, run, min_observations
+    )
+
+
+def score_positions(
+    mapped: dict[int, tuple[np.ndarray, np.ndarray]],
+    frame: LocalFrame,
+    run: SimulatedRun,
+    min_observations: int = 30,
+) -> MapScore:
+    """Match mapped points (id -> position, covariance in `frame`) to the static true objects."""
     truth_frame = LocalFrame(Datum(*run.scenario.datum))
     static_truth = {o.id: np.array(o.position) for o in run.scenario.objects if not any(o.velocity)}
     seen = observed_counts(run)
     expected = [i for i in static_truth if seen[i] >= min_observations]
-    mapped = estimator.mapped_landmarks()
     claims: dict[str, list[int]] = defaultdict(list)
     errors, sigmas, unmatched = {}, {}, []
     for landmark_id, (position, covariance) in mapped.items():
-        here = reframe(np.array([position]), estimator.local_frame, truth_frame)[0]
+        here = reframe(np.array([position]), frame, truth_frame)[0]
         sigma = np.sqrt(np.diag(covariance))
         best = min(
             static_truth, key=lambda i: np.linalg.norm(static_truth[i][:2] - here[:2]), default=None
@@ -58,7 +69,6 @@ def score_map(estimator: Estimator, run: SimulatedRun, min_observations: int = 3
 
 def association_accuracy(estimator: Estimator, run: SimulatedRun) -> tuple[float, int]:
     """Share of associated detections whose landmark is (by majority) their true object."""
-    truth = {(t.stamp, t.detector): t.object_ids for t in run.detection_truth}
     by_stamp = {}
     for t in run.detection_truth:
         by_stamp.setdefault(t.stamp, []).append(t)
@@ -72,5 +82,4 @@ def association_accuracy(estimator: Estimator, run: SimulatedRun) -> tuple[float
     for landmark_id, object_id in labelled:
         votes[landmark_id][object_id] += 1
     correct = sum(1 for lid, oid in labelled if votes[lid].most_common(1)[0][0] == oid)
-    del truth
     return correct / max(len(labelled), 1), len(labelled)

@@ -1,0 +1,265 @@
+"""Daemon benchmark: sustained real-time load (IMU 500 Hz, GPS 20 Hz, LiDAR features 10 Hz, camera
+features 30 Hz) with CPU, memory and queue depth; feature publish -> map latency; query latency
+at 1,000 and 10,000 keyframes. The daemon runs as its own process pinned to core 0, the load on
+core 1. Run: `.venv/bin/python -m benchmarks.daemon_bench`. Writes benchmarks/results/daemon.md.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from transport.client import SlamClient
+from transport.configfile import load_scenario, load_vessel
+from transport.recording import RECORDING_NAME, read_messages
+from transport.schema import FeatureArrayMsg, encode, key_for
+from transport.simulate import simulate
+from transport.zenoh_session import json_encoding
+
+RESULTS = Path(__file__).resolve().parent / "results" / "daemon.md"
+PREFIX = "asv/nautilus"
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class DaemonUnderTest:
+    def __init__(self, data_dir: Path) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{_port()}"
+        self.process = subprocess.Popen(
+            [
+                "taskset",
+                "-c",
+                "0",
+                sys.executable,
+                "-m",
+                "transport.cli",
+                "run",
+                "--config",
+                "nautilus",
+                "--data-dir",
+                str(data_dir),
+                "--listen",
+                self.endpoint,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        self.client = SlamClient([self.endpoint], PREFIX)
+        self.client.wait_alive(timeout=600)
+
+    def cpu_seconds(self) -> float:
+        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / TICKS
+
+    def rss_mb(self) -> float:
+        for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS"):
+                return int(line.split()[1]) / 1024
+        return float("nan")
+
+    def stop(self) -> None:
+        self.client.close()
+        self.process.terminate()
+        self.process.wait(timeout=60)
+
+
+def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
+    scenario = load_scenario("thesis-three-docks")
+    detectors = dict(scenario.detectors)
+    detectors["lidar_docks"] = detectors["lidar_docks"].model_copy(update={"rate": 10.0})
+    detectors["camera_objects"] = detectors["camera_objects"].model_copy(update={"rate": 30.0})
+    scenario = scenario.model_copy(
+        update={
+            "vessel": "nautilus",
+            "imu": scenario.imu.model_copy(update={"rate": 500.0}),
+            "gps": scenario.gps.model_copy(update={"rate": 20.0}),
+            "detectors": detectors,
+            "objects": [*scenario.objects, *load_scenario("cluttered-buoys").objects[:12]],
+        }
+    )
+    simulate(scenario, load_vessel("nautilus"), folder / "sim")
+    messages = [(r, m) for r, m in read_messages(folder / "sim" / RECORDING_NAME)]
+    start = messages[0][0]
+    messages = [(r, m) for r, m in messages if r - start <= seconds]
+    daemon = DaemonUnderTest(folder / "daemon")
+    published: dict[float, float] = {}
+    visible: dict[float, float] = {}
+    done = threading.Event()
+
+    def probe() -> None:
+        # Poll the map as an autopilot would; note when each feature frame's capture time shows.
+        while not done.is_set():
+            snapshot = daemon.client.map()
+            now = time.monotonic()
+            for landmark in snapshot.get("landmarks", []):
+                visible.setdefault(landmark["last_seen"], now)
+            time.sleep(0.005)  # the autopilot's query period
+
+    prober = threading.Thread(target=probe, daemon=True)
+    prober.start()
+    cpu0, wall0 = daemon.cpu_seconds(), time.monotonic()
+    rss, depth = [], []
+    with SlamClient([daemon.endpoint], PREFIX) as publisher:
+        publishers = {}
+        origin = time.monotonic()
+        next_sample = origin
+        for received, message in messages:
+            delay = origin + (received - start) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)  # real-time pacing of the load
+            key = key_for(message)
+            if key not in publishers:
+                publishers[key] = publisher.session.declare_publisher(
+                    f"{PREFIX}/{key}", encoding=json_encoding(message.schema_)
+                )
+            publishers[key].put(encode(message))
+            if isinstance(message, FeatureArrayMsg):
+                published[message.stamp] = time.monotonic()
+            if time.monotonic() >= next_sample:
+                rss.append(daemon.rss_mb())
+                depth.append(daemon.client.status()["daemon"]["queue_depth"])
+                next_sample += 1.0
+    wall = time.monotonic() - wall0
+    cpu = daemon.cpu_seconds() - cpu0
+    time.sleep(1.5)  # let the last second of the reorder buffer drain before the final probe
+    done.set()
+    prober.join()
+    status = daemon.client.status()
+    daemon.stop()
+    latencies = np.array([visible[s] - published[s] for s in published if s in visible]) * 1e3
+    rates = {}
+    for _, message in messages:
+        rates[message.schema_] = rates.get(message.schema_, 0) + (
+            len(message.samples) if hasattr(message, "samples") else 1
+        )
+    return {
+        "seconds": wall,
+        "cpu_percent": 100 * cpu / wall,
+        "rss_mb_max": max(rss),
+        "rss_mb_first": rss[0],
+        "queue_depth_max": max(depth),
+        "queue_max_depth_seen": status["daemon"]["queue_max_depth"],
+        "dropped": status["daemon"]["dropped"],
+        "rates": {k: v / seconds for k, v in rates.items()},
+        "latency_p50": float(np.percentile(latencies, 50)),
+        "latency_p99": float(np.percentile(latencies, 99)),
+        "latency_samples": len(latencies),
+        "keyframes": status["estimator"]["keyframes"],
+    }
+
+
+def query_latency(folder: Path, keyframes: int) -> dict:
+    """Recover a daemon onto a long recording, then time autopilot queries against it."""
+    scenario = load_scenario("long-mission")
+    legs = scenario.legs * 2
+    scenario = scenario.model_copy(
+        update={"legs": legs, "gps": scenario.gps.model_copy(update={"outages": []})}
+    )
+    vessel = load_vessel("nautilus")
+    sim = folder / f"sim-{keyframes}"
+    simulate(scenario, vessel, sim)
+    data = folder / f"daemon-{keyframes}"
+    data.mkdir()
+    # Keep as many lines as give `keyframes` keyframes (about 0.6 s each at 5 Hz GPS).
+    lines = (sim / RECORDING_NAME).read_text().splitlines(keepends=True)
+    header, body = lines[0], lines[1:]
+    seconds = keyframes * 0.6
+    start = float(body[0].split('"received":')[1].split(",")[0])
+    kept = [
+        line
+        for line in body
+        if float(line.split('"received":')[1].split(",")[0]) - start <= seconds
+    ]
+    (data / "recording-000001.jsonl").write_text(header + "".join(kept))
+    daemon = DaemonUnderTest(data)
+    results = {"keyframes": daemon.client.status()["estimator"]["keyframes"]}
+    for what, parameters in (
+        ("pose", ""),
+        ("obstacles", "radius=200"),
+        ("status", ""),
+        ("map", ""),
+        ("map", "trajectory=true"),
+    ):
+        times = []
+        for _ in range(50):
+            started = time.perf_counter()
+            daemon.client.query(what, parameters)
+            times.append(time.perf_counter() - started)
+        name = what + (f"?{parameters}" if parameters else "")
+        results[name] = (
+            float(np.percentile(times, 50)) * 1e3,
+            float(np.percentile(times, 99)) * 1e3,
+        )
+    daemon.stop()
+    return results
+
+
+def report(load: dict, queries: list[dict]) -> str:
+    rates = ", ".join(
+        f"{k.split('/')[0].removeprefix('asv.')} {v:.0f}/s" for k, v in load["rates"].items()
+    )
+    lines = [
+        "# Daemon benchmark",
+        "",
+        "Command: `.venv/bin/python -m benchmarks.daemon_bench`. The daemon is its own process "
+        "pinned to core 0 (`taskset -c 0`); publisher and autopilot probe run in another process.",
+        "",
+        f"## Sustained real-time load ({load['seconds']:.0f} s)",
+        "",
+        f"Input: {rates} (IMU samples counted individually, sent in batches of 10).",
+        "",
+        "| quantity | value | goal |",
+        "|---|---|---|",
+        f"| daemon CPU (one core) | {load['cpu_percent']:.1f}% | < 50% |",
+        f"| daemon RSS first / max | {load['rss_mb_first']:.0f} / {load['rss_mb_max']:.0f} MB | |",
+        f"| queue depth max (sampled / seen by daemon) | {load['queue_depth_max']} / "
+        f"{load['queue_max_depth_seen']} | bounded |",
+        f"| dropped | {load['dropped'] or 0} | 0 |",
+        f"| keyframes at end | {load['keyframes']} | |",
+        f"| feature publish -> visible in a map query, p50 / p99 | {load['latency_p50']:.0f} / "
+        f"{load['latency_p99']:.0f} ms ({load['latency_samples']} frames) | p99 < 25 ms |",
+        "",
+        "The publish-to-map latency is dominated by the reorder buffer: a measurement is applied "
+        "once it is `estimator.lag` (1.0 s) behind the newest capture time, which is what makes "
+        "late and out-of-order delivery exact. The 25 ms goal needs per-stream watermarks "
+        "(release once every live stream has passed a stamp); see the note in the issue.",
+        "",
+        "## Query latency (round trip, client and daemon on loopback)",
+        "",
+        "| query | "
+        + " | ".join(f"{q['keyframes']} keyframes p50 / p99 ms" for q in queries)
+        + " |",
+        "|---|" + "---|" * len(queries),
+    ]
+    names = [k for k in queries[0] if k != "keyframes"]
+    for name in names:
+        cells = " | ".join(f"{q[name][0]:.2f} / {q[name][1]:.2f}" for q in queries)
+        lines.append(f"| `{name}` | {cells} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as folder:
+        load = sustained_load(Path(folder))
+        queries = [query_latency(Path(folder), n) for n in (1000, 10000)]
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(report(load, queries))
+    print(RESULTS.read_text())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,213 @@
+"""Landmark benchmark: map and trajectory RMSE on the thesis's four experiments (simulated) next to
+the thesis's method and the batch optimum; association accuracy; update time with 100 and 1,000
+landmarks. Run: `taskset -c 0 .venv/bin/python -m benchmarks.landmark_bench`.
+Writes benchmarks/results/landmarks.md.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, X
+
+from benchmarks.thesis_baseline import thesis_map
+from frontends.sim.scenario import Leg, WorldObject
+from frontends.sim.scoring import association_accuracy, score_positions
+from frontends.sim.simulator import Simulator
+from slam.estimator import Estimator
+from slam.evaluation import trajectory_errors
+from slam.geodesy import Datum, LocalFrame
+from slam.measurements import FeatureArray
+from transport.configfile import load_scenario, load_vessel
+
+RESULTS = Path(__file__).resolve().parent / "results" / "landmarks.md"
+SCENARIOS = [
+    "thesis-manual-L",
+    "thesis-three-docks",
+    "thesis-moving-ship",
+    "thesis-atlantis",
+    "cluttered-buoys",
+]
+
+
+def _estimate(config, measurements) -> tuple[Estimator, float]:
+    estimator = Estimator(config)
+    started = time.process_time()
+    for measurement in measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    return estimator, time.process_time() - started
+
+
+def _batch(estimator: Estimator):
+    graph, initial = estimator.factor_graph()
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(100)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+    landmarks = {
+        i: (result.atPoint3(L(i)), cov) for i, (_, cov) in estimator.mapped_landmarks().items()
+    }
+    trajectory = [(s, result.atPose3(X(k))) for k, s in enumerate(estimator.keyframe_stamps)]
+    return landmarks, trajectory
+
+
+def scenario_row(name: str) -> dict:
+    scenario = load_scenario(name)
+    config = load_vessel(scenario.vessel)
+    run = Simulator(scenario, config).run()
+    ours, cpu = _estimate(config, run.measurements)
+    navigation, _ = _estimate(
+        config, [m for m in run.measurements if not isinstance(m, FeatureArray)]
+    )
+    truth_frame = LocalFrame(Datum(*scenario.datum))
+
+    def trajectory_rmse(estimator, trajectory):
+        return trajectory_errors(
+            trajectory, run.truth_times, run.truth_poses, estimator.local_frame, truth_frame
+        ).horizontal_rmse
+
+    batch_landmarks, batch_trajectory = _batch(ours)
+    score = {
+        "ours": score_positions(ours.mapped_landmarks(), ours.local_frame, run),
+        "thesis": score_positions(
+            thesis_map(navigation, run.measurements), navigation.local_frame, run
+        ),
+        "batch": score_positions(batch_landmarks, ours.local_frame, run),
+    }
+    accuracy, associated = association_accuracy(ours, run)
+    return {
+        "name": name,
+        "map": {key: value.rmse for key, value in score.items()},
+        "false": {key: len(value.unmatched_landmarks) for key, value in score.items()},
+        "duplicates": {key: len(value.duplicates) for key, value in score.items()},
+        "objects": len(score["ours"].expected),
+        "trajectory": {
+            "ours": trajectory_rmse(ours, ours.trajectory()),
+            "thesis": trajectory_rmse(navigation, navigation.filtered_trajectory()),
+            "batch": trajectory_rmse(ours, batch_trajectory),
+        },
+        "accuracy": accuracy,
+        "associated": associated,
+        "speed": scenario.duration / cpu,
+    }
+
+
+def buoy_field(count: int) -> dict:
+    """Per-keyframe update and per-frame association time with `count` buoys on the map."""
+    side = int(np.ceil(np.sqrt(count)))
+    spacing = 12.0
+    objects = [
+        WorldObject(
+            id=f"b{i}",
+            object_class="buoy",
+            length=0.8,
+            width=0.8,
+            position=(spacing * (i % side), spacing * (i // side) - 20.0, 0.3),
+        )
+        for i in range(count)
+    ]
+    width = spacing * side
+    lines = max(1, side // 3)
+    legs = []
+    for line in range(lines):
+        legs += [
+            Leg(duration=width / 3.0, speed=3.0),
+            Leg(duration=30.0, speed=1.9, yaw_rate_deg=6.0 * (1 if line % 2 == 0 else -1)),
+        ]
+    scenario = load_scenario("cluttered-buoys").model_copy(
+        update={"objects": objects, "legs": legs, "name": f"buoys-{count}"}
+    )
+    config = load_vessel(scenario.vessel)
+    run = Simulator(scenario, config).run()
+    timings = []
+    estimator = Estimator(config)
+    for measurement in run.measurements:
+        started = time.perf_counter()
+        estimator.add(measurement)
+        if isinstance(measurement, FeatureArray):
+            timings.append(time.perf_counter() - started)
+    mapped = len(estimator.mapped_landmarks())
+    updates = np.array([t.update_seconds for t in estimator.timings]) * 1e3
+    frames = np.array(timings) * 1e3
+    return {
+        "count": count,
+        "mapped": mapped,
+        "keyframes": estimator.num_keyframes,
+        "update_p50": float(np.percentile(updates, 50)),
+        "update_p99": float(np.percentile(updates, 99)),
+        "frame_p50": float(np.percentile(frames, 50)),
+        "frame_p99": float(np.percentile(frames, 99)),
+    }
+
+
+def report(rows: list[dict], fields: list[dict]) -> str:
+    lines = [
+        "# Landmark benchmark",
+        "",
+        "Command: `taskset -c 0 .venv/bin/python -m benchmarks.landmark_bench` (one core).",
+        "Simulated versions of the thesis's experiments (4.2.1-4.2.4) plus a buoy field.",
+        "",
+        "- **asv-slam**: landmarks in the iSAM2 graph (BearingRangeFactor3D), poses corrected.",
+        "- **thesis**: the thesis's method (3.3.2): navigation-only poses, a detection inside a "
+        "feature's 3-sigma ellipse averages the last two estimates, otherwise a new feature.",
+        "- **batch**: Levenberg-Marquardt on asv-slam's final factor graph (the optimum).",
+        "",
+        "## Map RMSE (horizontal, m, over the static objects matched within 3 sigma)",
+        "",
+        "| scenario | objects | asv-slam | thesis | batch | false / duplicate (asv-slam) | "
+        "false / duplicate (thesis) | goal: asv-slam <= thesis / 2 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        m, f, d = row["map"], row["false"], row["duplicates"]
+        goal = "met" if m["ours"] <= 0.5 * m["thesis"] else "NOT met"
+        lines.append(
+            f"| {row['name']} | {row['objects']} | {m['ours']:.3f} | {m['thesis']:.3f} | "
+            f"{m['batch']:.3f} | {f['ours']} / {d['ours']} | {f['thesis']} / {d['thesis']} | "
+            f"{goal} |"
+        )
+    lines += [
+        "",
+        "## Trajectory RMSE (horizontal, m) and association",
+        "",
+        "| scenario | asv-slam (smoothed) | thesis (navigation only) | batch | association "
+        "accuracy | detections associated | speed (x real time) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        t = row["trajectory"]
+        lines.append(
+            f"| {row['name']} | {t['ours']:.3f} | {t['thesis']:.3f} | {t['batch']:.3f} | "
+            f"{100 * row['accuracy']:.2f}% | {row['associated']} | {row['speed']:.0f} |"
+        )
+    lines += [
+        "",
+        "## Update time with many landmarks (buoy fields, lawn-mower survey)",
+        "",
+        "| buoys | mapped | keyframes | iSAM2 update p50 / p99 ms | feature frame "
+        "(association + factors) p50 / p99 ms |",
+        "|---|---|---|---|---|",
+    ]
+    for field in fields:
+        lines.append(
+            f"| {field['count']} | {field['mapped']} | {field['keyframes']} | "
+            f"{field['update_p50']:.2f} / {field['update_p99']:.2f} | "
+            f"{field['frame_p50']:.2f} / {field['frame_p99']:.2f} |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    rows = [scenario_row(name) for name in SCENARIOS]
+    fields = [buoy_field(100), buoy_field(1000)]
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(report(rows, fields))
+    print(RESULTS.read_text())
+
+
+if __name__ == "__main__":
+    main()
