@@ -170,7 +170,7 @@ class LandmarkConfig(StrictModel):
     confirm_window: float = Field(5.0, gt=0)  # s
     # Rate limit (thesis "minimum feature distance"): landmark factors only after this much travel,
     # or this much time, since the last keyframe that carried landmark factors.
-    min_travel: float = Field(1.0, ge=0)  # m
+    min_travel: float = Field(2.0, ge=0)  # m
     max_interval: float = Field(3.0, gt=0)  # s
     # Moving test: velocity significant at this probability, and faster than min_speed.
     moving_probability: float = Field(0.999, gt=0.5, lt=1.0)
@@ -185,6 +185,7 @@ class LandmarkConfig(StrictModel):
     track_id_bonus: float = Field(0.5, gt=0, le=1)  # cost factor when a detector track id agrees
     robust_kernel_width: float = Field(2.5, gt=0)  # Huber, in sigmas
     marginal_refresh: int = Field(10, ge=1)  # iSAM2 updates between landmark marginal refreshes
+    max_factors_per_keyframe: int = Field(6, ge=1)  # re-observations; new landmarks always added
     # Candidates for a detection: objects last seen this close to it (a moving object's last
     # sighting may lag; beyond this it is a new object anyway).
     association_radius: float = Field(25.0, gt=0)  # m

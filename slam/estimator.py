@@ -431,6 +431,7 @@ class Estimator:
             self._advance(landmark, observation, movable, factors_allowed)
         book.expire(array.stamp)
         self._accept(array, detections=len(observations))
+        self._keep_most_informative()
         if self._pending_landmarks:
             self._add_landmark_factors_at(array.stamp, pose)
 
@@ -454,6 +455,19 @@ class Estimator:
                 # Confirmed: only now does the object touch the graph.
                 landmark.state = STATIC
                 self._pending_landmarks.append((landmark, observation, True))
+
+    def _keep_most_informative(self) -> None:
+        """At most `max_factors_per_keyframe` re-observations per keyframe, the most precise
+        ones: every landmark factor links a keyframe to an old variable, and many of them make
+        the Bayes tree dense and each update slow. New landmarks always get their first factor."""
+        limit = self.config.landmarks.max_factors_per_keyframe
+        new = [entry for entry in self._pending_landmarks if entry[2]]
+        again = [entry for entry in self._pending_landmarks if not entry[2]]
+        if len(again) <= limit:
+            return
+        again.sort(key=lambda entry: np.linalg.det(entry[1].body_covariance))
+        self.counts["landmark_factors_skipped"] += len(again) - limit
+        self._pending_landmarks = new + again[:limit]
 
     def _observation(self, array: FeatureArray, index: int, pose: gtsam.Pose3) -> Observation:
         """A detection in base_link and in map, with its covariance (detection + pose)."""
