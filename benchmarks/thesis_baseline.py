@@ -33,7 +33,6 @@ def thesis_map(
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     stamps = np.array([p.stamp for p in navigation.filtered])
     poses = [p.pose for p in navigation.filtered]
-    frames = navigation._frames
     features: list[BaselineFeature] = []
     arrays = sorted((m for m in measurements if isinstance(m, FeatureArray)), key=lambda m: m.stamp)
     for array in arrays:
@@ -41,7 +40,7 @@ def thesis_map(
             continue
         positions, rotations = interpolate_poses(stamps, poses, np.array([array.stamp]))
         rotation = rotations[0].as_matrix()
-        mount = frames[array.frame_id]
+        mount = navigation.frame(array.frame_id)
         for feature in array.features:
             body = mount.transformFrom(np.asarray(feature.position))
             world = positions[0] + rotation @ body

@@ -202,6 +202,10 @@ class Estimator:
     def initialized(self) -> bool:
         return self._initialized
 
+    def frame(self, name: str) -> gtsam.Pose3:
+        """A sensor frame's pose in base_link (the vessel config's static transforms)."""
+        return self._frames[name]
+
     @property
     def newest_stamp(self) -> float:
         """The newest capture time seen (s since epoch): "now" in sensor time."""
@@ -233,7 +237,15 @@ class Estimator:
 
     def factor_graph(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """Every factor accepted so far and the current estimate (for a batch re-solve)."""
-        return self._graph_all, self._smoothed()
+        return self._accepted_factors(), self._smoothed()
+
+    def _accepted_factors(self) -> gtsam.NonlinearFactorGraph:
+        """Every factor in the graph now: removed (moving-landmark) factors leave holes."""
+        accepted = gtsam.NonlinearFactorGraph()
+        for index in range(self._graph_all.size()):
+            if self._graph_all.exists(index):
+                accepted.push_back(self._graph_all.at(index))
+        return accepted
 
     def predict(self, stamp: float) -> PoseEstimate | None:
         """Pose at `stamp`, propagated with IMU samples (processed and still buffered) from the
@@ -961,7 +973,7 @@ class Estimator:
         self.counts["optimizer_failures"] += 1
         self._isam = self._new_isam()
         # Initial guesses of every accepted variable are enough to relinearize from.
-        self._isam.update(self._graph_all, self._good_values)
+        self._isam.update(self._accepted_factors(), self._good_values)
         self._updates += 1
         self._landmark_slots = []
         if new_keyframe:
