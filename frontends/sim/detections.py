@@ -87,9 +87,26 @@ class DetectorSimulator:
                 DetectionTruth(name, stamp, tuple(ids)),
             )
 
+    def _in_range(self, t: float, sensor: np.ndarray, reach: float) -> list[WorldObject]:
+        """Objects within `reach` of the sensor at `t` (vectorised: a field may hold thousands)."""
+        objects = self.scenario.objects
+        if not objects:
+            return []
+        if not hasattr(self, "_positions"):
+            self._positions = np.array([o.position for o in objects])
+            self._velocities = np.array([o.velocity for o in objects])
+            self._moving_from = np.array([o.moving_from for o in objects])
+        moved = np.clip(t - self._moving_from, 0.0, None)[:, None]
+        here = self._positions + self._velocities * moved
+        near = np.linalg.norm(here[:, :2] - sensor[:2], axis=1) <= reach
+        return [objects[i] for i in np.flatnonzero(near)]
+
     def _frame(self, name, sim, t, sensor, rotation, body_rotation):
         features, ids = [], []
-        for obj in self.scenario.objects:
+        # Occluders are looked for among the objects in range (plus the size of the largest).
+        largest = max((o.radius for o in self.scenario.objects), default=0.0)
+        self._blockers = self._in_range(t, sensor, sim.range + largest)
+        for obj in self._blockers:
             if obj.object_class not in sim.classes:
                 continue
             target = np.array(obj.position_at(t))
@@ -142,7 +159,7 @@ class DetectorSimulator:
         )
         if abs(bearing) > sim.fov_deg / 2:
             return None
-        if obj is not None and _occluded(sensor, target, self.scenario.objects, t, obj.id):
+        if obj is not None and _occluded(sensor, target, self._blockers, t, obj.id):
             return None
         if not always and self.rng.random() < sim.miss_probability:
             return None
