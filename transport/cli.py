@@ -12,9 +12,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 from rich.console import Console
 from rich.table import Table
 
+from frontends.gps import open_source, run_gps
+from frontends.nmea import NmeaAssembler
 from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.evaluation import reframe, trajectory_errors
@@ -23,11 +26,13 @@ from transport.client import SlamClient
 from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
 from transport.daemon import Daemon
 from transport.demo import run_demo
-from transport.recording import read_header
+from transport.recording import RecordingWriter, read_header
 from transport.render import render_map
 from transport.replay import replay
+from transport.schema import encode, from_measurement
 from transport.simulate import simulate
 from transport.tum import read_tum
+from transport.zenoh_session import json_encoding
 
 log = logging.getLogger("slam")
 
@@ -109,6 +114,29 @@ def _render_command(args: argparse.Namespace) -> None:
             truth_xy = reframe(positions, *frames)[:, :2]
     written = render_map(snapshot, Path(args.out), truth_xy, truth_objects=truth_objects)
     print("wrote " + ", ".join(str(p) for p in written))
+
+
+def _frontend_command(args: argparse.Namespace) -> None:
+    config = load_vessel(args.config)
+    assembler = NmeaAssembler(frame_id=config.gps.frame_id, uere=args.uere)
+    lines = open_source(args.source, timeout=args.idle_timeout)
+    if args.record:
+        with RecordingWriter(Path(args.record), config.vessel.name) as writer:
+            run_gps(
+                lines,
+                lambda fix: writer.write(from_measurement(fix), received=time.time()),
+                assembler,
+            )
+    else:
+        with SlamClient(args.connect, config.daemon.prefix) as client:
+            client.wait_alive(args.timeout)
+            publisher = client.session.declare_publisher(
+                f"{config.daemon.prefix}/sensors/gps",
+                encoding=json_encoding("asv.gps_fix/1"),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            run_gps(lines, lambda fix: publisher.put(encode(from_measurement(fix))), assembler)
+    print(json.dumps({"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}))
 
 
 def _run_command(args: argparse.Namespace) -> None:
@@ -205,6 +233,25 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--out", required=True, help="output path (suffix replaced)")
     render.add_argument("--truth", help="ground_truth_map.json to overlay (and its .tum beside)")
     render.set_defaults(run=_render_command)
+
+    frontend = verbs.add_parser("frontend", help="run a sensor front-end")
+    kinds = frontend.add_subparsers(dest="frontend", required=True)
+    gps = kinds.add_parser("gps", help="NMEA 0183 receiver -> GPS fixes")
+    gps.add_argument(
+        "--source",
+        required=True,
+        help="file:PATH, udp:PORT (10110), tcp:HOST:PORT or serial:DEVICE[:BAUD]",
+    )
+    gps.add_argument("--config", default="nautilus", help="vessel config (frame, key prefix)")
+    gps.add_argument("--record", help="write a recording here instead of publishing")
+    gps.add_argument("--uere", type=float, default=3.0, help="m, for the HDOP fallback")
+    gps.add_argument(
+        "--idle-timeout",
+        type=float,
+        help="s without data before a UDP/serial source counts as ended",
+    )
+    _add_client_options(gps)
+    gps.set_defaults(run=_frontend_command)
 
     run = verbs.add_parser("run", help="the daemon: Zenoh in, estimator, Zenoh out")
     run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")
