@@ -16,12 +16,15 @@ import zenoh
 from rich.console import Console
 from rich.table import Table
 
+from frontends.clouds import read_pcd_folder
+from frontends.docks import DockDetector, DockDetectorConfig
 from frontends.gps import open_source, run_gps
 from frontends.nmea import NmeaAssembler
 from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.evaluation import reframe, trajectory_errors
 from slam.geodesy import Datum, LocalFrame
+from slam.measurements import FeatureArray
 from transport.client import SlamClient
 from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
 from transport.daemon import Daemon
@@ -139,6 +142,37 @@ def _frontend_command(args: argparse.Namespace) -> None:
     print(json.dumps({"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}))
 
 
+def _docks_command(args: argparse.Namespace) -> None:
+    """Dock detector over a folder of `<stamp>.pcd` scans, features to the daemon or a file."""
+    config = load_vessel(args.config)
+    detector = DockDetector(DockDetectorConfig(noise_sigma=args.noise_sigma))
+    frame_id = config.detectors[args.detector].frame_id
+    sent = 0
+
+    def arrays():
+        for stamp, points in read_pcd_folder(Path(args.clouds)):
+            features = tuple(detector.detect(points, args.roll, args.pitch))
+            yield FeatureArray(stamp, args.detector, frame_id, features)
+
+    if args.record:
+        with RecordingWriter(Path(args.record), config.vessel.name) as writer:
+            for array in arrays():
+                writer.write(from_measurement(array), received=time.time())
+                sent += 1
+    else:
+        with SlamClient(args.connect, config.daemon.prefix) as client:
+            client.wait_alive(args.timeout)
+            publisher = client.session.declare_publisher(
+                f"{config.daemon.prefix}/features/{args.detector}",
+                encoding=json_encoding("asv.feature_array/1"),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            for array in arrays():
+                publisher.put(encode(from_measurement(array)))
+                sent += 1
+    print(json.dumps({"frames": sent}))
+
+
 def _run_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     if args.listen:
@@ -252,6 +286,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_client_options(gps)
     gps.set_defaults(run=_frontend_command)
+
+    docks = kinds.add_parser("docks", help="LiDAR dock detector over PCD scans")
+    docks.add_argument("--clouds", required=True, help="folder of <stamp>.pcd scans")
+    docks.add_argument("--config", default="nautilus")
+    docks.add_argument("--detector", default="lidar_docks", help="detector name in the config")
+    docks.add_argument("--noise-sigma", type=float, default=0.05, help="m, LiDAR point noise")
+    docks.add_argument("--roll", type=float, default=0.0, help="rad, sensor roll (levelling)")
+    docks.add_argument("--pitch", type=float, default=0.0, help="rad, sensor pitch")
+    docks.add_argument("--record", help="write a recording here instead of publishing")
+    _add_client_options(docks)
+    docks.set_defaults(run=_docks_command)
 
     run = verbs.add_parser("run", help="the daemon: Zenoh in, estimator, Zenoh out")
     run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")

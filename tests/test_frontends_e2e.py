@@ -1,0 +1,80 @@
+"""The LiDAR dock front-end as its own process against a live daemon: its docks reach the map."""
+
+import subprocess
+import sys
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from frontends.clouds import write_pcd
+from frontends.sim.lidar import OS1_128, HarborScanner
+from frontends.sim.scenario import WorldObject
+from slam.evaluation import reframe
+from slam.geodesy import Datum, LocalFrame
+from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
+from tests.factories import scenario, vessel
+from transport.client import SlamClient
+from transport.recording import RECORDING_NAME, read_messages
+from transport.simulate import simulate
+
+PIER = WorldObject(
+    id="pier",
+    object_class="dock_straight",
+    position=(32.5, 27.8, 0.5),
+    yaw_deg=20.0,
+    length=24.0,
+    width=3.0,
+    height=1.2,
+)
+SPLIT = 21.0  # s into the run: navigation before, dock scans just before it, navigation after
+
+
+def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
+    config = vessel()
+    run = simulate(scenario(legs=scenario().legs[:2], objects=[PIER]), config, tmp_path / "sim")
+    recording = tmp_path / "sim" / RECORDING_NAME
+    received = [r for r, _ in read_messages(recording)]
+    split = next(i for i, r in enumerate(received) if r - run.scenario.start_time > SPLIT)
+    mount = config.vessel.frames["lidar"]
+    scanner = HarborScanner([PIER], OS1_128)
+    rng = np.random.default_rng(0)
+    stamps = run.scenario.start_time + SPLIT - 0.9 + 0.1 * np.arange(8)
+    for stamp in stamps:
+        truth = run.truth_at(np.array([stamp]))
+        rotation = truth.rotation[0] @ Rotation.from_quat(mount.rotation_xyzw).as_matrix()
+        position = truth.position[0] + truth.rotation[0] @ np.array(mount.translation)
+        points, _ = scanner.scan(rotation, position, 0.0, rng)
+        write_pcd(tmp_path / "scans", float(stamp), points)
+
+    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as nav:
+        nav.publish_recording(recording, speed=40.0, stop=split)
+        daemon.wait_received(split)
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "transport.cli",
+                "frontend",
+                "docks",
+                "--clouds",
+                str(tmp_path / "scans"),
+                "--connect",
+                daemon.endpoint,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+        ).stdout
+        assert '"frames": 8' in out
+        wait_until(lambda: daemon.received() >= split + 8, 30, "the scans' features")
+        nav.publish_recording(recording, speed=40.0, start=split)
+        wait_until(lambda: daemon.received() >= len(received) + 8, 60, "the rest")
+        snapshot = daemon.client.map()
+        status = daemon.client.status()
+    assert status["estimator"]["counts"].get("features_used") == 8
+    docks = [lm for lm in snapshot["landmarks"] if lm["class"] == "dock_straight"]
+    assert len(docks) == 1
+    frames = LocalFrame(Datum(**snapshot["datum"])), LocalFrame(Datum(*run.scenario.datum))
+    where = reframe(np.array([docks[0]["position"]]), *frames)[0]
+    assert np.linalg.norm(where[:2] - np.array(PIER.position[:2])) < 2.0
