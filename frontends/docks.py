@@ -24,6 +24,7 @@ class DockDetectorConfig(StrictModel):
     min_extent: float = Field(2.5, gt=0)  # m: smaller clusters are buoys or boats, not docks
     max_extent: float = Field(80.0, gt=0)
     max_range: float = Field(80.0, gt=0)
+    min_range: float = Field(1.0, ge=0)  # m: no-return beams come as zeros; the hull is near
     straight_aspect: float = Field(2.5, gt=1)  # length / width of a straight pier
     cell: float = Field(0.75, gt=0)  # m, footprint occupancy grid
     noise_sigma: float = Field(0.05, ge=0)  # m, LiDAR point noise assumed in the covariance
@@ -73,7 +74,8 @@ class DockDetector:
 
     def clusters(self, levelled: np.ndarray) -> list[DockCluster]:
         config = self.config
-        near = np.linalg.norm(levelled[:, :2], axis=1) < config.max_range
+        distance = np.linalg.norm(levelled[:, :2], axis=1)
+        near = (distance < config.max_range) & (distance > config.min_range)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(levelled[near]))
         if len(cloud.points) < 3:
             return []

@@ -162,22 +162,29 @@ class DepthFusion:
         uncompensated offset puts the object where it is not (the thesis's false vessel).
         """
         points = np.asarray(cloud, dtype=float)
-        if ego_motion is not None and cloud_stamp != image_stamp:
-            motion = ego_motion(cloud_stamp, image_stamp)
-            points = points @ motion[:3, :3].T + motion[:3, 3]
         extrinsics = self.calibration.extrinsics()
-        camera = points @ extrinsics[:3, :3].T + extrinsics[:3, 3]
-        camera = camera[camera[:, 2] > 0.5]
+        if ego_motion is not None and cloud_stamp != image_stamp:
+            extrinsics = extrinsics @ ego_motion(cloud_stamp, image_stamp)
+        # One 3x4 transform for compensation and extrinsics, on float32 for the big cloud.
+        camera = points.astype(np.float32) @ extrinsics[:3, :3].T.astype(np.float32)
+        camera += extrinsics[:3, 3].astype(np.float32)
+        camera = self._in_view(camera, boxes).astype(float)
         if not len(camera):
             return []
-        pixels, _ = cv2.projectPoints(
-            camera,
-            np.zeros(3),
-            np.zeros(3),
-            self.calibration.matrix(),
-            np.array(self.calibration.distortion),
-        )
-        pixels = pixels.reshape(-1, 2)
+        distortion = np.array(self.calibration.distortion)
+        if np.any(distortion):
+            pixels, _ = cv2.projectPoints(
+                camera, np.zeros(3), np.zeros(3), self.calibration.matrix(), distortion
+            )
+            pixels = pixels.reshape(-1, 2)
+        else:  # plain pinhole: the same numbers without OpenCV's per-point overhead
+            cal = self.calibration
+            pixels = np.column_stack(
+                [
+                    cal.fx * camera[:, 0] / camera[:, 2] + cal.cx,
+                    cal.fy * camera[:, 1] / camera[:, 2] + cal.cy,
+                ]
+            )
         features = []
         for box in boxes:
             inside = (
@@ -190,6 +197,23 @@ class DepthFusion:
             if feature is not None:
                 features.append(feature)
         return features
+
+    def _in_view(self, camera: np.ndarray, boxes: list[Box]) -> np.ndarray:
+        """Points in front of the camera whose (undistorted) ray falls near the union of the
+        boxes: a cheap cut before projecting a 131k-point cloud."""
+        if not boxes:
+            return camera[:0]
+        cal = self.calibration
+        margin = 0.1 * cal.width
+        u_low = (min(b.x1 for b in boxes) - margin - cal.cx) / cal.fx
+        u_high = (max(b.x2 for b in boxes) + margin - cal.cx) / cal.fx
+        v_low = (min(b.y1 for b in boxes) - margin - cal.cy) / cal.fy
+        v_high = (max(b.y2 for b in boxes) + margin - cal.cy) / cal.fy
+        z = camera[:, 2]
+        ahead = z > 0.5
+        x, y = camera[:, 0], camera[:, 1]
+        keep = ahead & (x > u_low * z) & (x < u_high * z) & (y > v_low * z) & (y < v_high * z)
+        return camera[keep]
 
     def _object_in_box(self, box: Box, points: np.ndarray) -> Feature | None:
         if len(points) < self.config.min_points:
