@@ -19,7 +19,7 @@ class DockDetectorConfig(StrictModel):
     water_distance: float = Field(0.35, gt=0)  # m: RANSAC inlier band around the water plane
     min_height_above_water: float = Field(0.3, ge=0)  # m
     voxel: float = Field(0.25, gt=0)  # m
-    cluster_eps: float = Field(2.0, gt=0)  # m, DBSCAN neighbourhood (a dock's faces may gap)
+    cluster_eps: float = Field(3.0, gt=0)  # m, DBSCAN neighbourhood (a dock's faces may gap)
     cluster_min_points: int = Field(6, ge=1)
     min_extent: float = Field(2.5, gt=0)  # m: smaller clusters are buoys or boats, not docks
     max_extent: float = Field(80.0, gt=0)
