@@ -27,11 +27,11 @@ class CameraCalibration(StrictModel):
     cy: float = 540.0
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     # 4x4 row-major transform of LiDAR points into the camera optical frame (x right, y down,
-    # z forward); the default is a LiDAR (x forward, z up) just above the camera.
+    # z forward). Default: the Nautilus frames, camera 0.1 m ahead of and below the LiDAR.
     camera_from_lidar: tuple[float, ...] = (
         0, -1, 0, 0,
-        0, 0, -1, 0.1,
-        1, 0, 0, 0.1,
+        0, 0, -1, -0.1,
+        1, 0, 0, -0.1,
         0, 0, 0, 1,
     )  # fmt: skip
 

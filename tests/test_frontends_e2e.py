@@ -78,3 +78,98 @@ def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
     frames = LocalFrame(Datum(**snapshot["datum"])), LocalFrame(Datum(*run.scenario.datum))
     where = reframe(np.array([docks[0]["position"]]), *frames)[0]
     assert np.linalg.norm(where[:2] - np.array(PIER.position[:2])) < 2.0
+
+
+BUOY = WorldObject(
+    id="buoy", object_class="buoy", position=(55.7, 22.4, 0.3), length=1.0, width=1.0
+)
+
+
+def _buoy_cloud(run, stamp, rng):
+    """LiDAR points on the buoy and on a far quay wall, in the LiDAR frame at `stamp`."""
+    mount = vessel().vessel.frames["lidar"]
+    truth = run.truth_at(np.array([stamp]))
+    rotation = truth.rotation[0] @ Rotation.from_quat(mount.rotation_xyzw).as_matrix()
+    position = truth.position[0] + truth.rotation[0] @ np.array(mount.translation)
+    buoy = np.array(BUOY.position) + rng.normal(0, 0.25, (120, 3))
+    wall = np.array(BUOY.position) + np.column_stack(
+        [np.full(400, 60.0), rng.uniform(-20, 20, 400), rng.uniform(-1, 3, 400)]
+    )
+    return (np.vstack([buoy, wall]) - position) @ rotation
+
+
+def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path):
+    import cv2
+
+    from frontends.vessels import CameraCalibration
+    from tests.onnx_models import constant_yolo
+
+    config = vessel()
+    run = simulate(scenario(legs=scenario().legs[:2], objects=[BUOY]), config, tmp_path / "sim")
+    recording = tmp_path / "sim" / RECORDING_NAME
+    received = [r for r, _ in read_messages(recording)]
+    split = next(i for i, r in enumerate(received) if r - run.scenario.start_time > SPLIT)
+    calibration = CameraCalibration()
+    extrinsics = calibration.extrinsics()
+    rng = np.random.default_rng(2)
+    stamps = run.scenario.start_time + SPLIT - 0.8 + 0.1 * np.arange(6)
+    for stamp in stamps:
+        cv2.imwrite(
+            str(
+                (tmp_path / "images").mkdir(exist_ok=True)
+                or tmp_path / "images" / f"{stamp:.6f}.png"
+            ),
+            np.full((1080, 1440, 3), 90, np.uint8),
+        )
+        write_pcd(tmp_path / "clouds", float(stamp) - 0.05, _buoy_cloud(run, stamp - 0.05, rng))
+    # The model's box: the buoy seen from the middle of the sequence, in letterbox pixels.
+    middle = _buoy_cloud(run, float(stamps[3]), rng)[:120]
+    camera = middle @ extrinsics[:3, :3].T + extrinsics[:3, 3]
+    u = calibration.fx * camera[:, 0] / camera[:, 2] + calibration.cx
+    v = calibration.fy * camera[:, 1] / camera[:, 2] + calibration.cy
+    scale, pad = 640 / 1440, (640 - 1080 * 640 / 1440) / 2
+    row = [
+        (u.min() + u.max()) / 2 * scale,
+        (v.min() + v.max()) / 2 * scale + pad,
+        1.4 * np.ptp(u) * scale,
+        1.4 * np.ptp(v) * scale,
+        0.95,
+        0.05,
+        0.95,
+    ]
+    model = constant_yolo(tmp_path, np.array([row], dtype=np.float32))
+
+    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as nav:
+        nav.publish_recording(recording, speed=40.0, stop=split)
+        daemon.wait_received(split)
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "transport.cli",
+                "frontend",
+                "vessels",
+                "--model",
+                model,
+                "--images",
+                str(tmp_path / "images"),
+                "--clouds",
+                str(tmp_path / "clouds"),
+                "--connect",
+                daemon.endpoint,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+        ).stdout
+        assert '"frames": 6' in out
+        wait_until(lambda: daemon.received() >= split + 6, 30, "the images' features")
+        nav.publish_recording(recording, speed=40.0, start=split)
+        wait_until(lambda: daemon.received() >= len(received) + 6, 60, "the rest")
+        snapshot = daemon.client.map()
+    buoys = [lm for lm in snapshot["landmarks"] if lm["class"] == "buoy"]
+    assert len(buoys) == 1
+    frames = LocalFrame(Datum(**snapshot["datum"])), LocalFrame(Datum(*run.scenario.datum))
+    where = reframe(np.array([buoys[0]["position"]]), *frames)[0]
+    assert np.linalg.norm(where[:2] - np.array(BUOY.position[:2])) < 1.5

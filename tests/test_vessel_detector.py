@@ -2,9 +2,7 @@
 onnxruntime session, letterbox, layout detection and NMS; LiDAR depth fusion on synthetic data."""
 
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper
 
 from frontends.vessels import (
     Box,
@@ -14,6 +12,7 @@ from frontends.vessels import (
     VesselDetectorConfig,
     decode,
 )
+from tests.onnx_models import constant_yolo
 
 CLASSES = ["vessel", "buoy"]
 # In letterboxed 640x640 pixels: two overlapping vessel boxes (NMS keeps the stronger), a buoy,
@@ -30,40 +29,7 @@ ROWS = np.array(
 
 
 def _model(path, layout: str) -> str:
-    """A graph whose output is a constant in the given YOLO layout, made to depend on the input
-    (mean * 0 added) so the real input path runs."""
-    if layout == "v5":
-        constant = ROWS[None]  # (1, N, 5 + C)
-    else:  # v8: no objectness, (1, 4 + C, N)
-        v8 = np.column_stack([ROWS[:, :4], ROWS[:, 5:] * ROWS[:, 4:5]])
-        constant = v8.T[None]
-    nodes = [
-        helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
-        helper.make_node(
-            "Constant", [], ["zero"], value=helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])
-        ),
-        helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
-        helper.make_node(
-            "Constant",
-            [],
-            ["rows"],
-            value=helper.make_tensor(
-                "rows", TensorProto.FLOAT, constant.shape, constant.ravel().tolist()
-            ),
-        ),
-        helper.make_node("Add", ["rows", "nothing"], ["output0"]),
-    ]
-    graph = helper.make_graph(
-        nodes,
-        "tiny_yolo",
-        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, 640, 640])],
-        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(constant.shape))],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
-    onnx.checker.check_model(model)
-    file = path / f"yolo_{layout}.onnx"
-    onnx.save(model, file)
-    return str(file)
+    return constant_yolo(path, ROWS, layout)
 
 
 @pytest.mark.parametrize("layout", ["v5", "v8"])

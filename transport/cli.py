@@ -11,15 +11,18 @@ import threading
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import zenoh
 from rich.console import Console
 from rich.table import Table
+from scipy.spatial.transform import Rotation
 
 from frontends.clouds import read_pcd_folder
 from frontends.docks import DockDetector, DockDetectorConfig
 from frontends.gps import open_source, run_gps
 from frontends.nmea import NmeaAssembler
+from frontends.vessels import CameraCalibration, DepthFusion, VesselDetector, VesselDetectorConfig
 from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.evaluation import reframe, trajectory_errors
@@ -173,6 +176,53 @@ def _docks_command(args: argparse.Namespace) -> None:
     print(json.dumps({"frames": sent}))
 
 
+def _vessels_command(args: argparse.Namespace) -> None:
+    """Camera detector over `<stamp>.png` images with `<stamp>.pcd` clouds nearest in time."""
+    config = load_vessel(args.config)
+    detector_config = VesselDetectorConfig(class_names=args.classes.split(","))
+    detector = VesselDetector(args.model, detector_config)
+    fusion = DepthFusion(CameraCalibration(), detector_config)
+    clouds = list(read_pcd_folder(Path(args.clouds)))
+    frame_id = config.detectors[args.detector].frame_id
+    lidar_to_base = config.vessel.frames["lidar"]
+    latest_pose: list = []
+
+    def ego_motion(t_from: float, t_to: float) -> np.ndarray:
+        """Constant-velocity motion of the LiDAR between the two times, from the daemon's pose."""
+        motion = np.eye(4)
+        if latest_pose:
+            pose = latest_pose[-1]
+            x, y, z, w = pose.quaternion_xyzw
+            base = Rotation.from_quat([x, y, z, w]).as_matrix()
+            mount = Rotation.from_quat(lidar_to_base.rotation_xyzw).as_matrix()
+            velocity_lidar = (base @ mount).T @ np.array(pose.velocity)
+            motion[:3, 3] = -velocity_lidar * (t_to - t_from)
+        return motion
+
+    def arrays():
+        for path in sorted(Path(args.images).glob("*.png"), key=lambda p: float(p.stem)):
+            stamp = float(path.stem)
+            cloud_stamp, cloud = min(clouds, key=lambda c: abs(c[0] - stamp))
+            boxes = detector.detect(cv2.imread(str(path)))
+            features = fusion.fuse(boxes, cloud, stamp, cloud_stamp, ego_motion)
+            yield FeatureArray(stamp, args.detector, frame_id, tuple(features))
+
+    sent = 0
+    with SlamClient(args.connect, config.daemon.prefix) as client:
+        client.wait_alive(args.timeout)
+        subscription = client.subscribe_pose(latest_pose.append)
+        publisher = client.session.declare_publisher(
+            f"{config.daemon.prefix}/features/{args.detector}",
+            encoding=json_encoding("asv.feature_array/1"),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        for array in arrays():
+            publisher.put(encode(from_measurement(array)))
+            sent += 1
+        subscription.undeclare()
+    print(json.dumps({"frames": sent}))
+
+
 def _run_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     if args.listen:
@@ -297,6 +347,16 @@ def build_parser() -> argparse.ArgumentParser:
     docks.add_argument("--record", help="write a recording here instead of publishing")
     _add_client_options(docks)
     docks.set_defaults(run=_docks_command)
+
+    vessels = kinds.add_parser("vessels", help="camera vessel/buoy detector (ONNX YOLO + LiDAR)")
+    vessels.add_argument("--model", required=True, help="YOLO exported to ONNX")
+    vessels.add_argument("--images", required=True, help="folder of <stamp>.png images")
+    vessels.add_argument("--clouds", required=True, help="folder of <stamp>.pcd LiDAR scans")
+    vessels.add_argument("--classes", default="vessel,buoy", help="the model's class names")
+    vessels.add_argument("--config", default="nautilus")
+    vessels.add_argument("--detector", default="camera_objects")
+    _add_client_options(vessels)
+    vessels.set_defaults(run=_vessels_command)
 
     run = verbs.add_parser("run", help="the daemon: Zenoh in, estimator, Zenoh out")
     run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")
