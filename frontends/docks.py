@@ -26,7 +26,7 @@ class DockDetectorConfig(StrictModel):
     max_range: float = Field(80.0, gt=0)
     min_range: float = Field(1.0, ge=0)  # m: no-return beams come as zeros; the hull is near
     straight_aspect: float = Field(2.5, gt=1)  # length / width of a straight pier
-    cell: float = Field(0.75, gt=0)  # m, footprint occupancy grid
+    grid: int = Field(5, ge=3)  # footprint occupancy grid, cells per side of the box
     noise_sigma: float = Field(0.05, ge=0)  # m, LiDAR point noise assumed in the covariance
     # A cluster may be only the faces turned to the sensor: its box centre can be off by about
     # half the unseen depth of the dock.
@@ -118,13 +118,16 @@ class DockDetector:
             return None
         center_local = (low + high) / 2
         center = np.append(mean + axes @ center_local, xyz[:, 2].mean())
-        cells = np.maximum(np.ceil(size / config.cell).astype(int), 1)
-        index = np.minimum(((local - low) / config.cell).astype(int), cells - 1)
+        # A coarse grid scaled to the box: a LiDAR mostly sees a dock's vertical faces, so its
+        # outline, not its deck, is what fills the cells.
+        cells = np.array([config.grid, config.grid if size[1] > config.min_extent else 1])
+        scaled = (local - low) / np.maximum(size, 1e-6) * cells
+        index = np.minimum(scaled.astype(int), cells - 1)
         grid = np.zeros(cells, dtype=bool)
         grid[index[:, 0], index[:, 1]] = True
-        thirds = [np.array_split(np.arange(n), 3) for n in cells]
-        bands = np.array([grid[:, part].mean() if len(part) else 0.0 for part in thirds[1]])
-        ends = np.array([grid[thirds[0][0]].mean(), grid[thirds[0][2]].mean()])
+        last = cells[1] - 1
+        bands = np.array([grid[:, 0].mean(), grid[:, last // 2].mean(), grid[:, last].mean()])
+        ends = np.array([grid[0].mean(), grid[-1].mean()])
         extent = np.array([size[0], max(size[1], config.voxel), np.ptp(xyz[:, 2])])
         return DockCluster(center, axes, extent, float(grid.mean()), bands, ends, len(xyz))
 
@@ -138,9 +141,9 @@ class DockDetector:
         if width < self.config.min_extent:
             return "unknown", 0.3
         sides = min(left, right)
-        if sides > 0.5 and middle < sides - 0.15:
+        if sides > 0.6 and middle < sides - 0.2:
             return "dock_u", float(np.clip(0.5 + sides - middle, 0.3, 0.95))
-        if middle > 0.5 and max(left, right) < middle - 0.15:
+        if middle > 0.6 and max(left, right) < middle - 0.2:
             return "dock_t", float(np.clip(0.5 + middle - max(left, right), 0.3, 0.95))
         return "unknown", 0.3
 
