@@ -454,6 +454,7 @@ class Estimator:
         book, config = self.landmarks, self.config.landmarks
         if landmark.state == MOVING:
             book.update_track(landmark, observation)
+            landmark.keyframes.append(self._k)  # an odometry-moving edge of the graph
         elif landmark.state == STATIC:
             if book.is_moving(landmark, movable):
                 self._make_moving(landmark)

@@ -378,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     publish.set_defaults(run=_publish_command)
 
     demo = verbs.add_parser("demo", help="simulate a harbor scenario, estimate, report")
-    demo.add_argument("--scenario", default="open-water")
+    demo.add_argument("--scenario", default="thesis-moving-ship")
     demo.add_argument("--out", help="results folder (default: runs/<timestamp>-<scenario>)")
     demo.add_argument("--speed", type=float, default=20.0, help="x real time")
     demo.set_defaults(run=_demo_command)

@@ -320,8 +320,17 @@ class Daemon:
                 return
             payload, schema = encode(pose_message(self.estimator, estimate)), "asv.pose/1"
         elif kind == "map":
-            trajectory = parameters.get("trajectory") in ("true", "1", "yes")
-            payload = json.dumps(map_snapshot(self.estimator, include_trajectory=trajectory))
+            wanted = {
+                name: parameters.get(name) in ("true", "1", "yes")
+                for name in ("trajectory", "graph")
+            }
+            payload = json.dumps(
+                map_snapshot(
+                    self.estimator,
+                    include_trajectory=wanted["trajectory"],
+                    include_graph=wanted["graph"],
+                )
+            )
             schema = "asv.map/1"
         elif kind == "obstacles":
             selection = {name: parameters.get(name) for name in ("radius", "class")}

@@ -86,7 +86,7 @@ def run_demo(scenario_name: str, out: Path, speed: float) -> dict:
             received = lambda: client.status()["daemon"]["counts"].get("received", 0)  # noqa: E731
             _wait(lambda: received() >= messages, 120, "all messages received")
             elapsed = time.monotonic() - started
-            snapshot = client.map(trajectory=True)
+            snapshot = client.query("map", "trajectory=true;graph=true")
             status = client.status()
             subscription.undeclare()
     finally:
@@ -106,7 +106,17 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
     # Ground truth drawn in the daemon's map frame (its datum is the first fix).
     truth = np.array([p.translation() for p in run.truth_poses[::10]])
     truth_xy = reframe(truth, truth_frame, map_frame)[:, :2]
-    pictures = render_map(snapshot, out / "map", truth_xy, title=f"asv-slam: {scenario.name}")
+    truth_objects = [
+        {"position": reframe(np.array([o.position]), truth_frame, map_frame)[0].tolist()}
+        for o in scenario.objects
+    ]
+    pictures = render_map(
+        snapshot,
+        out / "map",
+        truth_xy,
+        title=f"asv-slam: {scenario.name}",
+        truth_objects=truth_objects,
+    )
     daemon = status["daemon"]
     metrics = {
         "scenario": scenario.name,
@@ -116,6 +126,11 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         "final_error_m": float(np.linalg.norm(errors.position[-1, :2])),
         "max_heading_error_deg": errors.max_yaw_deg,
         "refusals": status["estimator"]["refusals"],
+        "landmarks": {
+            "static": sum(1 for lm in snapshot["landmarks"] if lm["state"] == "static"),
+            "moving": sum(1 for lm in snapshot["landmarks"] if lm["state"] == "moving"),
+            "true_static": sum(1 for o in scenario.objects if not any(o.velocity)),
+        },
         "update_ms": daemon["update_ms"],
         "queue_max_depth": daemon["queue_max_depth"],
         "dropped": daemon["dropped"],
@@ -136,6 +151,12 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         ("drift: horizontal RMSE vs truth", f"{metrics['horizontal_rmse_m']:.3f} m"),
         ("drift: final position error", f"{metrics['final_error_m']:.3f} m"),
         ("max heading error", f"{metrics['max_heading_error_deg']:.2f} deg"),
+        (
+            "landmarks found",
+            f"{metrics['landmarks']['static']} static "
+            f"(world: {metrics['landmarks']['true_static']}), {metrics['landmarks']['moving']} "
+            "moving",
+        ),
         ("refused measurements", json.dumps(metrics["refusals"])),
         (
             "iSAM2 update p50 / p99",
