@@ -143,7 +143,7 @@ def report(bands: list, mission: dict) -> str:
         "",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}, gtsam {version('gtsam')}. "
-        "Command: `taskset -c 0 .venv/bin/python -m benchmarks.estimator_bench` (one core; any single core).",
+        "Command: `taskset -c 0 .venv/bin/python -m benchmarks.estimator_bench` (one core).",
         "",
         "## iSAM2 update per keyframe as the graph grows",
         "",
