@@ -13,7 +13,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import zenoh
 from rich.console import Console
 from rich.table import Table
 from scipy.spatial.transform import Rotation
@@ -38,7 +37,6 @@ from transport.replay import replay
 from transport.schema import encode, from_measurement
 from transport.simulate import simulate
 from transport.tum import read_tum
-from transport.zenoh_session import json_encoding
 
 log = logging.getLogger("slam")
 
@@ -136,11 +134,7 @@ def _frontend_command(args: argparse.Namespace) -> None:
     else:
         with SlamClient(args.connect, config.daemon.prefix) as client:
             client.wait_alive(args.timeout)
-            publisher = client.session.declare_publisher(
-                f"{config.daemon.prefix}/sensors/gps",
-                encoding=json_encoding("asv.gps_fix/1"),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
+            publisher = client.input_publisher("sensors/gps", "asv.gps_fix/1")
             run_gps(lines, lambda fix: publisher.put(encode(from_measurement(fix))), assembler)
     print(json.dumps({"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}))
 
@@ -165,15 +159,17 @@ def _docks_command(args: argparse.Namespace) -> None:
     else:
         with SlamClient(args.connect, config.daemon.prefix) as client:
             client.wait_alive(args.timeout)
-            publisher = client.session.declare_publisher(
-                f"{config.daemon.prefix}/features/{args.detector}",
-                encoding=json_encoding("asv.feature_array/1"),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )
-            for array in arrays():
-                publisher.put(encode(from_measurement(array)))
-                sent += 1
+            sent = _publish_arrays(client, args.detector, arrays())
     print(json.dumps({"frames": sent}))
+
+
+def _publish_arrays(client: SlamClient, detector: str, arrays) -> int:
+    publisher = client.input_publisher(f"features/{detector}", "asv.feature_array/1")
+    sent = 0
+    for array in arrays:
+        publisher.put(encode(from_measurement(array)))
+        sent += 1
+    return sent
 
 
 def _vessels_command(args: argparse.Namespace) -> None:
@@ -207,18 +203,10 @@ def _vessels_command(args: argparse.Namespace) -> None:
             features = fusion.fuse(boxes, cloud, stamp, cloud_stamp, ego_motion)
             yield FeatureArray(stamp, args.detector, frame_id, tuple(features))
 
-    sent = 0
     with SlamClient(args.connect, config.daemon.prefix) as client:
         client.wait_alive(args.timeout)
         subscription = client.subscribe_pose(latest_pose.append)
-        publisher = client.session.declare_publisher(
-            f"{config.daemon.prefix}/features/{args.detector}",
-            encoding=json_encoding("asv.feature_array/1"),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
-        for array in arrays():
-            publisher.put(encode(from_measurement(array)))
-            sent += 1
+        sent = _publish_arrays(client, args.detector, arrays())
         subscription.undeclare()
     print(json.dumps({"frames": sent}))
 

@@ -74,6 +74,15 @@ class SlamClient:
 
         return self.session.declare_subscriber(f"{self.prefix}/slam/diagnostics", on_sample)
 
+    def input_publisher(self, key: str, schema: str) -> zenoh.Publisher:
+        """A publisher for `<prefix>/<key>` (e.g. "sensors/gps"). BLOCK: a congested link slows
+        the sender instead of dropping measurements."""
+        return self.session.declare_publisher(
+            f"{self.prefix}/{key}",
+            encoding=json_encoding(schema),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+
     def publish_recording(
         self, recording: Path, speed: float = 1.0, start: int = 0, stop: int | None = None
     ) -> int:
@@ -95,12 +104,7 @@ class SlamClient:
                     time.sleep(delay)  # pacing a real-time replay, not waiting for readiness
             key = key_for(message)
             if key not in publishers:
-                # BLOCK: a congested link slows the sender instead of dropping measurements.
-                publishers[key] = self.session.declare_publisher(
-                    f"{self.prefix}/{key}",
-                    encoding=json_encoding(message.schema_),
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                )
+                publishers[key] = self.input_publisher(key, message.schema_)
             publishers[key].put(encode(message))
             sent += 1
         return sent
