@@ -15,7 +15,7 @@ from gtsam.symbol_shorthand import L, X
 
 from benchmarks.thesis_baseline import thesis_map
 from frontends.sim.scenario import Leg, WorldObject
-from frontends.sim.scoring import association_accuracy, score_positions
+from frontends.sim.scoring import LANDMARK_SCENARIOS, association_accuracy, score_positions
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.evaluation import trajectory_errors
@@ -24,13 +24,6 @@ from slam.measurements import FeatureArray
 from transport.configfile import load_scenario, load_vessel
 
 RESULTS = Path(__file__).resolve().parent / "results" / "landmarks.md"
-SCENARIOS = [
-    "thesis-manual-L",
-    "thesis-three-docks",
-    "thesis-moving-ship",
-    "thesis-atlantis",
-    "cluttered-buoys",
-]
 
 
 def _estimate(config, measurements) -> tuple[Estimator, float]:
@@ -202,7 +195,7 @@ def report(rows: list[dict], fields: list[dict]) -> str:
 
 
 def main() -> None:
-    rows = [scenario_row(name) for name in SCENARIOS]
+    rows = [scenario_row(name) for name in LANDMARK_SCENARIOS]
     fields = [buoy_field(100), buoy_field(1000)]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(report(rows, fields))

@@ -167,7 +167,10 @@ class Estimator:
         self._landmark_cache: dict[int, tuple[int, np.ndarray]] = {}
         self._landmark_slots: list[tuple[int, Landmark, int]] = []
         self._graph_positions: dict[int, list[int]] = {}
-        self._updates = 0
+        self._updates = 0  # iSAM2 updates so far: the version of everything derived from it
+        self._smoothed_cache: tuple[int, gtsam.Values | None] = (-1, None)
+        self._mapped_cache: tuple[int, dict] = (-1, {})
+        self.refusals: Counter = Counter()  # reason -> count, kept as refusals happen
         self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ public API
@@ -229,7 +232,9 @@ class Estimator:
     def _smoothed(self) -> gtsam.Values:
         # A full back-substitution: the per-update estimate stops where the wildfire threshold
         # says changes are small, and those small changes add up along a long graph.
-        return self._isam.calculateBestEstimate()
+        if self._smoothed_cache[0] != self._updates:
+            self._smoothed_cache = (self._updates, self._isam.calculateBestEstimate())
+        return self._smoothed_cache[1]
 
     def filtered_trajectory(self) -> list[tuple[float, gtsam.Pose3]]:
         """Each keyframe as first estimated, using only measurements up to its own stamp."""
@@ -280,7 +285,7 @@ class Estimator:
             "inputs_used": sorted(k for k, v in self.inputs_used.items() if v),
             "mode": "+".join(sorted(k for k, v in self.inputs_used.items() if v)) or "none",
             "counts": dict(self.counts),
-            "refusals": dict(Counter(d.reason for d in self.decisions if not d.accepted)),
+            "refusals": dict(self.refusals),
             "landmarks": dict(Counter(lm.state for lm in self.landmarks.live())),
         }
 
@@ -308,6 +313,7 @@ class Estimator:
         kind = kind_name(measurement)
         decision = Decision(measurement.stamp, kind, False, refusal.reason, refusal.detail, extra)
         self.decisions.append(decision)
+        self.refusals[refusal.reason] += 1
         self.counts[f"{kind}_refused"] += 1
         log.info("refused %s at %.3f: %s", kind, measurement.stamp, refusal)
         return decision
@@ -521,14 +527,17 @@ class Estimator:
 
     def mapped_landmarks(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Every static landmark's smoothed position and marginal covariance (map frame)."""
-        static = [lm for lm in self.landmarks.live(STATIC)]
-        if not static:
-            return {}
-        estimate = self._smoothed()
-        return {
-            lm.id: (estimate.atPoint3(L(lm.id)), self._isam.marginalCovariance(L(lm.id)))
-            for lm in static
-        }
+        # Every map, obstacle and graph query asks; the answer changes only with an update.
+        if self._mapped_cache[0] != self._updates:
+            estimate = self._smoothed()
+            self._mapped_cache = (
+                self._updates,
+                {
+                    lm.id: (estimate.atPoint3(L(lm.id)), self._isam.marginalCovariance(L(lm.id)))
+                    for lm in self.landmarks.live(STATIC)
+                },
+            )
+        return self._mapped_cache[1]
 
     def _static_estimate(self, landmark: Landmark) -> tuple[np.ndarray, np.ndarray]:
         """Current position and marginal covariance of a mapped landmark. The marginal (ms each)
@@ -972,6 +981,7 @@ class Estimator:
             Decision(self.keyframe_stamps[-1], "keyframe", False, OPTIMIZER_FAILURE, str(error))
         )
         self.counts["optimizer_failures"] += 1
+        self.refusals[OPTIMIZER_FAILURE] += 1
         self._isam = self._new_isam()
         # Initial guesses of every accepted variable are enough to relinearize from.
         self._isam.update(self._accepted_factors(), self._good_values)

@@ -16,6 +16,17 @@ from transport.client import SlamClient
 PREFIX = "asv/nautilus"
 
 
+def run_cli(*args: str, timeout: float = 120) -> str:
+    """`slam ARGS...` as its own process; its stdout (a failure raises)."""
+    return subprocess.run(
+        [sys.executable, "-m", "transport.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=True,
+    ).stdout
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

@@ -1,8 +1,5 @@
 """The LiDAR dock front-end as its own process against a live daemon: its docks reach the map."""
 
-import subprocess
-import sys
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -11,7 +8,7 @@ from frontends.sim.lidar import OS1_128, HarborScanner
 from frontends.sim.scenario import WorldObject
 from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
-from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
+from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
 from tests.factories import scenario, vessel
 from transport.client import SlamClient
 from transport.recording import RECORDING_NAME, read_messages
@@ -27,6 +24,29 @@ PIER = WorldObject(
     height=1.2,
 )
 SPLIT = 21.0  # s into the run: navigation before, dock scans just before it, navigation after
+
+
+def _frontend_mid_run(tmp_path, recording, split, frames, frontend_args):
+    """Navigation up to `split` into a live daemon, then the front-end process (its frames are
+    stamped just before the split, within the lag), then the rest of the navigation."""
+    received = sum(1 for _ in read_messages(recording))
+    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as nav:
+        nav.publish_recording(recording, speed=40.0, stop=split)
+        daemon.wait_received(split)
+        out = run_cli(*frontend_args, "--connect", daemon.endpoint)
+        assert f'"frames": {frames}' in out
+        wait_until(lambda: daemon.received() >= split + frames, 30, "the front-end's frames")
+        nav.publish_recording(recording, speed=40.0, start=split)
+        wait_until(lambda: daemon.received() >= received + frames, 60, "the rest")
+        return daemon.client.map(), daemon.client.status()
+
+
+def _assert_one_near(snapshot, run, object_class, true_position, tolerance):
+    found = [lm for lm in snapshot["landmarks"] if lm["class"] == object_class]
+    assert len(found) == 1
+    frames = LocalFrame(Datum(**snapshot["datum"])), LocalFrame(Datum(*run.scenario.datum))
+    where = reframe(np.array([found[0]["position"]]), *frames)[0]
+    assert np.linalg.norm(where[:2] - np.array(true_position[:2])) < tolerance
 
 
 def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
@@ -46,38 +66,15 @@ def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
         points, _ = scanner.scan(rotation, position, 0.0, rng)
         write_pcd(tmp_path / "scans", float(stamp), points)
 
-    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as nav:
-        nav.publish_recording(recording, speed=40.0, stop=split)
-        daemon.wait_received(split)
-        out = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "transport.cli",
-                "frontend",
-                "docks",
-                "--clouds",
-                str(tmp_path / "scans"),
-                "--connect",
-                daemon.endpoint,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=True,
-        ).stdout
-        assert '"frames": 8' in out
-        wait_until(lambda: daemon.received() >= split + 8, 30, "the scans' features")
-        nav.publish_recording(recording, speed=40.0, start=split)
-        wait_until(lambda: daemon.received() >= len(received) + 8, 60, "the rest")
-        snapshot = daemon.client.map()
-        status = daemon.client.status()
+    snapshot, status = _frontend_mid_run(
+        tmp_path,
+        recording,
+        split,
+        8,
+        ["frontend", "docks", "--clouds", str(tmp_path / "scans")],
+    )
     assert status["estimator"]["counts"].get("features_used") == 8
-    docks = [lm for lm in snapshot["landmarks"] if lm["class"] == "dock_straight"]
-    assert len(docks) == 1
-    frames = LocalFrame(Datum(**snapshot["datum"])), LocalFrame(Datum(*run.scenario.datum))
-    where = reframe(np.array([docks[0]["position"]]), *frames)[0]
-    assert np.linalg.norm(where[:2] - np.array(PIER.position[:2])) < 2.0
+    _assert_one_near(snapshot, run, "dock_straight", PIER.position, 2.0)
 
 
 BUOY = WorldObject(
@@ -139,37 +136,20 @@ def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path):
     ]
     model = constant_yolo(tmp_path, np.array([row], dtype=np.float32))
 
-    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as nav:
-        nav.publish_recording(recording, speed=40.0, stop=split)
-        daemon.wait_received(split)
-        out = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "transport.cli",
-                "frontend",
-                "vessels",
-                "--model",
-                model,
-                "--images",
-                str(tmp_path / "images"),
-                "--clouds",
-                str(tmp_path / "clouds"),
-                "--connect",
-                daemon.endpoint,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=True,
-        ).stdout
-        assert '"frames": 6' in out
-        wait_until(lambda: daemon.received() >= split + 6, 30, "the images' features")
-        nav.publish_recording(recording, speed=40.0, start=split)
-        wait_until(lambda: daemon.received() >= len(received) + 6, 60, "the rest")
-        snapshot = daemon.client.map()
-    buoys = [lm for lm in snapshot["landmarks"] if lm["class"] == "buoy"]
-    assert len(buoys) == 1
-    frames = LocalFrame(Datum(**snapshot["datum"])), LocalFrame(Datum(*run.scenario.datum))
-    where = reframe(np.array([buoys[0]["position"]]), *frames)[0]
-    assert np.linalg.norm(where[:2] - np.array(BUOY.position[:2])) < 1.5
+    snapshot, _ = _frontend_mid_run(
+        tmp_path,
+        recording,
+        split,
+        6,
+        [
+            "frontend",
+            "vessels",
+            "--model",
+            model,
+            "--images",
+            str(tmp_path / "images"),
+            "--clouds",
+            str(tmp_path / "clouds"),
+        ],
+    )
+    _assert_one_near(snapshot, run, "buoy", BUOY.position, 1.5)

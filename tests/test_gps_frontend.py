@@ -7,8 +7,6 @@ static near Dunedin NZ, 29 epochs at 1 Hz; from the GPSD regression logs
 
 import datetime as dt
 import socketserver
-import subprocess
-import sys
 import threading
 from functools import reduce
 from pathlib import Path
@@ -18,7 +16,7 @@ import pytest
 
 from frontends.gps import open_source, run_gps
 from frontends.nmea import NmeaAssembler
-from tests.daemon_harness import DaemonProcess, wait_until
+from tests.daemon_harness import DaemonProcess, run_cli, wait_until
 
 LOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "nmea" / "ublox-zed-f9p-nmea.log"
 
@@ -100,23 +98,7 @@ def test_tcp_source(lines):
 
 def test_frontend_process_feeds_a_live_daemon(tmp_path, lines):
     with DaemonProcess(tmp_path / "data") as daemon:
-        out = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "transport.cli",
-                "frontend",
-                "gps",
-                "--source",
-                f"file:{LOG}",
-                "--connect",
-                daemon.endpoint,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=True,
-        ).stdout
+        out = run_cli("frontend", "gps", "--source", f"file:{LOG}", "--connect", daemon.endpoint)
         assert '"fixes": 29' in out
         wait_until(
             lambda: daemon.client.status()["estimator"]["counts"].get("gps_queued") == 29,

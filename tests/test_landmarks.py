@@ -5,20 +5,12 @@ import numpy as np
 import pytest
 
 from frontends.sim.scenario import Outage, WorldObject
-from frontends.sim.scoring import association_accuracy, score_map
+from frontends.sim.scoring import LANDMARK_SCENARIOS, association_accuracy, score_map
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
 from tests.factories import errors
 from transport.configfile import load_scenario, load_vessel
-
-SCENARIOS = [
-    "thesis-manual-L",
-    "thesis-three-docks",
-    "thesis-moving-ship",
-    "thesis-atlantis",
-    "cluttered-buoys",
-]
 
 
 def _run(scenario, measurements=None):
@@ -43,7 +35,7 @@ def runs():
     return get
 
 
-@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("name", LANDMARK_SCENARIOS)
 def test_each_static_object_once_within_3_sigma(runs, name):
     run, estimator = runs(name)
     score = score_map(estimator, run)

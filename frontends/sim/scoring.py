@@ -12,6 +12,15 @@ from slam.estimator import Estimator
 from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
 
+# The thesis's four experiments (4.2.1-4.2.4) as simulated scenarios, and a cluttered buoy field.
+LANDMARK_SCENARIOS = (
+    "thesis-manual-L",
+    "thesis-three-docks",
+    "thesis-moving-ship",
+    "thesis-atlantis",
+    "cluttered-buoys",
+)
+
 
 @dataclass
 class MapScore:
