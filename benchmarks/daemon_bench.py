@@ -15,13 +15,15 @@ import threading
 import time
 from pathlib import Path
 
+import gtsam
 import numpy as np
 
 from transport.client import SlamClient
 from transport.configfile import load_scenario, load_vessel
 from transport.recording import RECORDING_NAME, read_messages
-from transport.schema import FeatureArrayMsg, encode, key_for
+from transport.schema import FeatureArrayMsg, ImuBatchMsg, encode, key_for
 from transport.simulate import simulate
+from transport.tum import read_tum
 from transport.zenoh_session import json_encoding
 
 RESULTS = Path(__file__).resolve().parent / "results" / "daemon.md"
@@ -76,6 +78,131 @@ class DaemonUnderTest:
         self.process.wait(timeout=60)
 
 
+def publish_paced(
+    daemon: DaemonUnderTest,
+    messages: list[tuple[float, object]],
+    published: dict[float, float],
+    every_second=None,
+) -> None:
+    """Publish at the pace of the recorded receive times; note each feature frame's publish time."""
+    start = messages[0][0]
+    with SlamClient([daemon.endpoint], PREFIX) as publisher:
+        publishers = {}
+        origin = time.monotonic()
+        next_sample = origin
+        for received, message in messages:
+            delay = origin + (received - start) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            key = key_for(message)
+            if key not in publishers:
+                publishers[key] = publisher.session.declare_publisher(
+                    f"{PREFIX}/{key}", encoding=json_encoding(message.schema_)
+                )
+            publishers[key].put(encode(message))
+            if isinstance(message, FeatureArrayMsg):
+                published[message.stamp] = time.monotonic()
+            if every_second is not None and time.monotonic() >= next_sample:
+                every_second()
+                next_sample += 1.0
+
+
+def buoy_frames(sim: Path, stamps: np.ndarray, latency: float = 0.05) -> list[tuple[float, object]]:
+    """Camera frames of three buoys placed ahead of the vessel at the first stamp, seen from the
+    simulator's true poses: (receive time, feature array) with the detector's `latency`."""
+    times, poses = read_tum(sim / "ground_truth.tum")
+    camera = load_vessel("nautilus").vessel.frames["camera"]
+    mount = gtsam.Pose3(
+        gtsam.Rot3.Quaternion(camera.rotation_xyzw[3], *camera.rotation_xyzw[:3]),
+        np.asarray(camera.translation),
+    )
+    start = poses[int(np.searchsorted(times, stamps[0]))]
+    buoys = [
+        start.transformFrom(np.array(offset)) for offset in ([30, 12, 0], [45, -8, 0], [20, -20, 0])
+    ]
+    frames = []
+    for stamp in stamps:
+        truth = poses[min(int(np.searchsorted(times, stamp)), len(poses) - 1)]
+        sensor = truth.compose(mount)
+        features = [
+            {
+                "class": "buoy",
+                "position": sensor.transformTo(buoy).tolist(),
+                "covariance": (np.eye(3) * 0.3**2).tolist(),
+                "confidence": 0.9,
+            }
+            for buoy in buoys
+        ]
+        message = FeatureArrayMsg.model_validate(
+            {
+                "stamp": float(stamp),
+                "detector": "camera_objects",
+                "frame_id": "camera",
+                "features": features,
+            }
+        )
+        frames.append((float(stamp) + latency, message))
+    return frames
+
+
+def live_tail(daemon: DaemonUnderTest, sim: Path, after: float, seconds: float = 30.0) -> dict:
+    """Continue the mission the daemon recovered, in real time, with buoy frames at 10 Hz."""
+    tail = [
+        (r, m)
+        for r, m in read_messages(sim / RECORDING_NAME)
+        if after < r <= after + seconds and not isinstance(m, FeatureArrayMsg)
+    ]
+    stamps = [m.samples[-1].stamp for _, m in tail if isinstance(m, ImuBatchMsg)]
+    stamps = np.arange(stamps[0] + 0.5, stamps[-1] - 0.5, 0.1)
+    messages = sorted(tail + buoy_frames(sim, stamps), key=lambda item: item[0])
+    published: dict[float, float] = {}
+    probe = MapProbe(daemon.client)
+    publish_paced(daemon, messages, published)
+    time.sleep(1.5)  # the reorder lag: the last frames reach the graph
+    probe.stop()
+    return probe.latencies(published)
+
+
+class MapProbe:
+    """Polls the map every 5 ms as an autopilot would and notes when each feature frame's capture
+    stamp first shows: among the live detections (placed on arrival, before the reorder lag) and
+    as a landmark's `last_seen` (taken into the graph)."""
+
+    def __init__(self, client: SlamClient) -> None:
+        self.client = client
+        self.live: dict[float, float] = {}
+        self.committed: dict[float, float] = {}
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+        self._thread.start()
+
+    def _poll(self) -> None:
+        while not self._done.is_set():
+            snapshot = self.client.map()
+            now = time.monotonic()
+            for detection in snapshot.get("live_detections", []):
+                self.live.setdefault(detection["stamp"], now)
+            for landmark in snapshot.get("landmarks", []):
+                self.committed.setdefault(landmark["last_seen"], now)
+            time.sleep(0.005)  # the autopilot's query period
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join()
+
+    def latencies(self, published: dict[float, float]) -> dict:
+        result = {}
+        for name, visible in (("live", self.live), ("committed", self.committed)):
+            ms = np.array([visible[s] - published[s] for s in published if s in visible]) * 1e3
+            result[name] = (
+                float(np.percentile(ms, 50)),
+                float(np.percentile(ms, 99)),
+                len(ms),
+            )
+        result["frames"] = len(published)
+        return result
+
+
 def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     scenario = load_scenario("thesis-three-docks")
     detectors = dict(scenario.detectors)
@@ -96,50 +223,21 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     messages = [(r, m) for r, m in messages if r - start <= seconds]
     daemon = DaemonUnderTest(folder / "daemon")
     published: dict[float, float] = {}
-    visible: dict[float, float] = {}
-    done = threading.Event()
-
-    def probe() -> None:
-        # Poll the map as an autopilot would; note when each feature frame's capture time shows.
-        while not done.is_set():
-            snapshot = daemon.client.map()
-            now = time.monotonic()
-            for landmark in snapshot.get("landmarks", []):
-                visible.setdefault(landmark["last_seen"], now)
-            time.sleep(0.005)  # the autopilot's query period
-
-    prober = threading.Thread(target=probe, daemon=True)
-    prober.start()
+    probe = MapProbe(daemon.client)
     cpu0, wall0 = daemon.cpu_seconds(), time.monotonic()
     rss, depth = [], []
-    with SlamClient([daemon.endpoint], PREFIX) as publisher:
-        publishers = {}
-        origin = time.monotonic()
-        next_sample = origin
-        for received, message in messages:
-            delay = origin + (received - start) - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)  # real-time pacing of the load
-            key = key_for(message)
-            if key not in publishers:
-                publishers[key] = publisher.session.declare_publisher(
-                    f"{PREFIX}/{key}", encoding=json_encoding(message.schema_)
-                )
-            publishers[key].put(encode(message))
-            if isinstance(message, FeatureArrayMsg):
-                published[message.stamp] = time.monotonic()
-            if time.monotonic() >= next_sample:
-                rss.append(daemon.rss_mb())
-                depth.append(daemon.client.status()["daemon"]["queue_depth"])
-                next_sample += 1.0
+
+    def sample_daemon() -> None:
+        rss.append(daemon.rss_mb())
+        depth.append(daemon.client.status()["daemon"]["queue_depth"])
+
+    publish_paced(daemon, messages, published, every_second=sample_daemon)
     wall = time.monotonic() - wall0
     cpu = daemon.cpu_seconds() - cpu0
     time.sleep(1.5)  # let the last second of the reorder buffer drain before the final probe
-    done.set()
-    prober.join()
+    probe.stop()
     status = daemon.client.status()
     daemon.stop()
-    latencies = np.array([visible[s] - published[s] for s in published if s in visible]) * 1e3
     rates = {}
     for _, message in messages:
         rates[message.schema_] = rates.get(message.schema_, 0) + (
@@ -154,9 +252,7 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
         "queue_max_depth_seen": status["daemon"]["queue_max_depth"],
         "dropped": status["daemon"]["dropped"],
         "rates": {k: v / seconds for k, v in rates.items()},
-        "latency_p50": float(np.percentile(latencies, 50)),
-        "latency_p99": float(np.percentile(latencies, 99)),
-        "latency_samples": len(latencies),
+        "latency": probe.latencies(published),
         "keyframes": status["estimator"]["keyframes"],
     }
 
@@ -186,6 +282,7 @@ def query_latency(folder: Path, keyframes: int) -> dict:
     (data / "recording-000001.jsonl").write_text(header + "".join(kept))
     daemon = DaemonUnderTest(data)
     results = {"keyframes": daemon.client.status()["estimator"]["keyframes"]}
+    results["latency"] = live_tail(daemon, sim, after=start + seconds)
     for what, parameters in (
         ("pose", ""),
         ("obstacles", "radius=200"),
@@ -205,6 +302,15 @@ def query_latency(folder: Path, keyframes: int) -> dict:
         )
     daemon.stop()
     return results
+
+
+def _latency_row(run: str, keyframes: int, latency: dict) -> str:
+    cells = [
+        f"{latency[name][0]:.1f} / {latency[name][1]:.1f} ({latency[name][2]} / "
+        f"{latency['frames']})"
+        for name in ("live", "committed")
+    ]
+    return f"| {run} | {keyframes} | {cells[0]} | {cells[1]} | p99 < 25 ms |"
 
 
 def report(load: dict, queries: list[dict]) -> str:
@@ -229,13 +335,18 @@ def report(load: dict, queries: list[dict]) -> str:
         f"{load['queue_max_depth_seen']} | bounded |",
         f"| dropped | {load['dropped'] or 0} | 0 |",
         f"| keyframes at end | {load['keyframes']} | |",
-        f"| feature publish -> visible in a map query, p50 / p99 | {load['latency_p50']:.0f} / "
-        f"{load['latency_p99']:.0f} ms ({load['latency_samples']} frames) | p99 < 25 ms |",
         "",
-        "The publish-to-map latency is dominated by the reorder buffer: a measurement is applied "
-        "once it is `estimator.lag` (1.0 s) behind the newest capture time, which is what makes "
-        "late and out-of-order delivery exact. The 25 ms goal needs per-stream watermarks "
-        "(release once every live stream has passed a stamp); see the note in the issue.",
+        "## Feature publish -> visible in a map query (p50 / p99 ms, frames seen / published)",
+        "",
+        "`live`: the frame among the map's `live_detections` (placed with the IMU-propagated "
+        "pose and associated on arrival). `committed`: the frame taken into the graph (a "
+        "landmark's `last_seen`), which waits for the reorder lag (`estimator.lag`, 1.0 s) so "
+        "that late and shuffled delivery stays exact. The autopilot polls every 5 ms.",
+        "",
+        "| run | keyframes | live | committed | goal |",
+        "|---|---|---|---|---|",
+        _latency_row("sustained load", load["keyframes"], load["latency"]),
+        *[_latency_row("recovered + 30 s live", q["keyframes"], q["latency"]) for q in queries],
         "",
         "## Query latency (round trip, client and daemon on loopback)",
         "",
@@ -244,7 +355,7 @@ def report(load: dict, queries: list[dict]) -> str:
         + " |",
         "|---|" + "---|" * len(queries),
     ]
-    names = [k for k in queries[0] if k != "keyframes"]
+    names = [k for k in queries[0] if k not in ("keyframes", "latency")]
     for name in names:
         cells = " | ".join(f"{q[name][0]:.2f} / {q[name][1]:.2f}" for q in queries)
         lines.append(f"| `{name}` | {cells} |")

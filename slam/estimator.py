@@ -83,6 +83,25 @@ class PoseEstimate:
         return float(self.pose.rotation().yaw())
 
 
+@dataclass(frozen=True)
+class LiveDetection:
+    """A detection of a frame still waiting in the reorder buffer, placed with the IMU-propagated
+    pose of its capture time: what an autopilot needs before the graph takes the frame in.
+
+    landmark: the mapped (or tentative) landmark it would associate to now; None for an object
+    not on the map, or when `ambiguous` (too close to a mapped object to call it new).
+    """
+
+    detector: str
+    stamp: float  # capture time, s since epoch
+    index: int  # position in its feature array
+    object_class: str
+    position: np.ndarray  # map, m
+    covariance: np.ndarray  # map, m^2 (detection and propagated pose)
+    landmark: int | None
+    ambiguous: bool
+
+
 @dataclass
 class KeyframeTiming:
     keyframe: int
@@ -172,15 +191,27 @@ class Estimator:
         self._mapped_cache: tuple[int, dict] = (-1, {})
         self.refusals: Counter = Counter()  # reason -> count, kept as refusals happen
         self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
+        # Newest feature frame per detector still in the buffer, and its placement once asked.
+        self._waiting_frames: dict[str, FeatureArray] = {}
+        self._live_cache: dict[str, tuple[float, list[LiveDetection]]] = {}
 
     # ------------------------------------------------------------------ public API
 
     def add(self, measurement: Measurement, received_at: float | None = None) -> Decision:
-        """Queue one measurement. `received_at` (s since epoch) enables the future-stamp check.
+        """Queue one measurement and process whatever the reorder lag releases.
 
-        Returns the immediate decision: refused (malformed, too old, from the future) or queued.
-        Later refusals (a GPS outlier, an optimizer failure) are appended to `decisions`.
+        `received_at` (s since epoch) enables the future-stamp check. Returns the immediate
+        decision: refused (malformed, too old, from the future) or queued. Later refusals (a GPS
+        outlier, an optimizer failure) are appended to `decisions`.
         """
+        decision = self.queue(measurement, received_at)
+        self.process_ready()
+        return decision
+
+    def queue(self, measurement: Measurement, received_at: float | None = None) -> Decision:
+        """Validate and buffer one measurement without processing anything: a service that must
+        answer queries between the steps calls `process_ready` itself. The processing order is
+        the capture order either way, so the result does not depend on when it is called."""
         kind = kind_name(measurement)
         try:
             validate(self.config, measurement)
@@ -189,9 +220,22 @@ class Estimator:
             return self._refuse(measurement, refusal)
         self._buffer.push(measurement)
         self.counts[f"{kind}_queued"] += 1
+        if isinstance(measurement, FeatureArray):
+            waiting = self._waiting_frames.get(measurement.detector)
+            if waiting is None or measurement.stamp >= waiting.stamp:
+                self._waiting_frames[measurement.detector] = measurement
+        return Decision(measurement.stamp, kind, True, "queued")
+
+    def process_ready(self, limit: int | None = None) -> int:
+        """Process the measurements the reorder lag has released, in capture order; at most
+        `limit` of them. Returns how many were processed."""
+        processed = 0
         for ready in self._buffer.pop_ready():
             self._process(ready)
-        return Decision(measurement.stamp, kind, True, "queued")
+            processed += 1
+            if limit is not None and processed >= limit:
+                break
+        return processed
 
     def flush(self) -> None:
         """Process everything still held in the reorder buffer (end of a recording, shutdown)."""
@@ -274,12 +318,56 @@ class Estimator:
         grown[:3, :3] += self._velocity_cov * dt * dt
         return PoseEstimate(stamp, nav.pose(), nav.velocity(), grown, self._k)
 
+    def live_detections(self) -> list[LiveDetection]:
+        """Each detector's newest frame not yet processed (held by the reorder lag), placed with
+        `predict` and associated against the current map without changing it. The graph takes
+        the frame in `lag` seconds later; until then this is how the map shows it."""
+        live = []
+        for detector, array in list(self._waiting_frames.items()):
+            if array.stamp <= self._now:
+                del self._waiting_frames[detector]
+                self._live_cache.pop(detector, None)
+                continue
+            cached = self._live_cache.get(detector)
+            if cached is None or cached[0] != array.stamp:
+                cached = (array.stamp, self._place_waiting(array))
+                self._live_cache[detector] = cached
+            live.extend(cached[1])
+        return live
+
+    def _place_waiting(self, array: FeatureArray) -> list[LiveDetection]:
+        estimate = self.predict(array.stamp)
+        if estimate is None or not self._initialized:
+            return []
+        minimum = self.config.detectors[array.detector].min_confidence
+        observations = [
+            self._observation(array, i, estimate.pose, estimate.covariance)
+            for i, feature in enumerate(array.features)
+            if feature.confidence >= minimum
+        ]
+        mapped = self.mapped_landmarks()
+        matches = self.landmarks.associate(observations, lambda landmark: mapped[landmark.id])
+        return [
+            LiveDetection(
+                array.detector,
+                array.stamp,
+                observation.index,
+                observation.object_class,
+                observation.position,
+                observation.covariance,
+                None if match in (None, AMBIGUOUS) else match,
+                match == AMBIGUOUS,
+            )
+            for observation, match in zip(observations, matches, strict=True)
+        ]
+
     def status(self) -> dict:
         return {
             "initialized": self._initialized,
             "georeferenced": self._georeferenced,
             "keyframes": self.num_keyframes,
             "buffered": len(self._buffer),
+            "caught_up": not self._buffer.has_ready(),  # everything released is processed
             "watermark": self._buffer.watermark,
             "processed_until": self._now,
             "inputs_used": sorted(k for k, v in self.inputs_used.items() if v),
@@ -311,6 +399,8 @@ class Estimator:
 
     def _refuse(self, measurement: Measurement, refusal: Refusal, **extra) -> Decision:
         kind = kind_name(measurement)
+        if isinstance(measurement, FeatureArray):
+            extra.setdefault("detector", measurement.detector)
         decision = Decision(measurement.stamp, kind, False, refusal.reason, refusal.detail, extra)
         self.decisions.append(decision)
         self.refusals[refusal.reason] += 1
@@ -488,8 +578,15 @@ class Estimator:
         self.counts["landmark_factors_skipped"] += len(again) - limit
         self._pending_landmarks = new + again[:limit]
 
-    def _observation(self, array: FeatureArray, index: int, pose: gtsam.Pose3) -> Observation:
-        """A detection in base_link and in map, with its covariance (detection + pose)."""
+    def _observation(
+        self,
+        array: FeatureArray,
+        index: int,
+        pose: gtsam.Pose3,
+        pose_covariance: np.ndarray | None = None,
+    ) -> Observation:
+        """A detection in base_link and in map, with its covariance (detection + pose; the
+        latest keyframe's pose covariance unless one is given)."""
         feature = array.features[index]
         detector = self.config.detectors[array.detector]
         mount = self._frames[array.frame_id]
@@ -503,7 +600,8 @@ class Estimator:
         body_covariance = mount_rotation @ sensor_covariance @ mount_rotation.T
         rotation = pose.rotation().matrix()
         world = pose.transformFrom(body)
-        pose_covariance = self.latest().covariance
+        if pose_covariance is None:
+            pose_covariance = self.latest().covariance
         lever = rotation @ body
         skew = np.array(
             [[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]]

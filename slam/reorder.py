@@ -41,6 +41,10 @@ class ReorderBuffer:
         while self._heap and self._heap[0][0] <= horizon:
             yield self._pop()
 
+    def has_ready(self) -> bool:
+        """Whether a measurement is waiting to be released (the owner is behind)."""
+        return bool(self._heap) and self._heap[0][0] <= self.watermark - self.lag
+
     def drain(self) -> Iterator[Measurement]:
         while self._heap:
             yield self._pop()

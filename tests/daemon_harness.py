@@ -89,7 +89,8 @@ class DaemonProcess:
         return self.client.status()["daemon"]["counts"].get("received", 0)
 
     def wait_received(self, count: int, timeout: float = 60.0) -> None:
-        wait_until(lambda: self.received() >= count, timeout, f"{count} messages received")
+        """`count` inputs received and everything the reorder lag released processed."""
+        self.client.wait_caught_up(count, timeout)
 
     def kill(self, signum: int = signal.SIGKILL) -> int:
         self.process.send_signal(signum)

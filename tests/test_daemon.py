@@ -75,7 +75,7 @@ def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
         assert daemon.client.status()["daemon"]["recovered_messages"] == half
         with SlamClient([daemon.endpoint], PREFIX) as pub:
             pub.publish_recording(path, speed=40.0, start=half)
-        wait_until(lambda: daemon.received() >= count - half, 60, "second half received")
+        daemon.wait_received(count - half)
         snapshot = daemon.client.map(trajectory=True)
     finally:
         daemon.kill(signal.SIGTERM)

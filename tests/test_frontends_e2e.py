@@ -1,6 +1,7 @@
 """The LiDAR dock front-end as its own process against a live daemon: its docks reach the map."""
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from frontends.clouds import write_pcd
@@ -8,7 +9,7 @@ from frontends.sim.lidar import OS1_128, HarborScanner
 from frontends.sim.scenario import WorldObject
 from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
-from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
+from tests.daemon_harness import PREFIX, DaemonProcess, run_cli
 from tests.factories import scenario, vessel
 from transport.client import SlamClient
 from transport.recording import RECORDING_NAME, read_messages
@@ -28,21 +29,27 @@ SPLIT = 21.0  # s into the run: navigation before, dock scans just before it, na
 
 def _frontend_mid_run(tmp_path, recording, split, frames, frontend_args):
     """Navigation up to `split` into a live daemon, then the front-end process (its frames are
-    stamped just before the split, within the lag), then the rest of the navigation."""
+    stamped just before the split, within the lag), then the rest of the navigation. Returns
+    the map while the frames still wait in the reorder buffer, the final map, and the status."""
     received = sum(1 for _ in read_messages(recording))
     with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as nav:
         nav.publish_recording(recording, speed=40.0, stop=split)
         daemon.wait_received(split)
         out = run_cli(*frontend_args, "--connect", daemon.endpoint)
         assert f'"frames": {frames}' in out
-        wait_until(lambda: daemon.received() >= split + frames, 30, "the front-end's frames")
+        daemon.wait_received(split + frames, timeout=30)
+        waiting = daemon.client.map()
         nav.publish_recording(recording, speed=40.0, start=split)
-        wait_until(lambda: daemon.received() >= received + frames, 60, "the rest")
-        return daemon.client.map(), daemon.client.status()
+        daemon.wait_received(received + frames)
+        return waiting, daemon.client.map(), daemon.client.status()
 
 
-def _assert_one_near(snapshot, run, object_class, true_position, tolerance):
-    found = [lm for lm in snapshot["landmarks"] if lm["class"] == object_class]
+def _live_stamps(snapshot) -> list[float]:
+    return sorted({d["stamp"] for d in snapshot["live_detections"]})
+
+
+def _assert_one_near(snapshot, run, object_class, true_position, tolerance, part="landmarks"):
+    found = [lm for lm in snapshot[part] if lm["class"] == object_class]
     assert len(found) == 1
     frames = LocalFrame(Datum(**snapshot["datum"])), LocalFrame(Datum(*run.scenario.datum))
     where = reframe(np.array([found[0]["position"]]), *frames)[0]
@@ -66,7 +73,7 @@ def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
         points, _ = scanner.scan(rotation, position, 0.0, rng)
         write_pcd(tmp_path / "scans", float(stamp), points)
 
-    snapshot, status = _frontend_mid_run(
+    waiting, snapshot, status = _frontend_mid_run(
         tmp_path,
         recording,
         split,
@@ -75,6 +82,9 @@ def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
     )
     assert status["estimator"]["counts"].get("features_used") == 8
     _assert_one_near(snapshot, run, "dock_straight", PIER.position, 2.0)
+    # Before the graph took the scans in, the map already showed the newest one, in place.
+    assert _live_stamps(waiting) == pytest.approx([stamps[-1]], abs=1e-5)
+    _assert_one_near(waiting, run, "dock_straight", PIER.position, 2.0, "live_detections")
 
 
 BUOY = WorldObject(
@@ -136,7 +146,7 @@ def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path):
     ]
     model = constant_yolo(tmp_path, np.array([row], dtype=np.float32))
 
-    snapshot, _ = _frontend_mid_run(
+    waiting, snapshot, _ = _frontend_mid_run(
         tmp_path,
         recording,
         split,
@@ -153,3 +163,5 @@ def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path):
         ],
     )
     _assert_one_near(snapshot, run, "buoy", BUOY.position, 1.5)
+    assert _live_stamps(waiting) == pytest.approx([stamps[-1]], abs=1e-5)
+    _assert_one_near(waiting, run, "buoy", BUOY.position, 1.5, "live_detections")

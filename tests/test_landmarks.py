@@ -156,3 +156,30 @@ def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
     ]
     assert tracks
     assert errors(estimator, run).horizontal_rmse < 0.1
+
+
+def test_live_detections_show_frames_before_the_graph_takes_them():
+    run = Simulator(load_scenario("thesis-three-docks"), load_vessel("nautilus")).run()
+    estimator = Estimator(load_vessel("nautilus"))
+    seen = {}  # (stamp, index) -> live detection, as a map query during the run saw it
+    for measurement in run.measurements:
+        estimator.add(measurement)
+        if isinstance(measurement, FeatureArray) and estimator.initialized:
+            for live in estimator.live_detections():
+                assert live.stamp > estimator.status()["processed_until"], "not in the graph yet"
+                seen[(live.stamp, live.index)] = live
+    estimator.flush()
+    assert not estimator.live_detections(), "nothing waits once the buffer is flushed"
+    graph_says = {(stamp, index): lid for stamp, index, lid in estimator.associations}
+    matched = [(key, live) for key, live in seen.items() if live.landmark is not None]
+    assert len(matched) > 200
+    agree = sum(graph_says.get(key) == live.landmark for key, live in matched)
+    assert agree / len(matched) > 0.97, "the live association is the one the graph makes"
+    mapped = estimator.mapped_landmarks()
+    within = []
+    for _, live in matched:
+        if live.landmark in mapped:
+            position, covariance = mapped[live.landmark]
+            gap = live.position - position
+            within.append(gap @ np.linalg.solve(live.covariance + covariance, gap) < 11.34)
+    assert len(within) > 200 and np.mean(within) > 0.95, "placed within 3 sigma (chi2, 3 dof)"

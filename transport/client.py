@@ -45,6 +45,21 @@ class SlamClient:
                 return
         raise DaemonUnavailable(f"no daemon alive at {key} after {timeout} s")
 
+    def wait_caught_up(self, received: int, timeout: float = 60.0) -> dict:
+        """Block until the daemon has received `received` inputs and processed every one the
+        reorder lag releases; returns that status."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            status = self.status()
+            if (
+                status["daemon"]["counts"].get("received", 0) >= received
+                and status["estimator"]["caught_up"]
+                and status["daemon"]["queue_depth"] == 0
+            ):
+                return status
+            time.sleep(0.02)  # polling a remote process: there is no event to wait on
+        raise DaemonUnavailable(f"daemon did not catch up on {received} inputs in {timeout} s")
+
     def query(self, what: str, parameters: str = "", timeout: float = 5.0) -> dict:
         selector = f"{self.prefix}/slam/{what}" + (f"?{parameters}" if parameters else "")
         for reply in self.session.get(selector, timeout=timeout):

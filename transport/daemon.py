@@ -22,6 +22,7 @@ import zenoh
 
 from slam.config import SlamConfig
 from slam.estimator import Estimator
+from slam.measurements import Decision
 from transport.recording import RecordingWriter, read_messages
 from transport.replay import ingest
 from transport.schema import DiagnosticMsg, Message, SchemaError, decode_input, encode, key_for
@@ -31,6 +32,13 @@ from transport.zenoh_session import json_encoding, session_config
 log = logging.getLogger(__name__)
 
 SEGMENT_GLOB = "recording-*.jsonl"
+# Key suffix each measurement kind arrives on (features: features/<detector>).
+INPUT_KEYS = {
+    "imu": "sensors/imu",
+    "attitude": "sensors/attitude",
+    "gps": "sensors/gps",
+    "odometry": "sensors/odom",
+}
 ACCEPTED_ENCODINGS = ("application/json", "text/json", "zenoh/bytes", "zenoh/string", "text/plain")
 
 
@@ -171,9 +179,12 @@ class Daemon:
         status_period = 1.0 / self.config.daemon.status_rate
         next_pose = next_status = time.monotonic()
         while not stop.is_set():
+            # Priorities: queries, then intake (decode, record, buffer: cheap, and it is what
+            # makes a new detection visible), then one estimation step at a time.
             self._answer_queries()
-            with contextlib.suppress(queue.Empty):
-                self._handle(self.inputs.get(timeout=0.002))
+            if not self._take_input() and not self._estimate_step():
+                with contextlib.suppress(queue.Empty):
+                    self._handle(self.inputs.get(timeout=0.002))
             self._report_drops()
             now = time.monotonic()
             if now >= next_pose:
@@ -183,13 +194,26 @@ class Daemon:
                 self._publish_status()
                 next_status = now + status_period
 
+    def _take_input(self) -> bool:
+        try:
+            item = self.inputs.get_nowait()
+        except queue.Empty:
+            return False
+        self._handle(item)
+        return True
+
+    def _estimate_step(self) -> bool:
+        """Process one measurement the reorder lag has released; False when none is ready."""
+        processed = self.estimator.process_ready(limit=1)
+        self._publish_refusals()
+        return processed > 0
+
     def _drain(self) -> None:
         """Shutdown: everything already queued is still recorded and applied."""
-        while True:
-            try:
-                self._handle(self.inputs.get_nowait())
-            except queue.Empty:
-                return
+        while self._take_input():
+            pass
+        while self._estimate_step():
+            pass
 
     def _handle(self, item: _Input) -> None:
         self.max_depth = max(self.max_depth, self.inputs.qsize() + 1)
@@ -197,12 +221,12 @@ class Daemon:
         try:
             message = self._decode(item)
         except SchemaError as error:
-            self._diagnose(item, "invalid_message", str(error), field=error.field)
+            self._diagnose(item.key, item.received, "invalid_message", str(error), error.field)
             return
         self._record(message, item.received)
-        ingest(self.estimator, message, item.received)
+        ingest(self.estimator, message, item.received, process=False)
         self.counts["accepted"] += 1
-        self._publish_refusals(item.key)
+        self._publish_refusals()
 
     def _decode(self, item: _Input) -> Message:
         if len(item.payload) > self.config.daemon.max_payload_bytes:
@@ -228,17 +252,18 @@ class Daemon:
 
     def _diagnose(
         self,
-        item: _Input,
+        key: str,
+        stamp: float,
         reason: str,
         detail: str,
         field: str | None = None,
         capture_stamp: float | None = None,
     ) -> None:
         self.counts[f"refused_{reason}"] += 1
-        log.warning("refused %s: %s %s", item.key, reason, detail)
+        log.warning("refused %s: %s %s", key, reason, detail)
         diagnostic = DiagnosticMsg(
-            stamp=item.received,
-            key=item.key,
+            stamp=stamp,
+            key=key,
             reason=reason,
             field=field,
             detail=detail[:500],
@@ -246,22 +271,33 @@ class Daemon:
         )
         self._diag_pub.put(encode(diagnostic))
 
-    def _publish_refusals(self, key: str) -> None:
+    def _publish_refusals(self) -> None:
         decisions = self.estimator.decisions
         for decision in decisions[self._published_decisions :]:
             if not decision.accepted:
-                item = _Input(key, b"", "", time.time())
-                self._diagnose(item, decision.reason, decision.detail, capture_stamp=decision.stamp)
+                self._diagnose(
+                    self._input_key(decision),
+                    time.time(),
+                    decision.reason,
+                    decision.detail,
+                    capture_stamp=decision.stamp,
+                )
         self._published_decisions = len(decisions)
+
+    def _input_key(self, decision: Decision) -> str:
+        """The key the refused measurement came in on."""
+        if decision.kind == "features":
+            return f"{self.prefix}/features/{decision.extra.get('detector', '*')}"
+        return f"{self.prefix}/{INPUT_KEYS[decision.kind]}"
 
     def _report_drops(self) -> None:
         """A full queue refused messages in a callback: say so here, once per batch of drops."""
         for key, count in list(self.dropped.items()):
             new = count - self._reported_drops[key]
             if new > 0:
-                item = _Input(key, b"", "", time.time())
                 self._diagnose(
-                    item,
+                    key,
+                    time.time(),
                     "queue_full",
                     f"{new} messages refused, input queue full "
                     f"({self.inputs.maxsize}); {count} in all",

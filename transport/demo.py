@@ -39,14 +39,6 @@ def _cli(*args: str, log: Path) -> subprocess.Popen:
     )
 
 
-def _wait(predicate, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"demo: {what} not reached within {timeout} s")
-        time.sleep(0.05)  # polling a condition, with a deadline
-
-
 def run_demo(scenario_name: str, out: Path, speed: float) -> dict:
     scenario = load_scenario(scenario_name)
     vessel = load_vessel(scenario.vessel)
@@ -83,8 +75,7 @@ def run_demo(scenario_name: str, out: Path, speed: float) -> dict:
                 log=out / "publisher.log",
             )
             publisher.wait(timeout=scenario.duration / speed * 3 + 60)
-            received = lambda: client.status()["daemon"]["counts"].get("received", 0)  # noqa: E731
-            _wait(lambda: received() >= messages, 120, "all messages received")
+            client.wait_caught_up(messages, timeout=120)
             elapsed = time.monotonic() - started
             snapshot = client.query("map", "trajectory=true;graph=true")
             status = client.status()

@@ -23,9 +23,15 @@ from transport.tum import write_tum
 log = logging.getLogger(__name__)
 
 
-def ingest(estimator: Estimator, message: Message, received: float | None) -> list[Decision]:
-    """Feed one decoded wire message to the estimator: the one intake path of daemon and replay."""
-    return [estimator.add(m, received_at=received) for m in to_measurements(message)]
+def ingest(
+    estimator: Estimator, message: Message, received: float | None, process: bool = True
+) -> list[Decision]:
+    """Feed one decoded wire message to the estimator: the one intake path of daemon and replay.
+    `process=False` only buffers it; the caller then runs `estimator.process_ready` itself."""
+    decisions = [estimator.queue(m, received_at=received) for m in to_measurements(message)]
+    if process:
+        estimator.process_ready()
+    return decisions
 
 
 @dataclass

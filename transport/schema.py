@@ -310,9 +310,9 @@ def batch_imu(samples: list[ImuSample]) -> ImuBatchMsg:
 
 
 def key_for(message: Message) -> str:
+    """Key suffix under the vessel prefix, e.g. 'sensors/gps'."""
     if isinstance(message, FeatureArrayMsg):
         return f"features/{message.detector}"
-    """Key suffix under the vessel prefix, e.g. 'sensors/gps'."""
     return {
         ImuBatchMsg: "sensors/imu",
         AttitudeMsg: "sensors/attitude",

@@ -47,6 +47,7 @@ def map_snapshot(
         ),
     }
     snapshot["landmarks"] = landmark_entries(estimator)
+    snapshot["live_detections"] = live_entries(estimator)
     if include_graph:
         snapshot["graph"] = graph(estimator)
     if include_trajectory:
@@ -121,27 +122,52 @@ def landmark_entries(estimator: Estimator, stamp: float | None = None) -> list[d
     return entries
 
 
-def obstacles(estimator: Estimator, parameters: dict) -> dict:
-    """`asv.obstacles/1`: what an obstacle-avoidance method (AVOA) needs, filtered by the selector
-    parameters `radius` (m from the vessel) and `class` (comma-separated)."""
-    pose = estimator.predict(estimator.newest_stamp)
-    entries = landmark_entries(estimator)
+def live_entries(estimator: Estimator) -> list[dict]:
+    """Detections the graph has not taken in yet (the reorder lag), placed with the propagated
+    pose: each matched to the landmark it would associate to, or `landmark: null` if new."""
+    return [
+        {
+            "detector": live.detector,
+            "stamp": live.stamp,
+            "index": live.index,
+            "class": live.object_class,
+            "landmark": live.landmark,
+            "ambiguous": live.ambiguous,
+            "position": live.position.tolist(),
+            "covariance": live.covariance.tolist(),
+            "ellipse": ellipse(live.covariance),
+            **_georeference(estimator, live.position),
+        }
+        for live in estimator.live_detections()
+    ]
+
+
+def _selected(entries: list[dict], parameters: dict, vessel_position) -> list[dict]:
     if "class" in parameters:
         wanted = set(parameters["class"].split(","))
         entries = [e for e in entries if e["class"] in wanted or e["class"].split("_")[0] in wanted]
-    if "radius" in parameters and pose is not None:
+    if "radius" in parameters and vessel_position is not None:
         radius = float(parameters["radius"])
         entries = [
             e
             for e in entries
-            if np.linalg.norm(np.array(e["position"][:2]) - pose.position[:2]) <= radius
+            if np.linalg.norm(np.array(e["position"][:2]) - vessel_position[:2]) <= radius
         ]
+    return entries
+
+
+def obstacles(estimator: Estimator, parameters: dict) -> dict:
+    """`asv.obstacles/1`: what an obstacle-avoidance method (AVOA) needs, filtered by the selector
+    parameters `radius` (m from the vessel) and `class` (comma-separated)."""
+    pose = estimator.predict(estimator.newest_stamp)
+    position = None if pose is None else pose.position
     return {
         "schema": "asv.obstacles/1",
         "stamp": estimator.newest_stamp,
         "frame_id": "map",
         "vessel_position": None if pose is None else pose.position.tolist(),
-        "obstacles": entries,
+        "obstacles": _selected(landmark_entries(estimator), parameters, position),
+        "live_detections": _selected(live_entries(estimator), parameters, position),
     }
 
 
