@@ -3,8 +3,13 @@
 Per epoch: GGA gives position, fix quality, satellites, HDOP and the geoid separation (GGA's
 altitude is above mean sea level; WGS84 ellipsoidal height = altitude + separation); GST gives the
 position error's standard deviations (and its ellipse, when the receiver reports it); RMC or ZDA
-give the date. Without GST the covariance falls back to HDOP x a configured UERE. Sentences with a
-bad checksum or that do not parse are counted and skipped (pynmea2 verifies the checksums).
+give the date; VTG (else RMC) the speed and course over ground; HDT or THS the true heading of a
+dual-antenna receiver or gyrocompass. Without GST the covariance falls back to HDOP x a configured
+UERE. Sentences with a bad checksum or that do not parse are counted and skipped (pynmea2
+verifies the checksums).
+
+VTG, HDT and THS carry no time tag: they join the epoch of the last time-tagged sentence (RMC,
+GGA or GST), which is the order receivers send them in.
 """
 
 from __future__ import annotations
@@ -21,12 +26,28 @@ from slam.measurements import GpsFix
 
 log = logging.getLogger(__name__)
 
+KNOT = 1852.0 / 3600.0  # m/s
+
+
+class THS(pynmea2.TalkerSentence):
+    """True heading and status (NMEA 0183 4.1), which pynmea2 does not define. Subclassing
+    TalkerSentence is pynmea2's way to add a sentence type: the class registers itself."""
+
+    fields = (
+        ("Heading", "heading", float),
+        ("Mode indicator", "mode"),  # A autonomous, E estimated, M manual, S simulator, V invalid
+    )
+
 
 @dataclass
 class _Epoch:
     time: dt.time
     gga: pynmea2.GGA | None = None
     gst: pynmea2.GST | None = None
+    heading_deg: float | None = None
+    speed_mps: float | None = None
+    course_deg: float | None = None
+    ground_from_vtg: bool = False
 
 
 @dataclass
@@ -65,8 +86,12 @@ class NmeaAssembler:
             self._date = sentence.datestamp
         elif isinstance(sentence, pynmea2.ZDA) and sentence.year:
             self._date = dt.date(int(sentence.year), int(sentence.month), int(sentence.day))
+        if isinstance(sentence, (pynmea2.VTG, pynmea2.HDT, THS)):
+            if self._epoch is not None:
+                self._take_untimed(sentence, self._epoch)
+            return []
         stamp = getattr(sentence, "timestamp", None)
-        if not isinstance(sentence, (pynmea2.GGA, pynmea2.GST)) or stamp is None:
+        if not isinstance(sentence, (pynmea2.GGA, pynmea2.GST, pynmea2.RMC)) or stamp is None:
             return []
         fixes = []
         if self._epoch is not None and self._epoch.time != stamp:
@@ -75,9 +100,29 @@ class NmeaAssembler:
             self._epoch = _Epoch(stamp)
         if isinstance(sentence, pynmea2.GGA):
             self._epoch.gga = sentence
-        else:
+        elif isinstance(sentence, pynmea2.GST):
             self._epoch.gst = sentence
+        elif sentence.status == "A" and not self._epoch.ground_from_vtg:
+            self._set_ground(self._epoch, sentence.spd_over_grnd, sentence.true_course)
         return fixes
+
+    def _take_untimed(self, sentence, epoch: _Epoch) -> None:
+        if isinstance(sentence, pynmea2.VTG):
+            if getattr(sentence, "faa_mode", None) == "N":  # NMEA 2.3+: not valid
+                self.counts["ground_invalid"] += 1
+                return
+            self._set_ground(epoch, sentence.spd_over_grnd_kts, sentence.true_track)
+            epoch.ground_from_vtg = True
+        elif isinstance(sentence, THS) and sentence.mode != "A":
+            self.counts["heading_invalid"] += 1
+        elif sentence.heading not in (None, ""):
+            epoch.heading_deg = float(sentence.heading) % 360.0
+
+    def _set_ground(self, epoch: _Epoch, knots, course) -> None:
+        if knots in (None, ""):
+            return
+        epoch.speed_mps = float(knots) * KNOT
+        epoch.course_deg = None if course in (None, "") else float(course) % 360.0
 
     def _emit(self, epoch: _Epoch | None) -> list[GpsFix]:
         if epoch is None or epoch.gga is None:
@@ -106,6 +151,9 @@ class NmeaAssembler:
                 covariance,
                 quality,
                 int(gga.num_sats or 0),
+                heading_deg=epoch.heading_deg,
+                speed_mps=epoch.speed_mps,
+                course_deg=epoch.course_deg,
             )
         ]
 

@@ -83,6 +83,17 @@ class GpsConfig(StrictModel):
     # After this long refusing every fix the gate re-opens (robust kernel still on): the estimate,
     # not the receiver, is then the likely culprit (e.g. after a long outage with a biased IMU).
     gate_reset_after: float = Field(10.0, gt=0)  # s
+    # True heading (HDT/THS) as a yaw factor; the antenna baseline's yaw in base_link.
+    use_heading: bool = True
+    heading_offset_deg: float = Field(0.0, ge=-180, le=180)
+    default_heading_sigma_deg: float = Field(0.5, gt=0)  # when the message carries none
+    # Speed and course over ground (VTG/RMC) as a horizontal velocity factor. Doppler velocity
+    # of a u-blox F9P is good to about 0.05 m/s; course is meaningless below min_course_speed,
+    # where only "slower than the reported speed" is used.
+    use_velocity: bool = True
+    velocity_sigma: float = Field(0.1, gt=0)  # m/s per horizontal axis
+    min_course_speed: float = Field(0.5, ge=0)  # m/s
+    max_time_offset: float = Field(0.05, gt=0)  # s, heading/velocity to the keyframe
 
 
 class OdometryConfig(StrictModel):

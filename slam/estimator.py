@@ -59,6 +59,8 @@ log = logging.getLogger(__name__)
 
 # How recently a GPS fix must have been used for GPS, not IMU samples, to time the keyframes.
 GPS_LIVE_WINDOW = 1.0  # s
+# Variance (rad^2, (m/s)^2) on an axis a factor does not observe: effectively unconstrained.
+UNOBSERVED_VARIANCE = 1e4
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,15 @@ class KeyframeTiming:
     stamp: float
     update_seconds: float
     factors: int
+
+
+@dataclass(frozen=True)
+class _GnssMotion:
+    """Heading or ground velocity from the receiver, waiting for the keyframe at its fix."""
+
+    stamp: float
+    value: np.ndarray  # heading: [yaw of base_link, rad ENU]; velocity: [v_east, v_north] m/s
+    variance: np.ndarray  # per component
 
 
 @dataclass
@@ -175,6 +186,8 @@ class Estimator:
         self._last_fix_used: float = float("-inf")
         self._rejecting_since: float | None = None
         self._pending_fixes: list[_PendingFix] = []
+        self._pending_heading: _GnssMotion | None = None
+        self._pending_velocity: _GnssMotion | None = None
         self._latest_attitude: Attitude | None = None
         self._last_imu: ImuSample | None = None
         self._integrated_until: float | None = None
@@ -183,7 +196,9 @@ class Estimator:
         self.landmarks = LandmarkBook(config.landmarks)
         self.associations: list[tuple[float, int, int]] = []  # (stamp, feature index, landmark)
         self._pending_landmarks: list[tuple[Landmark, Observation, bool]] = []
-        self._landmark_cache: dict[int, tuple[int, np.ndarray]] = {}
+        # landmark id -> (update, factor count, marginal): for association, and for queries
+        self._landmark_cache: dict[int, tuple[int, int, np.ndarray]] = {}
+        self._query_marginals: dict[int, tuple[int, int, np.ndarray]] = {}
         self._landmark_slots: list[tuple[int, Landmark, int]] = []
         self._graph_positions: dict[int, list[int]] = {}
         self._updates = 0  # iSAM2 updates so far: the version of everything derived from it
@@ -244,10 +259,17 @@ class Estimator:
         last = self._integrated_until
         if self._initialized and last is not None and last > self.keyframe_stamps[-1] + 1e-3:
             self._add_keyframe(last)
+        self._query_marginals.clear()  # the final map with every marginal current
+        self._mapped_cache = (-1, {})
 
     @property
     def initialized(self) -> bool:
         return self._initialized
+
+    @property
+    def georeferenced(self) -> bool:
+        """Whether the map frame is tied to WGS84 by GPS (not only by a configured datum)."""
+        return self._georeferenced
 
     def frame(self, name: str) -> gtsam.Pose3:
         """A sensor frame's pose in base_link (the vessel config's static transforms)."""
@@ -487,6 +509,8 @@ class Estimator:
             self._startup.fixes.append((fix, antenna))
             return
         self._integrate_to(fix.stamp)
+        # Heading and Doppler velocity do not share the position's multipath: kept either way.
+        self._take_gnss_motion(fix)
         predicted, predicted_cov = self._predict_antenna()
         innovation = antenna - predicted
         nis = float(innovation @ np.linalg.solve(predicted_cov + covariance, innovation))
@@ -502,6 +526,49 @@ class Estimator:
         self._pending_fixes.append(_PendingFix(fix.stamp, antenna, covariance, predicted))
         self._last_fix_used = fix.stamp
         self._accept(fix, nis=nis)
+
+    def _take_gnss_motion(self, fix: GpsFix) -> None:
+        config = self.config.gps
+        if config.use_heading and fix.heading_deg is not None:
+            sigma = np.radians(fix.heading_sigma_deg or config.default_heading_sigma_deg)
+            value = np.array([self._heading_to_yaw(fix.heading_deg)])
+            self._pending_heading = _GnssMotion(fix.stamp, value, np.array([sigma**2]))
+            self.counts["gps_heading_received"] += 1
+        if config.use_velocity and fix.speed_mps is not None:
+            self._pending_velocity = self._ground_velocity(fix)
+            self.counts["gps_velocity_received"] += 1
+
+    def _heading_to_yaw(self, heading_deg: float) -> float:
+        """True heading of the antenna baseline (clockwise from north) -> base_link ENU yaw."""
+        yaw = np.pi / 2 - np.radians(heading_deg) - np.radians(self.config.gps.heading_offset_deg)
+        return float(np.arctan2(np.sin(yaw), np.cos(yaw)))
+
+    def _antenna_ground_velocity(self, fix: GpsFix) -> _GnssMotion:
+        """The antenna's over-ground velocity from speed and course. Below `min_course_speed`
+        the course is noise: the velocity is then only known to be about as small as the
+        reported speed."""
+        config = self.config.gps
+        if fix.course_deg is not None and fix.speed_mps >= config.min_course_speed:
+            course = np.radians(fix.course_deg)
+            value = fix.speed_mps * np.array([np.sin(course), np.cos(course)])
+            return _GnssMotion(fix.stamp, value, np.full(2, config.velocity_sigma**2))
+        variance = np.full(2, config.velocity_sigma**2 + fix.speed_mps**2)
+        return _GnssMotion(fix.stamp, np.zeros(2), variance)
+
+    def _ground_velocity(self, fix: GpsFix) -> _GnssMotion:
+        """The antenna's over-ground velocity carried to base_link (minus the lever arm's
+        rotation-induced part)."""
+        antenna = self._antenna_ground_velocity(fix)
+        pose = self._predicted_nav().pose()
+        omega = (
+            self._frames[self.config.imu.frame_id]
+            .rotation()
+            .rotate(self._last_imu.gyro - self._bias.gyroscope())
+            if self._last_imu is not None
+            else np.zeros(3)
+        )
+        lever_velocity = pose.rotation().rotate(np.cross(omega, self._lever_arm))
+        return _GnssMotion(fix.stamp, antenna.value - lever_velocity[:2], antenna.variance)
 
     def _gate_reset_due(self, stamp: float) -> bool:
         """After a long run of rejections the estimate, not the receiver, is the likely culprit."""
@@ -624,29 +691,41 @@ class Estimator:
         )
 
     def mapped_landmarks(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Every static landmark's smoothed position and marginal covariance (map frame)."""
+        """Every static landmark's position and marginal covariance (map frame)."""
         # Every map, obstacle and graph query asks; the answer changes only with an update.
         if self._mapped_cache[0] != self._updates:
-            estimate = self._smoothed()
             self._mapped_cache = (
                 self._updates,
                 {
-                    lm.id: (estimate.atPoint3(L(lm.id)), self._isam.marginalCovariance(L(lm.id)))
+                    lm.id: self._static_estimate(lm, self._query_marginals)
                     for lm in self.landmarks.live(STATIC)
                 },
             )
         return self._mapped_cache[1]
 
-    def _static_estimate(self, landmark: Landmark) -> tuple[np.ndarray, np.ndarray]:
-        """Current position and marginal covariance of a mapped landmark. The marginal (ms each)
-        is refreshed every `marginal_refresh` updates; a slightly stale one only over-states
-        the uncertainty, since observations only shrink it."""
+    def _static_estimate(
+        self, landmark: Landmark, cache: dict | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Current position and marginal covariance of a mapped landmark. A marginal costs about
+        a millisecond, so it is recomputed when the landmark has new factors or every
+        `marginal_refresh` updates; in between it can only over-state the uncertainty slightly
+        (other landmarks' observations shrink it through the poses). `flush` refreshes all.
+
+        Association uses its own cache, queries theirs (`cache`): the moment a query arrives
+        must not change what the estimator decides, or a live run would differ from its replay.
+        """
+        cache = self._landmark_cache if cache is None else cache
         key = L(landmark.id)
-        cached = self._landmark_cache.get(landmark.id)
-        if cached is None or self._updates - cached[0] >= self.config.landmarks.marginal_refresh:
-            cached = (self._updates, self._isam.marginalCovariance(key))
-            self._landmark_cache[landmark.id] = cached
-        return self._isam.calculateEstimatePoint3(key), cached[1]
+        factors = len(landmark.factor_indices)
+        cached = cache.get(landmark.id)
+        if (
+            cached is None
+            or cached[1] != factors
+            or self._updates - cached[0] >= self.config.landmarks.marginal_refresh
+        ):
+            cached = (self._updates, factors, self._isam.marginalCovariance(key))
+            cache[landmark.id] = cached
+        return self._isam.calculateEstimatePoint3(key), cached[2]
 
     def _landmark_factors_allowed(self, stamp: float, pose: gtsam.Pose3) -> bool:
         """Thesis "minimum feature distance" as a rate limit on landmark keyframes."""
@@ -789,6 +868,10 @@ class Estimator:
         if self._startup.attitude is not None and self.config.attitude.use_yaw:
             yaw = float(self._attitude_to_base(self._startup.attitude).yaw())
             yaw_sigma = float(self.config.attitude.default_sigma_rad[2]) * 3
+        elif last.heading_deg is not None and self.config.gps.use_heading:
+            yaw = self._heading_to_yaw(last.heading_deg)
+            sigma_deg = last.heading_sigma_deg or self.config.gps.default_heading_sigma_deg
+            yaw_sigma = float(np.radians(sigma_deg)) * 3
         elif baseline >= init.min_course_baseline:
             yaw = float(np.arctan2(displacement[1], displacement[0]))
             # Cross-track noise of the two fixes over the baseline, doubled for unmodelled sway.
@@ -800,6 +883,12 @@ class Estimator:
         velocity = displacement / dt
         sigma = np.sqrt(np.trace(np.asarray(last.covariance))) * 2.0 / dt
         velocity_sigma = max(init.initial_velocity_sigma, float(sigma))
+        if last.speed_mps is not None and self.config.gps.use_velocity:
+            # Doppler beats differencing two fixes (the lever arm's share is left to the
+            # first keyframes' velocity factors, hence the doubled sigma).
+            ground = self._antenna_ground_velocity(last)
+            velocity = np.append(ground.value, 0.0)
+            velocity_sigma = max(2.0 * float(np.sqrt(ground.variance.max())), 0.05)
         rotation = gtsam.Rot3.Ypr(yaw, roll_pitch[1], roll_pitch[0])
         position = last_pos - rotation.rotate(self._lever_arm)
         position_sigma = float(np.sqrt(np.max(np.linalg.eigvalsh(last.covariance))))
@@ -962,6 +1051,7 @@ class Estimator:
         j = self._k
         stamp = self.keyframe_stamps[j]
         self._add_gps_factor(j, stamp)
+        self._add_gnss_motion_factors(j, stamp)
         self._add_attitude_factor(j, stamp)
         self._add_landmark_factors(j)
         self._run_update(j, stamp, new_keyframe=True)
@@ -1007,6 +1097,40 @@ class Estimator:
             gtsam.GPSFactorArm(X(j), measured, self._lever_arm, self._gps_noise(covariance))
         )
         self._pending_fixes = []
+
+    def _add_gnss_motion_factors(self, j: int, stamp: float) -> None:
+        """Receiver heading -> a yaw-only rotation prior; ground velocity -> a horizontal
+        velocity prior; each on the keyframe at its fix."""
+        window = self.config.gps.max_time_offset
+        heading, velocity = self._pending_heading, self._pending_velocity
+        self._pending_heading = self._pending_velocity = None
+        nav = self._predicted_nav()
+        if heading is not None and abs(heading.stamp - stamp) <= window:
+            rotation = nav.pose().rotation()
+            measured = gtsam.Rot3.Ypr(float(heading.value[0]), rotation.pitch(), rotation.roll())
+            # The error is a rotation about the map's vertical, seen in base_link axes: only
+            # that direction is observed.
+            vertical = rotation.unrotate(np.array([0.0, 0.0, 1.0]))
+            covariance = UNOBSERVED_VARIANCE * np.eye(3) - (
+                UNOBSERVED_VARIANCE - heading.variance[0]
+            ) * np.outer(vertical, vertical)
+            self._new_factors.add(
+                gtsam.PoseRotationPrior3D(
+                    X(j), measured, gtsam.noiseModel.Gaussian.Covariance(covariance)
+                )
+            )
+            self.counts["gps_heading_used"] += 1
+            self.inputs_used["gps_heading"] += 1
+        if velocity is not None and abs(velocity.stamp - stamp) <= window:
+            measured = np.append(velocity.value, nav.velocity()[2])
+            covariance = np.diag(np.append(velocity.variance, UNOBSERVED_VARIANCE))
+            self._new_factors.add(
+                gtsam.PriorFactorVector(
+                    V(j), measured, gtsam.noiseModel.Gaussian.Covariance(covariance)
+                )
+            )
+            self.counts["gps_velocity_used"] += 1
+            self.inputs_used["gps_velocity"] += 1
 
     def _gps_noise(self, covariance: np.ndarray) -> gtsam.noiseModel.Base:
         gaussian = gtsam.noiseModel.Gaussian.Covariance(covariance)

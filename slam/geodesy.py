@@ -52,13 +52,19 @@ class LocalFrame:
     def _utm(self) -> pyproj.Transformer:
         return pyproj.Transformer.from_crs("EPSG:4326", self.utm_crs, always_xy=True)
 
+    @cached_property
+    def _utm_zone(self) -> tuple[int, str]:
+        # A CRS database lookup each: far dearer than the transform itself.
+        return int(self.utm_crs.to_epsg()), self.utm_crs.utm_zone
+
     def to_utm(self, xyz: np.ndarray) -> dict:
         """Map point -> UTM easting/northing (m) in the datum's zone, with the zone's EPSG code."""
         lat, lon, h = self.to_wgs84(xyz)
         easting, northing = self._utm.transform(lon, lat)
+        epsg, zone = self._utm_zone
         return {
-            "epsg": int(self.utm_crs.to_epsg()),
-            "zone": self.utm_crs.utm_zone,
+            "epsg": epsg,
+            "zone": zone,
             "easting": float(easting),
             "northing": float(northing),
             "altitude": h,

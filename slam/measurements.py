@@ -44,6 +44,10 @@ class GpsFix:
 
     covariance: 3x3 in local ENU at the fix (m^2), as in sensor_msgs/NavSatFix; None if missing.
     fix_type: 0 none, 1 single, 2 DGPS/SBAS, 4 RTK fixed, 5 RTK float (NMEA GGA quality).
+    heading_deg: true heading of a dual-antenna (or gyrocompass) baseline, degrees clockwise from
+    true north (NMEA HDT/THS), with its 1-sigma in degrees if the receiver gives one.
+    speed_mps, course_deg: speed over ground (m/s) and course over ground (degrees clockwise
+    from true north; None when the receiver has none, e.g. at rest) (NMEA VTG/RMC).
     """
 
     stamp: float
@@ -54,6 +58,10 @@ class GpsFix:
     covariance: np.ndarray | None
     fix_type: int = 1
     satellites: int = 0
+    heading_deg: float | None = None
+    heading_sigma_deg: float | None = None
+    speed_mps: float | None = None
+    course_deg: float | None = None
 
 
 @dataclass(frozen=True)

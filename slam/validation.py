@@ -144,6 +144,17 @@ def _validate_gps(config: SlamConfig, fix: GpsFix) -> None:
             f"sigmas {np.round(sigmas, 4).tolist()} m outside "
             f"[{config.gps.min_sigma}, {config.gps.max_sigma}]",
         )
+    for name, low, high in (
+        ("heading_deg", 0.0, 360.0),
+        ("heading_sigma_deg", 1e-6, 180.0),
+        ("speed_mps", 0.0, 100.0),
+        ("course_deg", 0.0, 360.0),
+    ):
+        value = getattr(fix, name)
+        if value is not None:
+            _finite(name, np.array([value]))
+            if not low <= value <= high:
+                raise Refusal(BAD_SHAPE, f"{name} {value} outside [{low}, {high}]")
 
 
 def _validate_odometry(config: SlamConfig, odom: Odometry) -> None:

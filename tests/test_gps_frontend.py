@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from frontends.gps import open_source, run_gps
+from frontends.gps import run_gps
 from frontends.nmea import NmeaAssembler
+from frontends.sources import open_source
 from tests.daemon_harness import DaemonProcess, run_cli, wait_until
 
 LOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "nmea" / "ublox-zed-f9p-nmea.log"
@@ -51,6 +52,40 @@ def test_real_receiver_log(lines):
     # GST: sigma latitude 2.3 m (north), longitude 3.5 m (east), altitude 4.0 m.
     assert np.allclose(np.sqrt(np.diag(first.covariance)), [3.5, 2.3, 4.0])
     assert first.fix_type == 1 and first.satellites == 12
+    # VTG: 0.025 kn and no course at rest; no heading sentence in this log.
+    assert first.speed_mps == pytest.approx(0.025 * 1852 / 3600)
+    assert first.course_deg is None and first.heading_deg is None
+
+
+def _sentence(body: str) -> str:
+    return f"${body}*{_checksum(body)}"
+
+
+def test_heading_and_course_sentences(lines):
+    """A dual-antenna receiver's epoch: HDT or THS heading, VTG course; THS flagged invalid and a
+    VTG marked not valid are dropped; RMC gives speed and course when VTG is missing."""
+    epoch = [line for line in lines[:60] if line.startswith(("$GNRMC", "$GNGGA", "$GNGST"))]
+    rmc, gga, gst = epoch[:3]
+    moving_rmc = rmc.split("*")[0][1:].replace(",0.025,,", ",4.10,93.5,")
+    cases = {
+        "hdt+vtg": (
+            [_sentence("GNVTG,92.1,T,,M,3.90,N,7.22,K,A"), _sentence("GPHDT,88.42,T")],
+            (88.42, 3.90, 92.1),
+        ),
+        "ths": ([_sentence("GNTHS,271.5,A")], (271.5, 4.10, 93.5)),
+        "invalid": (
+            [_sentence("GNTHS,271.5,V"), _sentence("GNVTG,92.1,T,,M,3.9,N,7.2,K,N")],
+            (None, 4.10, 93.5),
+        ),
+    }
+    for name, (extra, (heading, knots, course)) in cases.items():
+        fixes, assembler = _fixes([_sentence(moving_rmc), *extra, gga, gst])
+        assert len(fixes) == 1, name
+        fix = fixes[0]
+        assert fix.heading_deg == (None if heading is None else pytest.approx(heading)), name
+        assert fix.speed_mps == pytest.approx(knots * 1852 / 3600), name
+        assert fix.course_deg == pytest.approx(course), name
+    assert assembler.counts["heading_invalid"] == 1 and assembler.counts["ground_invalid"] == 1
 
 
 def test_corrupted_copy_counts_errors(lines):

@@ -8,11 +8,19 @@ from tests.factories import errors, estimate, scenario, simulate, vessel
 SIGMA = 1.0  # m, standard-grade GPS per horizontal axis
 
 
-@pytest.fixture(scope="module", params=["with_ahrs", "gps_course_heading"])
+DOPPLER_SIGMA = 0.05  # m/s per axis, a dual-antenna receiver's velocity
+
+
+@pytest.fixture(scope="module", params=["with_ahrs", "gps_course_heading", "dual_antenna"])
 def open_water(request):
+    """AHRS + GPS; GPS alone (heading from the course); a dual-antenna receiver (true heading
+    and Doppler velocity, as NMEA HDT/THS and VTG) without an AHRS."""
     config = vessel().model_copy(deep=True)
-    scn = scenario(gps={"rate": 10, "grade": "standard", "sigma_horizontal": SIGMA})
-    if request.param == "gps_course_heading":
+    gps = {"rate": 10, "grade": "standard", "sigma_horizontal": SIGMA}
+    if request.param == "dual_antenna":
+        gps.update(heading_sigma_deg=0.3, velocity_sigma=DOPPLER_SIGMA)
+    scn = scenario(gps=gps)
+    if request.param != "with_ahrs":
         config.attitude.enabled = False
         scn = scn.model_copy(
             update={"attitude": scn.attitude.model_copy(update={"enabled": False})}
@@ -38,6 +46,8 @@ def test_heading_error_below_2_deg(open_water):
     heading = errors(estimator, run)
     if variant == "with_ahrs":
         assert heading.max_yaw_deg < 2.0
+    elif variant == "dual_antenna":
+        assert heading.max_yaw_deg < 0.5
     else:
         assert heading.rms_yaw_deg < 2.0
 
@@ -47,6 +57,18 @@ def test_status_names_inputs(open_water):
     used = set(estimator.status()["inputs_used"])
     assert {"gps", "imu"} <= used
     assert ("attitude" in used) == (variant == "with_ahrs")
+    assert ({"gps_heading", "gps_velocity"} <= used) == (variant == "dual_antenna")
+
+
+def test_doppler_velocity_tightens_the_velocity(open_water):
+    run, estimator, variant = open_water
+    stamps = np.array([p.stamp for p in estimator.filtered])
+    velocity = np.array([p.velocity for p in estimator.filtered])
+    error = (velocity - run.truth_at(stamps).velocity)[:, :2]
+    rms = float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+    # Fixes differenced over 1 s at sigma 1 m give about 0.1 m/s; Doppler at 0.05 m/s is used
+    # directly (the lever arm's rotation-induced velocity removed).
+    assert rms < (1.2 * np.sqrt(2) * DOPPLER_SIGMA if variant == "dual_antenna" else 0.3)
 
 
 def test_covariance_is_consistent(open_water):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
@@ -19,8 +20,10 @@ from scipy.spatial.transform import Rotation
 
 from frontends.clouds import read_pcd_folder
 from frontends.docks import DockDetector, DockDetectorConfig
-from frontends.gps import open_source, run_gps
+from frontends.gps import run_gps
+from frontends.imu import ImuCsvParser, run_imu
 from frontends.nmea import NmeaAssembler
+from frontends.sources import open_source
 from frontends.vessels import CameraCalibration, DepthFusion, VesselDetector, VesselDetectorConfig
 from slam.config import SlamConfig
 from slam.errors import SlamError
@@ -34,7 +37,7 @@ from transport.demo import run_demo
 from transport.recording import RecordingWriter, read_header
 from transport.render import render_map
 from transport.replay import replay
-from transport.schema import encode, from_measurement
+from transport.schema import Message, batch_imu, encode, from_measurement, key_for
 from transport.simulate import simulate
 from transport.tum import read_tum
 
@@ -120,23 +123,49 @@ def _render_command(args: argparse.Namespace) -> None:
     print("wrote " + ", ".join(str(p) for p in written))
 
 
-def _frontend_command(args: argparse.Namespace) -> None:
+@contextlib.contextmanager
+def _frontend_output(args: argparse.Namespace, config: SlamConfig):
+    """Where a front-end's messages go: a recording (`--record`) or the daemon over Zenoh.
+    Yields (emit, client); client is None when recording."""
+    if getattr(args, "record", None):
+        with RecordingWriter(Path(args.record), config.vessel.name) as writer:
+            yield (lambda message: writer.write(message, received=time.time())), None
+        return
+    with SlamClient(args.connect, config.daemon.prefix) as client:
+        client.wait_alive(args.timeout)
+        publishers: dict = {}
+
+        def emit(message: Message) -> None:
+            key = key_for(message)
+            if key not in publishers:
+                publishers[key] = client.input_publisher(key, message.schema_)
+            publishers[key].put(encode(message))
+
+        yield emit, client
+
+
+def _gps_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     assembler = NmeaAssembler(frame_id=config.gps.frame_id, uere=args.uere)
     lines = open_source(args.source, timeout=args.idle_timeout)
-    if args.record:
-        with RecordingWriter(Path(args.record), config.vessel.name) as writer:
-            run_gps(
-                lines,
-                lambda fix: writer.write(from_measurement(fix), received=time.time()),
-                assembler,
-            )
-    else:
-        with SlamClient(args.connect, config.daemon.prefix) as client:
-            client.wait_alive(args.timeout)
-            publisher = client.input_publisher("sensors/gps", "asv.gps_fix/1")
-            run_gps(lines, lambda fix: publisher.put(encode(from_measurement(fix))), assembler)
+    with _frontend_output(args, config) as (emit, _):
+        run_gps(lines, lambda fix: emit(from_measurement(fix)), assembler)
     print(json.dumps({"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}))
+
+
+def _imu_command(args: argparse.Namespace) -> None:
+    config = load_vessel(args.config)
+    parser = ImuCsvParser(frame_id=config.imu.frame_id, attitude_rate=args.attitude_rate)
+    lines = open_source(args.source, timeout=args.idle_timeout)
+    with _frontend_output(args, config) as (emit, _):
+        run_imu(
+            lines,
+            lambda samples: emit(batch_imu(samples)),
+            lambda attitude: emit(from_measurement(attitude)),
+            parser,
+            batch=args.batch,
+        )
+    print(json.dumps({"counts": dict(parser.counts)}))
 
 
 def _docks_command(args: argparse.Namespace) -> None:
@@ -145,31 +174,12 @@ def _docks_command(args: argparse.Namespace) -> None:
     detector = DockDetector(DockDetectorConfig(noise_sigma=args.noise_sigma))
     frame_id = config.detectors[args.detector].frame_id
     sent = 0
-
-    def arrays():
+    with _frontend_output(args, config) as (emit, _):
         for stamp, points in read_pcd_folder(Path(args.clouds)):
             features = tuple(detector.detect(points, args.roll, args.pitch))
-            yield FeatureArray(stamp, args.detector, frame_id, features)
-
-    if args.record:
-        with RecordingWriter(Path(args.record), config.vessel.name) as writer:
-            for array in arrays():
-                writer.write(from_measurement(array), received=time.time())
-                sent += 1
-    else:
-        with SlamClient(args.connect, config.daemon.prefix) as client:
-            client.wait_alive(args.timeout)
-            sent = _publish_arrays(client, args.detector, arrays())
+            emit(from_measurement(FeatureArray(stamp, args.detector, frame_id, features)))
+            sent += 1
     print(json.dumps({"frames": sent}))
-
-
-def _publish_arrays(client: SlamClient, detector: str, arrays) -> int:
-    publisher = client.input_publisher(f"features/{detector}", "asv.feature_array/1")
-    sent = 0
-    for array in arrays:
-        publisher.put(encode(from_measurement(array)))
-        sent += 1
-    return sent
 
 
 def _vessels_command(args: argparse.Namespace) -> None:
@@ -203,10 +213,12 @@ def _vessels_command(args: argparse.Namespace) -> None:
             features = fusion.fuse(boxes, cloud, stamp, cloud_stamp, ego_motion)
             yield FeatureArray(stamp, args.detector, frame_id, tuple(features))
 
-    with SlamClient(args.connect, config.daemon.prefix) as client:
-        client.wait_alive(args.timeout)
+    sent = 0
+    with _frontend_output(args, config) as (emit, client):
         subscription = client.subscribe_pose(latest_pose.append)
-        sent = _publish_arrays(client, args.detector, arrays())
+        for array in arrays():
+            emit(from_measurement(array))
+            sent += 1
         subscription.undeclare()
     print(json.dumps({"frames": sent}))
 
@@ -323,7 +335,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="s without data before a UDP/serial source counts as ended",
     )
     _add_client_options(gps)
-    gps.set_defaults(run=_frontend_command)
+    gps.set_defaults(run=_gps_command)
+
+    imu = kinds.add_parser("imu", help="IMU CSV lines -> IMU sample batches (+ AHRS attitude)")
+    imu.add_argument(
+        "--source",
+        required=True,
+        help="file:PATH, udp:PORT, tcp:HOST:PORT or serial:DEVICE[:BAUD]; CSV layout in the docs",
+    )
+    imu.add_argument("--config", default="nautilus", help="vessel config (IMU frame, prefix)")
+    imu.add_argument("--record", help="write a recording here instead of publishing")
+    imu.add_argument("--batch", type=int, default=10, help="samples per published message")
+    imu.add_argument(
+        "--attitude-rate", type=float, default=50.0, help="Hz, most AHRS orientations sent"
+    )
+    imu.add_argument(
+        "--idle-timeout", type=float, help="s without data before a stream counts as ended"
+    )
+    _add_client_options(imu)
+    imu.set_defaults(run=_imu_command)
 
     docks = kinds.add_parser("docks", help="LiDAR dock detector over PCD scans")
     docks.add_argument("--clouds", required=True, help="folder of <stamp>.pcd scans")

@@ -97,7 +97,7 @@ def final_pose(estimator: Estimator) -> dict | None:
         "position_sigma_m": np.sqrt(np.diag(latest.covariance)[:3]).tolist(),
     }
     frame = estimator.local_frame
-    if frame is not None and estimator.status()["georeferenced"]:
+    if frame is not None and estimator.georeferenced:
         lat, lon, h = frame.to_wgs84(position)
         pose["wgs84"] = {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h}
         pose["utm"] = frame.to_utm(position)

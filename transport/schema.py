@@ -85,6 +85,10 @@ class GpsFixMsg(Message):
     covariance: Cov3 | None = None  # m^2, ENU
     fix_type: int = Field(1, ge=0, le=9)  # NMEA GGA quality
     satellites: int = Field(0, ge=0, le=255)
+    heading_deg: Annotated[Finite, Field(ge=0, le=360)] | None = None  # true, clockwise from N
+    heading_sigma_deg: Annotated[Finite, Field(gt=0, le=180)] | None = None
+    speed_mps: Annotated[Finite, Field(ge=0, le=100)] | None = None  # over ground
+    course_deg: Annotated[Finite, Field(ge=0, le=360)] | None = None  # over ground, from N
 
 
 class OdometryMsg(Message):
@@ -197,6 +201,10 @@ def to_measurements(message: Message) -> list[Measurement]:
                     _array(message.covariance),
                     message.fix_type,
                     message.satellites,
+                    message.heading_deg,
+                    message.heading_sigma_deg,
+                    message.speed_mps,
+                    message.course_deg,
                 )
             ]
         case FeatureArrayMsg():
@@ -283,6 +291,10 @@ def from_measurement(measurement: Measurement) -> Message:
                 covariance=_list(measurement.covariance),
                 fix_type=measurement.fix_type,
                 satellites=measurement.satellites,
+                heading_deg=measurement.heading_deg,
+                heading_sigma_deg=measurement.heading_sigma_deg,
+                speed_mps=measurement.speed_mps,
+                course_deg=measurement.course_deg,
             )
         case Odometry():
             return OdometryMsg(

@@ -21,7 +21,7 @@ def pose_message(estimator: Estimator, estimate: PoseEstimate) -> PoseMsg:
         "propagated": estimate.stamp > estimator.keyframe_stamps[estimate.keyframe],
     }
     frame = estimator.local_frame
-    if frame is not None and estimator.status()["georeferenced"]:
+    if frame is not None and estimator.georeferenced:
         lat, lon, h = frame.to_wgs84(estimate.position)
         message["wgs84"] = {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h}
         message["utm"] = frame.to_utm(estimate.position)
@@ -65,7 +65,7 @@ def _xyzw(pose) -> list[float]:
 
 def _georeference(estimator: Estimator, position: np.ndarray) -> dict:
     frame = estimator.local_frame
-    if frame is None or not estimator.status()["georeferenced"]:
+    if frame is None or not estimator.georeferenced:
         return {}
     lat, lon, h = frame.to_wgs84(position)
     return {

@@ -52,6 +52,10 @@ class GpsSim(StrictModel):
     sigma_vertical: float | None = Field(None, gt=0)
     outages: list[Outage] = Field(default_factory=list)
     multipath: list[Multipath] = Field(default_factory=list)
+    # A dual-antenna receiver's true heading (HDT/THS) with this 1-sigma; None: no heading.
+    heading_sigma_deg: float | None = Field(None, gt=0)
+    # Doppler speed and course over ground (VTG) with this 1-sigma per axis; None: not sent.
+    velocity_sigma: float | None = Field(None, gt=0)  # m/s
 
     def sigmas(self) -> tuple[float, float]:
         default_h, default_v = (1.0, 1.5) if self.grade == "standard" else (0.02, 0.03)

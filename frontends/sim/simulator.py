@@ -293,6 +293,7 @@ class Simulator:
             keep &= ~((t >= outage.start) & (t < outage.start + outage.duration))
         covariance = np.diag(sigmas**2)
         fix_type = 4 if sim.grade == "rtk" else 1
+        heading, speed, course = self._gnss_motion(truth, lever, len(t))
         fixes = []
         for i in np.flatnonzero(keep):
             lat, lon, h = self.local_frame.to_wgs84(measured[i])
@@ -306,9 +307,33 @@ class Simulator:
                     covariance,
                     fix_type,
                     14,
+                    None if heading is None else float(heading[i]),
+                    sim.heading_sigma_deg,
+                    None if speed is None else float(speed[i]),
+                    None if course is None else float(course[i]),
                 )
             )
         return fixes
+
+    def _gnss_motion(self, truth, lever: np.ndarray, n: int):
+        """True heading of a baseline along base_link x, and the antenna's speed and course over
+        ground, each with the scenario's noise (None when the receiver does not send it). The
+        noise is drawn only when enabled, so other scenarios keep their random sequence."""
+        sim = self.scenario.gps
+        heading = speed = course = None
+        if sim.heading_sigma_deg is not None:
+            forward = truth.rotation[:, :, 0]
+            true_heading = np.degrees(np.arctan2(forward[:, 0], forward[:, 1]))
+            heading = (true_heading + self.rng.normal(0, sim.heading_sigma_deg, n)) % 360.0
+        if sim.velocity_sigma is not None:
+            lever_velocity = np.einsum(
+                "nij,nj->ni", truth.rotation, np.cross(truth.omega_body, lever)
+            )
+            ground = (truth.velocity + lever_velocity)[:, :2]
+            ground = ground + self.rng.normal(0, sim.velocity_sigma, (n, 2))
+            speed = np.linalg.norm(ground, axis=1)
+            course = np.degrees(np.arctan2(ground[:, 0], ground[:, 1])) % 360.0
+        return heading, speed, course
 
     def _odometry(self) -> list[Odometry]:
         sim = self.scenario.odometry

@@ -1,0 +1,115 @@
+"""IMU front-end: the documented CSV layout from a file, a serial port and as a process whose
+recording, fused with the simulated GPS, gives the same trajectory as the simulator's own IMU."""
+
+import socketserver
+import threading
+from typing import ClassVar
+
+import numpy as np
+import pytest
+
+from frontends.imu import ImuCsvParser, ImuFormatError, run_imu
+from frontends.sources import open_source
+from slam.estimator import Estimator
+from slam.measurements import Attitude, ImuSample
+from tests.daemon_harness import run_cli
+from tests.factories import scenario, simulate, vessel
+from transport.recording import read_messages
+from transport.schema import to_measurements
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate(scenario(legs=scenario().legs[:2]))
+
+
+def _samples(run) -> list[ImuSample]:
+    return [m for m in run.measurements if isinstance(m, ImuSample)]
+
+
+def _csv(samples, quaternion=None) -> list[str]:
+    """Rows in a column order of our choosing, named by the header (repr keeps every bit)."""
+    lines = ["gx,gy,gz,stamp,ax,ay,az" + (",qx,qy,qz,qw" if quaternion is not None else "")]
+    for s in samples:
+        row = [*s.gyro, s.stamp, *s.accel] + ([] if quaternion is None else list(quaternion))
+        lines.append(",".join(repr(float(v)) for v in row))
+    return lines
+
+
+def _parse(lines, **kwargs):
+    parsed, attitudes = [], []
+    parser = run_imu(iter(lines), parsed.extend, attitudes.append, ImuCsvParser(**kwargs))
+    return parsed, attitudes, parser
+
+
+def test_header_layout_and_bad_lines(run):
+    samples = _samples(run)[:500]
+    lines = _csv(samples)
+    lines[10:10] = ["# a comment", "1.0,2.0", "a,b,c,d,e,f,g", "0,0,nan,1,0,0,9.8", ""]
+    parsed, attitudes, parser = _parse(lines)
+    assert parser.counts["bad_line"] == 3 and parser.counts["samples"] == 500
+    assert not attitudes
+    for got, want in zip(parsed, samples, strict=True):
+        assert got.stamp == want.stamp
+        assert np.array_equal(got.accel, want.accel) and np.array_equal(got.gyro, want.gyro)
+
+
+def test_positional_rows_with_orientation_and_nanosecond_stamps():
+    quaternion = [0.0, 0.0, np.sin(0.25), np.cos(0.25)]
+    rows = [
+        f"{1.7e9 + i / 400:.4f},0.1,0.0,9.81,0.0,0.0,0.01," + ",".join(map(str, quaternion))
+        for i in range(400)
+    ]
+    parsed, attitudes, parser = _parse(rows, attitude_rate=50.0)
+    assert len(parsed) == 400 and parser.counts["bad_line"] == 0
+    # 400 Hz orientation decimated to the 50 Hz asked for.
+    assert len(attitudes) == 50 and isinstance(attitudes[0], Attitude)
+    assert np.allclose(attitudes[0].quaternion_xyzw, quaternion)
+    nanoseconds = ["stamp_ns,ax,ay,az,gx,gy,gz", "1700000000123456789,0,0,9.81,0,0,0"]
+    parsed, _, _ = _parse(nanoseconds)
+    assert parsed[0].stamp == pytest.approx(1700000000.123456789, abs=1e-6)
+    unit = rows[0].rsplit(",", 4)[0] + ",0,0,0.5,0.5"
+    _, attitudes, parser = _parse([unit])
+    assert not attitudes and parser.counts["bad_quaternion"] == 1
+    with pytest.raises(ImuFormatError, match="lacks"):
+        _parse(["time,ax,ay,az,gx,gy,gz"])
+
+
+class _LineServer(socketserver.BaseRequestHandler):
+    lines: ClassVar[list[str]] = []
+
+    def handle(self):
+        self.request.sendall("".join(line + "\r\n" for line in self.lines).encode())
+
+
+def test_serial_source_through_pyserial(run):
+    """A serial IMU, with pyserial's socket:// port standing in for the cable."""
+    samples = _samples(run)[:200]
+    _LineServer.lines = _csv(samples)
+    with socketserver.TCPServer(("127.0.0.1", 0), _LineServer) as server:
+        threading.Thread(target=server.handle_request, daemon=True).start()
+        port = server.server_address[1]
+        lines = open_source(f"serial:socket://127.0.0.1:{port}", timeout=2.0)
+        parsed, _, _ = _parse(lines)
+    assert [s.stamp for s in parsed] == [s.stamp for s in samples]
+
+
+def test_frontend_process_recording_equals_the_simulated_imu(tmp_path, run):
+    path = tmp_path / "imu.csv"
+    path.write_text("\n".join(_csv(_samples(run))) + "\n")
+    out = run_cli("frontend", "imu", "--source", f"file:{path}", "--record", str(tmp_path / "r"))
+    assert f'"samples": {len(_samples(run))}' in out
+    messages = [m for _, m in read_messages(tmp_path / "r")]
+    assert all(len(m.samples) <= 10 for m in messages)
+    recorded = [s for m in messages for s in to_measurements(m)]
+    others = [m for m in run.measurements if not isinstance(m, ImuSample)]
+    merged = sorted(recorded + others, key=lambda m: m.stamp)
+    results = []
+    for measurements in (merged, sorted(run.measurements, key=lambda m: m.stamp)):
+        estimator = Estimator(vessel())
+        for measurement in measurements:
+            estimator.add(measurement)
+        estimator.flush()
+        results.append(np.array([p.translation() for _, p in estimator.trajectory()]))
+    assert results[0].shape == results[1].shape and len(results[0]) > 50
+    assert np.abs(results[0] - results[1]).max() < 1e-9
