@@ -6,12 +6,12 @@ core 1. Run: `.venv/bin/python -m benchmarks.daemon_bench`. Writes benchmarks/re
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -81,7 +81,7 @@ class DaemonUnderTest:
 def publish_paced(
     daemon: DaemonUnderTest,
     messages: list[tuple[float, object]],
-    published: dict[float, float],
+    published: dict[tuple[str, float], float],
     every_second=None,
 ) -> None:
     """Publish at the pace of the recorded receive times; note each feature frame's publish time."""
@@ -101,7 +101,7 @@ def publish_paced(
                 )
             publishers[key].put(encode(message))
             if isinstance(message, FeatureArrayMsg):
-                published[message.stamp] = time.monotonic()
+                published[(message.detector, message.stamp)] = time.monotonic()
             if every_second is not None and time.monotonic() >= next_sample:
                 every_second()
                 next_sample += 1.0
@@ -155,45 +155,74 @@ def live_tail(daemon: DaemonUnderTest, sim: Path, after: float, seconds: float =
     stamps = [m.samples[-1].stamp for _, m in tail if isinstance(m, ImuBatchMsg)]
     stamps = np.arange(stamps[0] + 0.5, stamps[-1] - 0.5, 0.1)
     messages = sorted(tail + buoy_frames(sim, stamps), key=lambda item: item[0])
-    published: dict[float, float] = {}
-    probe = MapProbe(daemon.client)
+    published: dict[tuple[str, float], float] = {}
+    probe = MapProbe(daemon.client, daemon.endpoint)
     publish_paced(daemon, messages, published)
     time.sleep(1.5)  # the reorder lag: the last frames reach the graph
     probe.stop()
     return probe.latencies(published)
 
 
-class MapProbe:
-    """Polls the map every 5 ms as an autopilot would and notes when each feature frame's capture
-    stamp first shows: among the live detections (placed on arrival, before the reorder lag) and
-    as a landmark's `last_seen` (taken into the graph)."""
+def _poll_map(endpoint: str, stop, results) -> None:
+    """The autopilot: its own process (as on the vessel, and so that the publisher's Python
+    does not delay it). It notes when each feature frame first shows: pushed on
+    slam/map/changes, among the live detections of a map query polled every 5 ms (both by
+    detector and stamp), and as a landmark's last_seen."""
+    live: dict[tuple[str, float], float] = {}
+    pushed: dict[tuple[str, float], float] = {}
+    committed: dict[float, float] = {}
 
-    def __init__(self, client: SlamClient) -> None:
-        self.client = client
-        self.live: dict[float, float] = {}
-        self.committed: dict[float, float] = {}
-        self._done = threading.Event()
-        self._thread = threading.Thread(target=self._poll, daemon=True)
-        self._thread.start()
+    def on_change(change: dict) -> None:
+        now = time.monotonic()
+        for detection in change["live_detections"]:
+            pushed.setdefault((detection["detector"], detection["stamp"]), now)
 
-    def _poll(self) -> None:
-        while not self._done.is_set():
-            snapshot = self.client.map()
-            now = time.monotonic()
+    with SlamClient([endpoint], PREFIX) as client:
+        subscription = client.subscribe_map_changes(on_change)
+        while not stop.is_set():
+            snapshot = client.map()
+            now = time.monotonic()  # CLOCK_MONOTONIC: the same clock in every process
             for detection in snapshot.get("live_detections", []):
-                self.live.setdefault(detection["stamp"], now)
+                live.setdefault((detection["detector"], detection["stamp"]), now)
             for landmark in snapshot.get("landmarks", []):
-                self.committed.setdefault(landmark["last_seen"], now)
+                committed.setdefault(landmark["last_seen"], now)
             time.sleep(0.005)  # the autopilot's query period
+        subscription.undeclare()
+    results.put((pushed, live, committed))
+
+
+class MapProbe:
+    def __init__(self, client: SlamClient, endpoint: str) -> None:
+        context = multiprocessing.get_context("spawn")
+        self._stop = context.Event()
+        self._results = context.Queue()
+        self._process = context.Process(
+            target=_poll_map, args=(endpoint, self._stop, self._results)
+        )
+        self._process.start()
+        client.wait_alive(30)
+        self.pushed: dict = {}
+        self.live: dict = {}
+        self.committed: dict = {}
 
     def stop(self) -> None:
-        self._done.set()
-        self._thread.join()
+        self._stop.set()
+        self.pushed, self.live, self.committed = self._results.get(timeout=60)
+        self._process.join(timeout=60)
 
-    def latencies(self, published: dict[float, float]) -> dict:
+    def latencies(self, published: dict[tuple[str, float], float]) -> dict:
+        """p50, p99 (ms) and frames seen: live by (detector, stamp); committed by stamp, from
+        the first frame published with it."""
+        first: dict[float, float] = {}
+        for (_, stamp), when in sorted(published.items(), key=lambda item: item[1]):
+            first.setdefault(stamp, when)
         result = {}
-        for name, visible in (("live", self.live), ("committed", self.committed)):
-            ms = np.array([visible[s] - published[s] for s in published if s in visible]) * 1e3
+        for name, visible, sent in (
+            ("pushed", self.pushed, published),
+            ("live", self.live, published),
+            ("committed", self.committed, first),
+        ):
+            ms = np.array([visible[k] - sent[k] for k in sent if k in visible]) * 1e3
             result[name] = (
                 float(np.percentile(ms, 50)),
                 float(np.percentile(ms, 99)),
@@ -222,8 +251,8 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     start = messages[0][0]
     messages = [(r, m) for r, m in messages if r - start <= seconds]
     daemon = DaemonUnderTest(folder / "daemon")
-    published: dict[float, float] = {}
-    probe = MapProbe(daemon.client)
+    published: dict[tuple[str, float], float] = {}
+    probe = MapProbe(daemon.client, daemon.endpoint)
     cpu0, wall0 = daemon.cpu_seconds(), time.monotonic()
     rss, depth = [], []
 
@@ -254,6 +283,10 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
         "rates": {k: v / seconds for k, v in rates.items()},
         "latency": probe.latencies(published),
         "keyframes": status["estimator"]["keyframes"],
+        "inside": {
+            name: status["daemon"][f"{name}_ms"]
+            for name in ("intake", "query_wait", "query_service", "update")
+        },
     }
 
 
@@ -304,13 +337,17 @@ def query_latency(folder: Path, keyframes: int) -> dict:
     return results
 
 
+def _ms(stats: dict) -> str:
+    return f"{stats['p50']:.1f} / {stats['p99']:.1f} / {stats['max']:.1f} ms"
+
+
 def _latency_row(run: str, keyframes: int, latency: dict) -> str:
     cells = [
         f"{latency[name][0]:.1f} / {latency[name][1]:.1f} ({latency[name][2]} / "
         f"{latency['frames']})"
-        for name in ("live", "committed")
+        for name in ("pushed", "live", "committed")
     ]
-    return f"| {run} | {keyframes} | {cells[0]} | {cells[1]} | p99 < 25 ms |"
+    return f"| {run} | {keyframes} | {cells[0]} | {cells[1]} | {cells[2]} | p99 < 25 ms |"
 
 
 def report(load: dict, queries: list[dict]) -> str:
@@ -335,16 +372,28 @@ def report(load: dict, queries: list[dict]) -> str:
         f"{load['queue_max_depth_seen']} | bounded |",
         f"| dropped | {load['dropped'] or 0} | 0 |",
         f"| keyframes at end | {load['keyframes']} | |",
+        *[
+            f"| daemon {label}, p50 / p99 / max | {_ms(load['inside'][name])} | |"
+            for name, label in (
+                ("intake", "receive callback -> input buffered"),
+                ("query_wait", "query wait"),
+                ("query_service", "query service"),
+                ("update", "iSAM2 update"),
+            )
+        ],
         "",
-        "## Feature publish -> visible in a map query (p50 / p99 ms, frames seen / published)",
+        "## Feature publish -> seen by the autopilot (p50 / p99 ms, frames seen / published)",
         "",
-        "`live`: the frame among the map's `live_detections` (placed with the IMU-propagated "
-        "pose and associated on arrival). `committed`: the frame taken into the graph (a "
-        "landmark's `last_seen`), which waits for the reorder lag (`estimator.lag`, 1.0 s) so "
-        "that late and shuffled delivery stays exact. The autopilot polls every 5 ms.",
+        "`pushed`: the frame's detections arrive on `slam/map/changes` (placed with the "
+        "IMU-propagated pose and associated on arrival). `polled`: they show among the "
+        "`live_detections` of a map query polled every 5 ms (the poll period and round trip "
+        "add up to about 10 ms). `committed`: the frame is in the graph (a landmark's "
+        "`last_seen`), after the reorder lag (`estimator.lag`, 1.0 s) that keeps late and "
+        "shuffled delivery exact. Frames without detections never show and are not counted. "
+        "The autopilot is its own process.",
         "",
-        "| run | keyframes | live | committed | goal |",
-        "|---|---|---|---|---|",
+        "| run | keyframes | pushed | polled | committed | goal |",
+        "|---|---|---|---|---|---|",
         _latency_row("sustained load", load["keyframes"], load["latency"]),
         *[_latency_row("recovered + 30 s live", q["keyframes"], q["latency"]) for q in queries],
         "",

@@ -251,6 +251,9 @@ class DaemonConfig(StrictModel):
     prefix: str = "asv/nautilus"
     pose_rate: float = Field(10.0, gt=0, le=200)  # Hz on <prefix>/slam/pose
     status_rate: float = Field(1.0, gt=0)  # Hz on <prefix>/slam/status
+    # Most landmark change messages a second on <prefix>/slam/map/changes (live detections are
+    # pushed as they arrive).
+    map_changes_rate: float = Field(5.0, gt=0)
     queues: QueueConfig = QueueConfig()
     data_dir: str = "runs/daemon"  # recording segments and recovery
     fsync: bool = False  # fsync each line; flush alone already survives a process kill

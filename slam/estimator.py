@@ -267,6 +267,11 @@ class Estimator:
         return self._initialized
 
     @property
+    def updates(self) -> int:
+        """iSAM2 updates so far: the version of every estimate derived from the graph."""
+        return self._updates
+
+    @property
     def georeferenced(self) -> bool:
         """Whether the map frame is tied to WGS84 by GPS (not only by a configured datum)."""
         return self._georeferenced

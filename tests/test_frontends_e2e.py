@@ -1,17 +1,23 @@
-"""The LiDAR dock front-end as its own process against a live daemon: its docks reach the map."""
+"""The dock and vessel front-ends as their own processes against a live daemon, reading files or
+raw sensor data over Zenoh: their docks and buoys reach the map."""
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+import zenoh
 from scipy.spatial.transform import Rotation
 
-from frontends.clouds import write_pcd
+from frontends.clouds import read_pcd_folder, write_pcd
 from frontends.sim.lidar import OS1_128, HarborScanner
 from frontends.sim.scenario import WorldObject
 from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
-from tests.daemon_harness import PREFIX, DaemonProcess, run_cli
+from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
 from tests.factories import scenario, vessel
 from transport.client import SlamClient
+from transport.raw import encode_cloud, encode_image
 from transport.recording import RECORDING_NAME, read_messages
 from transport.simulate import simulate
 
@@ -27,21 +33,61 @@ PIER = WorldObject(
 SPLIT = 21.0  # s into the run: navigation before, dock scans just before it, navigation after
 
 
-def _frontend_mid_run(tmp_path, recording, split, frames, frontend_args):
+def _run_frontend(frontend_args, endpoint, driver, client) -> str:
+    """The front-end process; with a `driver`, it reads raw data over Zenoh, which the driver
+    sends once the front-end's liveliness token says it is subscribed."""
+    if driver is None:
+        return run_cli(*frontend_args, "--connect", endpoint)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "transport.cli", *frontend_args, "--connect", endpoint],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        detector = "lidar_docks" if "docks" in frontend_args else "camera_objects"
+        client.wait_alive(30, who=f"frontends/{detector}")
+        driver(client.session)
+        out, _ = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 0
+    return out
+
+
+def _frontend_mid_run(tmp_path, recording, split, frames, frontend_args, driver=None):
     """Navigation up to `split` into a live daemon, then the front-end process (its frames are
     stamped just before the split, within the lag), then the rest of the navigation. Returns
     the map while the frames still wait in the reorder buffer, the final map, and the status."""
     received = sum(1 for _ in read_messages(recording))
     with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as nav:
+        changes = []
+        subscription = nav.subscribe_map_changes(changes.append)
         nav.publish_recording(recording, speed=40.0, stop=split)
         daemon.wait_received(split)
-        out = run_cli(*frontend_args, "--connect", daemon.endpoint)
+        out = _run_frontend(frontend_args, daemon.endpoint, driver, nav)
         assert f'"frames": {frames}' in out
         daemon.wait_received(split + frames, timeout=30)
         waiting = daemon.client.map()
         nav.publish_recording(recording, speed=40.0, start=split)
         daemon.wait_received(received + frames)
-        return waiting, daemon.client.map(), daemon.client.status()
+        final = daemon.client.map()
+        wait_until(lambda: _changed_ids(changes) >= {lm["id"] for lm in final["landmarks"]})
+        subscription.undeclare()
+        _assert_pushed_live_frames(changes, waiting, frames)
+        return waiting, final, daemon.client.status()
+
+
+def _changed_ids(changes) -> set[int]:
+    return {lm["id"] for change in changes for lm in change["landmarks"]}
+
+
+def _assert_pushed_live_frames(changes, waiting, frames) -> None:
+    """Every frame with a detection was pushed on slam/map/changes as it arrived, the same
+    placement the map query showed for the newest."""
+    pushed = [c for c in changes if c["live_detections"]]
+    assert len(pushed) == frames
+    newest = pushed[-1]["live_detections"]
+    assert [d["position"] for d in newest] == [d["position"] for d in waiting["live_detections"]]
 
 
 def _live_stamps(snapshot) -> list[float]:
@@ -56,7 +102,22 @@ def _assert_one_near(snapshot, run, object_class, true_position, tolerance, part
     assert np.linalg.norm(where[:2] - np.array(true_position[:2])) < tolerance
 
 
-def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
+def _cloud_driver(folder, key="raw/lidar"):
+    """A LiDAR driver: the scans of `folder`, as raw clouds over Zenoh."""
+
+    def send(session):
+        publisher = session.declare_publisher(
+            f"{PREFIX}/{key}", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        for stamp, points in read_pcd_folder(folder):
+            payload, attachment = encode_cloud(stamp, "lidar", points)
+            publisher.put(payload, attachment=attachment)
+
+    return send
+
+
+@pytest.mark.parametrize("source", ["files", "zenoh"])
+def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path, source):
     config = vessel()
     run = simulate(scenario(legs=scenario().legs[:2], objects=[PIER]), config, tmp_path / "sim")
     recording = tmp_path / "sim" / RECORDING_NAME
@@ -73,13 +134,13 @@ def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path):
         points, _ = scanner.scan(rotation, position, 0.0, rng)
         write_pcd(tmp_path / "scans", float(stamp), points)
 
-    waiting, snapshot, status = _frontend_mid_run(
-        tmp_path,
-        recording,
-        split,
-        8,
-        ["frontend", "docks", "--clouds", str(tmp_path / "scans")],
-    )
+    frontend = ["frontend", "docks", "--clouds", str(tmp_path / "scans")]
+    driver = None
+    if source == "zenoh":
+        frontend = ["frontend", "docks", "--zenoh-clouds", "raw/lidar", "--max-frames", "8"]
+        frontend += ["--keep", "50"]
+        driver = _cloud_driver(tmp_path / "scans")
+    waiting, snapshot, status = _frontend_mid_run(tmp_path, recording, split, 8, frontend, driver)
     assert status["estimator"]["counts"].get("features_used") == 8
     _assert_one_near(snapshot, run, "dock_straight", PIER.position, 2.0)
     # Before the graph took the scans in, the map already showed the newest one, in place.
@@ -105,7 +166,8 @@ def _buoy_cloud(run, stamp, rng):
     return (np.vstack([buoy, wall]) - position) @ rotation
 
 
-def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path):
+@pytest.mark.parametrize("source", ["files", "zenoh"])
+def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path, source):
     import cv2
 
     from frontends.vessels import CameraCalibration
@@ -146,22 +208,31 @@ def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path):
     ]
     model = constant_yolo(tmp_path, np.array([row], dtype=np.float32))
 
-    waiting, snapshot, _ = _frontend_mid_run(
-        tmp_path,
-        recording,
-        split,
-        6,
-        [
-            "frontend",
-            "vessels",
-            "--model",
-            model,
-            "--images",
-            str(tmp_path / "images"),
-            "--clouds",
-            str(tmp_path / "clouds"),
-        ],
-    )
+    frontend = ["frontend", "vessels", "--model", model]
+    if source == "files":
+        frontend += ["--images", str(tmp_path / "images"), "--clouds", str(tmp_path / "clouds")]
+        driver = None
+    else:
+        frontend += ["--zenoh-images", "raw/camera", "--zenoh-clouds", "raw/lidar"]
+        frontend += ["--max-frames", "6", "--keep", "50"]
+
+        def driver(session):
+            """Camera and LiDAR drivers: each image right after the cloud captured before it."""
+            images = session.declare_publisher(
+                f"{PREFIX}/raw/camera", congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            clouds = session.declare_publisher(
+                f"{PREFIX}/raw/lidar", congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            for cloud_stamp, points in read_pcd_folder(tmp_path / "clouds"):
+                payload, attachment = encode_cloud(cloud_stamp, "lidar", points)
+                clouds.put(payload, attachment=attachment)
+                stamp = cloud_stamp + 0.05
+                image = cv2.imread(str(tmp_path / "images" / f"{stamp:.6f}.png"))
+                payload, attachment = encode_image(stamp, "camera", image)
+                images.put(payload, attachment=attachment)
+
+    waiting, snapshot, _ = _frontend_mid_run(tmp_path, recording, split, 6, frontend, driver)
     _assert_one_near(snapshot, run, "buoy", BUOY.position, 1.5)
     assert _live_stamps(waiting) == pytest.approx([stamps[-1]], abs=1e-5)
     _assert_one_near(waiting, run, "buoy", BUOY.position, 1.5, "live_detections")

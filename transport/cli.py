@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import signal
@@ -12,32 +11,22 @@ import threading
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 from rich.console import Console
 from rich.table import Table
-from scipy.spatial.transform import Rotation
 
-from frontends.clouds import read_pcd_folder
-from frontends.docks import DockDetector, DockDetectorConfig
-from frontends.gps import run_gps
-from frontends.imu import ImuCsvParser, run_imu
-from frontends.nmea import NmeaAssembler
-from frontends.sources import open_source
-from frontends.vessels import CameraCalibration, DepthFusion, VesselDetector, VesselDetectorConfig
 from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.evaluation import reframe, trajectory_errors
 from slam.geodesy import Datum, LocalFrame
-from slam.measurements import FeatureArray
 from transport.client import SlamClient
 from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
 from transport.daemon import Daemon
 from transport.demo import run_demo
-from transport.recording import RecordingWriter, read_header
+from transport.frontend_cli import add_frontend_parsers
+from transport.recording import read_header
 from transport.render import render_map
 from transport.replay import replay
-from transport.schema import Message, batch_imu, encode, from_measurement, key_for
 from transport.simulate import simulate
 from transport.tum import read_tum
 
@@ -121,106 +110,6 @@ def _render_command(args: argparse.Namespace) -> None:
             truth_xy = reframe(positions, *frames)[:, :2]
     written = render_map(snapshot, Path(args.out), truth_xy, truth_objects=truth_objects)
     print("wrote " + ", ".join(str(p) for p in written))
-
-
-@contextlib.contextmanager
-def _frontend_output(args: argparse.Namespace, config: SlamConfig):
-    """Where a front-end's messages go: a recording (`--record`) or the daemon over Zenoh.
-    Yields (emit, client); client is None when recording."""
-    if getattr(args, "record", None):
-        with RecordingWriter(Path(args.record), config.vessel.name) as writer:
-            yield (lambda message: writer.write(message, received=time.time())), None
-        return
-    with SlamClient(args.connect, config.daemon.prefix) as client:
-        client.wait_alive(args.timeout)
-        publishers: dict = {}
-
-        def emit(message: Message) -> None:
-            key = key_for(message)
-            if key not in publishers:
-                publishers[key] = client.input_publisher(key, message.schema_)
-            publishers[key].put(encode(message))
-
-        yield emit, client
-
-
-def _gps_command(args: argparse.Namespace) -> None:
-    config = load_vessel(args.config)
-    assembler = NmeaAssembler(frame_id=config.gps.frame_id, uere=args.uere)
-    lines = open_source(args.source, timeout=args.idle_timeout)
-    with _frontend_output(args, config) as (emit, _):
-        run_gps(lines, lambda fix: emit(from_measurement(fix)), assembler)
-    print(json.dumps({"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}))
-
-
-def _imu_command(args: argparse.Namespace) -> None:
-    config = load_vessel(args.config)
-    parser = ImuCsvParser(frame_id=config.imu.frame_id, attitude_rate=args.attitude_rate)
-    lines = open_source(args.source, timeout=args.idle_timeout)
-    with _frontend_output(args, config) as (emit, _):
-        run_imu(
-            lines,
-            lambda samples: emit(batch_imu(samples)),
-            lambda attitude: emit(from_measurement(attitude)),
-            parser,
-            batch=args.batch,
-        )
-    print(json.dumps({"counts": dict(parser.counts)}))
-
-
-def _docks_command(args: argparse.Namespace) -> None:
-    """Dock detector over a folder of `<stamp>.pcd` scans, features to the daemon or a file."""
-    config = load_vessel(args.config)
-    detector = DockDetector(DockDetectorConfig(noise_sigma=args.noise_sigma))
-    frame_id = config.detectors[args.detector].frame_id
-    sent = 0
-    with _frontend_output(args, config) as (emit, _):
-        for stamp, points in read_pcd_folder(Path(args.clouds)):
-            features = tuple(detector.detect(points, args.roll, args.pitch))
-            emit(from_measurement(FeatureArray(stamp, args.detector, frame_id, features)))
-            sent += 1
-    print(json.dumps({"frames": sent}))
-
-
-def _vessels_command(args: argparse.Namespace) -> None:
-    """Camera detector over `<stamp>.png` images with `<stamp>.pcd` clouds nearest in time."""
-    config = load_vessel(args.config)
-    detector_config = VesselDetectorConfig(class_names=args.classes.split(","))
-    detector = VesselDetector(args.model, detector_config)
-    fusion = DepthFusion(CameraCalibration(), detector_config)
-    clouds = list(read_pcd_folder(Path(args.clouds)))
-    frame_id = config.detectors[args.detector].frame_id
-    lidar_to_base = config.vessel.frames["lidar"]
-    latest_pose: list = []
-
-    def ego_motion(t_from: float, t_to: float) -> np.ndarray:
-        """Constant-velocity motion of the LiDAR between the two times, from the daemon's pose."""
-        motion = np.eye(4)
-        if latest_pose:
-            pose = latest_pose[-1]
-            x, y, z, w = pose.quaternion_xyzw
-            base = Rotation.from_quat([x, y, z, w]).as_matrix()
-            mount = Rotation.from_quat(lidar_to_base.rotation_xyzw).as_matrix()
-            velocity_lidar = (base @ mount).T @ np.array(pose.velocity)
-            motion[:3, 3] = -velocity_lidar * (t_to - t_from)
-        return motion
-
-    def arrays():
-        for path in sorted(Path(args.images).glob("*.png"), key=lambda p: float(p.stem)):
-            stamp = float(path.stem)
-            cloud_stamp, cloud = min(clouds, key=lambda c: abs(c[0] - stamp))
-            boxes = detector.detect(cv2.imread(str(path)))
-            features = fusion.fuse(boxes, cloud, stamp, cloud_stamp, ego_motion)
-            yield FeatureArray(stamp, args.detector, frame_id, tuple(features))
-
-    sent = 0
-    with _frontend_output(args, config) as (emit, client):
-        subscription = client.subscribe_pose(latest_pose.append)
-        for array in arrays():
-            emit(from_measurement(array))
-            sent += 1
-        subscription.undeclare()
-    print(json.dumps({"frames": sent}))
 
 
 def _run_command(args: argparse.Namespace) -> None:
@@ -318,63 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--truth", help="ground_truth_map.json to overlay (and its .tum beside)")
     render.set_defaults(run=_render_command)
 
-    frontend = verbs.add_parser("frontend", help="run a sensor front-end")
-    kinds = frontend.add_subparsers(dest="frontend", required=True)
-    gps = kinds.add_parser("gps", help="NMEA 0183 receiver -> GPS fixes")
-    gps.add_argument(
-        "--source",
-        required=True,
-        help="file:PATH, udp:PORT (10110), tcp:HOST:PORT or serial:DEVICE[:BAUD]",
-    )
-    gps.add_argument("--config", default="nautilus", help="vessel config (frame, key prefix)")
-    gps.add_argument("--record", help="write a recording here instead of publishing")
-    gps.add_argument("--uere", type=float, default=3.0, help="m, for the HDOP fallback")
-    gps.add_argument(
-        "--idle-timeout",
-        type=float,
-        help="s without data before a UDP/serial source counts as ended",
-    )
-    _add_client_options(gps)
-    gps.set_defaults(run=_gps_command)
-
-    imu = kinds.add_parser("imu", help="IMU CSV lines -> IMU sample batches (+ AHRS attitude)")
-    imu.add_argument(
-        "--source",
-        required=True,
-        help="file:PATH, udp:PORT, tcp:HOST:PORT or serial:DEVICE[:BAUD]; CSV layout in the docs",
-    )
-    imu.add_argument("--config", default="nautilus", help="vessel config (IMU frame, prefix)")
-    imu.add_argument("--record", help="write a recording here instead of publishing")
-    imu.add_argument("--batch", type=int, default=10, help="samples per published message")
-    imu.add_argument(
-        "--attitude-rate", type=float, default=50.0, help="Hz, most AHRS orientations sent"
-    )
-    imu.add_argument(
-        "--idle-timeout", type=float, help="s without data before a stream counts as ended"
-    )
-    _add_client_options(imu)
-    imu.set_defaults(run=_imu_command)
-
-    docks = kinds.add_parser("docks", help="LiDAR dock detector over PCD scans")
-    docks.add_argument("--clouds", required=True, help="folder of <stamp>.pcd scans")
-    docks.add_argument("--config", default="nautilus")
-    docks.add_argument("--detector", default="lidar_docks", help="detector name in the config")
-    docks.add_argument("--noise-sigma", type=float, default=0.05, help="m, LiDAR point noise")
-    docks.add_argument("--roll", type=float, default=0.0, help="rad, sensor roll (levelling)")
-    docks.add_argument("--pitch", type=float, default=0.0, help="rad, sensor pitch")
-    docks.add_argument("--record", help="write a recording here instead of publishing")
-    _add_client_options(docks)
-    docks.set_defaults(run=_docks_command)
-
-    vessels = kinds.add_parser("vessels", help="camera vessel/buoy detector (ONNX YOLO + LiDAR)")
-    vessels.add_argument("--model", required=True, help="YOLO exported to ONNX")
-    vessels.add_argument("--images", required=True, help="folder of <stamp>.png images")
-    vessels.add_argument("--clouds", required=True, help="folder of <stamp>.pcd LiDAR scans")
-    vessels.add_argument("--classes", default="vessel,buoy", help="the model's class names")
-    vessels.add_argument("--config", default="nautilus")
-    vessels.add_argument("--detector", default="camera_objects")
-    _add_client_options(vessels)
-    vessels.set_defaults(run=_vessels_command)
+    add_frontend_parsers(verbs, _add_client_options)
 
     run = verbs.add_parser("run", help="the daemon: Zenoh in, estimator, Zenoh out")
     run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")

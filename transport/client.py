@@ -35,15 +35,16 @@ class SlamClient:
     def close(self) -> None:
         self.session.close()
 
-    def wait_alive(self, timeout: float = 10.0) -> None:
-        """Block until the daemon's liveliness token is visible (its readiness signal)."""
+    def wait_alive(self, timeout: float = 10.0, who: str = "slam") -> None:
+        """Block until a liveliness token is visible: the daemon's (`slam/alive`, its readiness
+        signal) or a front-end's (`who="frontends/<detector>"`, subscribed to its input)."""
         deadline = time.monotonic() + timeout
-        key = f"{self.prefix}/slam/alive"
+        key = f"{self.prefix}/{who}/alive"
         while time.monotonic() < deadline:
             replies = self.session.liveliness().get(key, timeout=min(1.0, timeout))
             if any(reply.ok is not None for reply in replies):
                 return
-        raise DaemonUnavailable(f"no daemon alive at {key} after {timeout} s")
+        raise DaemonUnavailable(f"nothing alive at {key} after {timeout} s")
 
     def wait_caught_up(self, received: int, timeout: float = 60.0) -> dict:
         """Block until the daemon has received `received` inputs and processed every one the
@@ -84,10 +85,18 @@ class SlamClient:
         return self.session.declare_subscriber(f"{self.prefix}/slam/pose", on_sample)
 
     def subscribe_diagnostics(self, callback: Callable[[dict], None]) -> zenoh.Subscriber:
+        return self._subscribe_json("slam/diagnostics", callback)
+
+    def subscribe_map_changes(self, callback: Callable[[dict], None]) -> zenoh.Subscriber:
+        """`asv.map_changes/1`: live detections as they arrive, landmark changes as they
+        happen (docs/protocol.md)."""
+        return self._subscribe_json("slam/map/changes", callback)
+
+    def _subscribe_json(self, key: str, callback: Callable[[dict], None]) -> zenoh.Subscriber:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(json.loads(sample.payload.to_bytes()))
 
-        return self.session.declare_subscriber(f"{self.prefix}/slam/diagnostics", on_sample)
+        return self.session.declare_subscriber(f"{self.prefix}/{key}", on_sample)
 
     def input_publisher(self, key: str, schema: str) -> zenoh.Publisher:
         """A publisher for `<prefix>/<key>` (e.g. "sensors/gps"). BLOCK: a congested link slows

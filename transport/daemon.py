@@ -13,7 +13,7 @@ import logging
 import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,8 +25,23 @@ from slam.estimator import Estimator
 from slam.measurements import Decision
 from transport.recording import RecordingWriter, read_messages
 from transport.replay import ingest
-from transport.schema import DiagnosticMsg, Message, SchemaError, decode_input, encode, key_for
-from transport.snapshot import graph, map_snapshot, obstacles, pose_message
+from transport.schema import (
+    DiagnosticMsg,
+    FeatureArrayMsg,
+    Message,
+    SchemaError,
+    decode_input,
+    encode,
+    key_for,
+)
+from transport.snapshot import (
+    graph,
+    landmark_entries,
+    live_entries,
+    map_snapshot,
+    obstacles,
+    pose_message,
+)
 from transport.zenoh_session import json_encoding, session_config
 
 log = logging.getLogger(__name__)
@@ -50,6 +65,21 @@ class _Input:
     received: float
 
 
+def _landmark_changed(before: dict | None, after: dict) -> bool:
+    if before is None or (before["state"], before["class"]) != (after["state"], after["class"]):
+        return True
+    moved = np.linalg.norm(np.subtract(after["position"], before["position"]))
+    sped = np.linalg.norm(np.subtract(after["velocity"], before["velocity"]))
+    return bool(moved > 0.01 or sped > 0.01)
+
+
+def _percentiles(values) -> dict:
+    if not values:
+        return {"p50": None, "p99": None, "max": None}
+    p50, p99, top = np.percentile(list(values), [50, 99, 100])
+    return {"p50": float(p50), "p99": float(p99), "max": float(top)}
+
+
 def segment_paths(data_dir: Path) -> list[Path]:
     return sorted(data_dir.glob(SEGMENT_GLOB))
 
@@ -63,12 +93,18 @@ class Daemon:
         self.data_dir = Path(data_dir or config.daemon.data_dir)
         self.estimator = Estimator(config)
         self.inputs: queue.Queue[_Input] = queue.Queue(maxsize=config.daemon.queues.inputs)
-        self.queries: queue.Queue[tuple[str, zenoh.Query]] = queue.Queue(
+        self.queries: queue.Queue[tuple[str, zenoh.Query, float]] = queue.Queue(
             maxsize=config.daemon.queues.queries
         )
         self.dropped: Counter = Counter()
         self.counts: Counter = Counter()
         self.max_depth = 0
+        self._published_landmarks: dict[int, dict] = {}
+        self._changes_version = -1
+        # Recent latencies (ms): callback -> input buffered; query wait and service in the worker.
+        self.latencies: dict[str, deque] = {
+            name: deque(maxlen=2000) for name in ("intake", "query_wait", "query_service")
+        }
         self.recovered = 0
         self._published_decisions = 0
         self._reported_drops: Counter = Counter()
@@ -123,7 +159,7 @@ class Daemon:
     def _on_query(self, kind: str):
         def enqueue(query: zenoh.Query) -> None:
             try:
-                self.queries.put_nowait((kind, query))
+                self.queries.put_nowait((kind, query, time.monotonic()))
             except queue.Full:
                 query.reply_err("busy: query queue full")
                 self.dropped["queries"] += 1
@@ -154,6 +190,9 @@ class Daemon:
             self._diag_pub = session.declare_publisher(
                 f"{key}/diagnostics", encoding=json_encoding("asv.diagnostic/1")
             )
+            self._changes_pub = session.declare_publisher(
+                f"{key}/map/changes", encoding=json_encoding("asv.map_changes/1")
+            )
             self._status_pub = session.declare_publisher(
                 f"{key}/status", encoding=json_encoding("asv.status/1")
             )
@@ -177,7 +216,8 @@ class Daemon:
     def _loop(self, stop: threading.Event) -> None:
         pose_period = 1.0 / self.config.daemon.pose_rate
         status_period = 1.0 / self.config.daemon.status_rate
-        next_pose = next_status = time.monotonic()
+        changes_period = 1.0 / self.config.daemon.map_changes_rate
+        next_pose = next_status = next_changes = time.monotonic()
         while not stop.is_set():
             # Priorities: queries, then intake (decode, record, buffer: cheap, and it is what
             # makes a new detection visible), then one estimation step at a time.
@@ -193,6 +233,9 @@ class Daemon:
             if now >= next_status:
                 self._publish_status()
                 next_status = now + status_period
+            if now >= next_changes and self.estimator.updates != self._changes_version:
+                self._publish_landmark_changes()
+                next_changes = now + changes_period
 
     def _take_input(self) -> bool:
         try:
@@ -224,7 +267,10 @@ class Daemon:
             self._diagnose(item.key, item.received, "invalid_message", str(error), error.field)
             return
         self._record(message, item.received)
-        ingest(self.estimator, message, item.received, process=False)
+        decisions = ingest(self.estimator, message, item.received, process=False)
+        if isinstance(message, FeatureArrayMsg) and decisions[0].accepted:
+            self._publish_live(message)
+        self.latencies["intake"].append((time.time() - item.received) * 1e3)
         self.counts["accepted"] += 1
         self._publish_refusals()
 
@@ -309,6 +355,47 @@ class Daemon:
         if estimate is not None:
             self._pose_pub.put(encode(pose_message(self.estimator, estimate)))
 
+    def _publish_live(self, message: FeatureArrayMsg) -> None:
+        """A new detection frame, placed on arrival: pushed at once, for an autopilot that
+        cannot wait the reorder lag (or poll for it)."""
+        entries = [
+            entry
+            for entry in live_entries(self.estimator)
+            if entry["detector"] == message.detector and entry["stamp"] == message.stamp
+        ]
+        if entries:
+            self._put_changes(message.stamp, live=entries)
+
+    def _publish_landmark_changes(self) -> None:
+        """Landmarks new, changed (state, class, moved > 1 cm, velocity) or removed since the last
+        change message, at most `map_changes_rate` times a second."""
+        self._changes_version = self.estimator.updates
+        current = {entry["id"]: entry for entry in landmark_entries(self.estimator)}
+        changed = [
+            entry
+            for lid, entry in current.items()
+            if _landmark_changed(self._published_landmarks.get(lid), entry)
+        ]
+        removed = sorted(set(self._published_landmarks) - set(current))
+        if changed or removed:
+            self._put_changes(self.estimator.newest_stamp, landmarks=changed, removed=removed)
+        self._published_landmarks = current
+
+    def _put_changes(self, stamp: float, landmarks=(), removed=(), live=()) -> None:
+        self._changes_pub.put(
+            json.dumps(
+                {
+                    "schema": "asv.map_changes/1",
+                    "stamp": stamp,
+                    "frame_id": "map",
+                    "keyframes": self.estimator.num_keyframes,
+                    "landmarks": list(landmarks),
+                    "removed": list(removed),
+                    "live_detections": list(live),
+                }
+            )
+        )
+
     def _publish_status(self) -> None:
         self._status_pub.put(json.dumps(self.status()))
 
@@ -325,27 +412,27 @@ class Daemon:
                 "counts": dict(self.counts),
                 "recovered_messages": self.recovered,
                 "update_ms": self._update_percentiles(),
+                **{f"{name}_ms": _percentiles(values) for name, values in self.latencies.items()},
                 "recording": str(self._writer.path) if self._writer else None,
             },
         }
 
     def _update_percentiles(self) -> dict:
-        recent = [t.update_seconds * 1e3 for t in self.estimator.timings[-1000:]]
-        if not recent:
-            return {"p50": None, "p99": None}
-        p50, p99 = np.percentile(recent, [50, 99])
-        return {"p50": float(p50), "p99": float(p99)}
+        return _percentiles([t.update_seconds * 1e3 for t in self.estimator.timings[-1000:]])
 
     def _answer_queries(self) -> None:
         while True:
             try:
-                kind, query = self.queries.get_nowait()
+                kind, query, enqueued = self.queries.get_nowait()
             except queue.Empty:
                 return
+            started = time.monotonic()
             try:
                 self._answer(kind, query)
             finally:
                 query.drop()
+            self.latencies["query_wait"].append((started - enqueued) * 1e3)
+            self.latencies["query_service"].append((time.monotonic() - started) * 1e3)
 
     def _answer(self, kind: str, query: zenoh.Query) -> None:
         parameters = query.parameters

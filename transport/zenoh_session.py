@@ -20,9 +20,17 @@ def session_config(config: ZenohConfig) -> zenoh.Config:
     return conf
 
 
+CLIENT_CONNECT_TIMEOUT_MS = 30_000
+
+
 def client_config(connect: list[str], settings: dict | None = None) -> zenoh.Config:
-    """A peer that listens nowhere and connects to the daemon's endpoints."""
-    return session_config(ZenohConfig(listen=[], connect=connect, settings=settings or {}))
+    """A Zenoh client of the daemon's endpoints. Client, not peer: the daemon's peer routes
+    between its clients (a sensor driver's raw clouds reach a detector front-end, a front-end's
+    liveliness token reaches a test), while peers connected to it only talk to it."""
+    # A client needs its router at open: keep trying for a while, the daemon may be starting.
+    settings = {"connect/timeout_ms": CLIENT_CONNECT_TIMEOUT_MS, **(settings or {})}
+    config = ZenohConfig(mode="client", listen=[], connect=connect, settings=settings)
+    return session_config(config)
 
 
 JSON = "application/json"
