@@ -23,6 +23,7 @@ from transport.configfile import load_scenario, load_vessel
 RESULTS = Path(__file__).resolve().parent / "results" / "frontends.md"
 SIGMAS = (0.0, 0.2, 0.5, 1.0)
 MATCH_RADIUS = 5.0  # m: a detection within this of a visible dock's centre detects it
+FOOTPRINT_MARGIN = 1.0  # m: or a detection whose centre lies on its footprint grown by this
 VISIBLE_POINTS = 30  # hits that make a dock "in view" for recall
 THESIS = {  # Table 4.3 (detection) and 4.5 (classification), high-noise training, P / R %
     0.0: ((86.97, 85.96), (94.96, 94.75)),
@@ -47,37 +48,68 @@ def _poses(scenario, step: float = 2.0):
         )
 
 
+def _in_footprint(world: np.ndarray, dock, margin: float = FOOTPRINT_MARGIN) -> bool:
+    """Whether a point lies on the dock's footprint box (grown by `margin`), top view."""
+    yaw = np.radians(dock.yaw_deg)
+    offset = world[:2] - np.array(dock.position[:2])
+    along = offset @ np.array([np.cos(yaw), np.sin(yaw)])
+    across = offset @ np.array([-np.sin(yaw), np.cos(yaw)])
+    return abs(along) <= dock.length / 2 + margin and abs(across) <= dock.width / 2 + margin
+
+
+def _match(detections: list, docks: list, matches) -> tuple[list, int]:
+    """Greedy one-to-one matching; returns (matched (feature, dock index, gap) triples, false
+    positives)."""
+    found, fp = [], 0
+    taken: set[int] = set()
+    for feature, world in detections:
+        gaps = [np.linalg.norm(world[:2] - np.array(o.position[:2])) for o in docks]
+        candidates = [i for i in np.argsort(gaps) if i not in taken and matches(world, i, gaps)]
+        if candidates:
+            taken.add(int(candidates[0]))
+            found.append((feature, int(candidates[0]), gaps[candidates[0]]))
+        else:
+            fp += 1
+    return found, fp
+
+
 def precision_recall(sigma: float) -> dict:
+    """Two matching rules: the detection's centre on the dock's footprint (grown by 1 m), the
+    usual centre-in-box rule of LiDAR detection; and within 5 m of the dock's centre, which a
+    partly seen 12-20 m dock often misses even when found."""
     scenario = load_scenario("thesis-three-docks")
     scanner = HarborScanner(scenario.objects, OS1_128)
     detector = DockDetector(DockDetectorConfig(noise_sigma=max(sigma, 0.05)))
     rng = np.random.default_rng(int(sigma * 10) + 1)
-    tp = fp = fn = correct = 0
-    errors = []
+    docks = scanner.objects
+    rules = {
+        "footprint": lambda world, i, gaps: _in_footprint(world, docks[i]),
+        "radius": lambda world, i, gaps: gaps[i] < MATCH_RADIUS,
+    }
+    totals = {name: {"tp": 0, "fp": 0, "fn": 0, "correct": 0, "errors": []} for name in rules}
     for rotation, position, _ in _poses(scenario):
         points, labels = scanner.scan(rotation, position, sigma, rng)
-        counts = np.bincount(labels[labels >= 0], minlength=len(scanner.objects))
+        counts = np.bincount(labels[labels >= 0], minlength=len(docks))
         visible = {i for i, n in enumerate(counts) if n >= VISIBLE_POINTS}
-        found = set()
-        for feature in detector.detect(points):
-            world = position + rotation @ feature.position
-            gaps = [np.linalg.norm(world[:2] - np.array(o.position[:2])) for o in scanner.objects]
-            best = int(np.argmin(gaps)) if gaps else -1
-            if best >= 0 and gaps[best] < MATCH_RADIUS and best not in found:
-                found.add(best)
-                tp += 1
-                errors.append(gaps[best])
-                correct += feature.object_class == scanner.objects[best].object_class
-            else:
-                fp += 1
-        fn += len(visible - found)
-    return {
-        "precision": tp / max(tp + fp, 1),
-        "recall": tp / max(tp + fn, 1),
-        "class_accuracy": correct / max(tp, 1),
-        "centroid_error": float(np.mean(errors or [np.nan])),
-        "scans": len(list(_poses(scenario))),
-    }
+        detections = [(f, position + rotation @ f.position) for f in detector.detect(points)]
+        for name, rule in rules.items():
+            found, fp = _match(detections, docks, rule)
+            total = totals[name]
+            total["tp"] += len(found)
+            total["fp"] += fp
+            total["fn"] += len(visible - {i for _, i, _ in found})
+            total["correct"] += sum(f.object_class == docks[i].object_class for f, i, _ in found)
+            total["errors"] += [gap for _, _, gap in found]
+    result = {"scans": len(list(_poses(scenario)))}
+    for name, total in totals.items():
+        tp = total["tp"]
+        result[name] = {
+            "precision": tp / max(tp + total["fp"], 1),
+            "recall": tp / max(tp + total["fn"], 1),
+            "class_accuracy": total["correct"] / max(tp, 1),
+            "centroid_error": float(np.mean(total["errors"] or [np.nan])),
+        }
+    return result
 
 
 def dock_latency(runs: int = 30) -> tuple[float, float, int]:
@@ -121,23 +153,31 @@ def report(rows: dict, dock: tuple, fusion: tuple) -> str:
         "",
         "## Dock detector vs LiDAR noise",
         "",
-        "Synthetic OS1-128 scans (open3d ray casting) every 2 s along `thesis-three-docks`, "
-        "waves 0.15 m, Gaussian noise sigma on every point; the detector is told the noise "
-        "level (as the thesis trained one network per level). Detection: a detection within "
-        f"{MATCH_RADIUS:.0f} m of a dock in view (>= {VISIBLE_POINTS} hits). Thesis: Tables "
-        "4.3 and 4.5, high-noise training.",
+        "Synthetic OS1-128 scans (open3d ray casting) every 2 s along `thesis-three-docks` "
+        "(T 12 x 8 m, U 14 x 10 m, straight 20 x 3 m, 1 m above water, the LiDAR about level "
+        "with the decks), waves 0.15 m, Gaussian noise sigma on every point; the detector is "
+        "told the noise level (as the thesis trained one network per level). A dock is in "
+        f"view with >= {VISIBLE_POINTS} hits. Matching, one detection per dock: `footprint`, "
+        f"the detection's centre on the dock's footprint grown by {FOOTPRINT_MARGIN:.0f} m "
+        "(centre-in-box, as LiDAR detection is usually scored); `radius`, within "
+        f"{MATCH_RADIUS:.0f} m of the dock's centre. Classification accuracy: the matched "
+        "detections with the right type. Centroid error: to the footprint centre. Thesis: "
+        "Tables 4.3 and 4.5, high-noise training.",
         "",
-        "| sigma (m) | detection P / R | thesis detection P / R | classification accuracy | "
-        "thesis classification P / R | centroid error (m) |",
-        "|---|---|---|---|---|---|",
+        "| sigma (m) | match | detection P / R | thesis detection P / R | classification "
+        "accuracy | thesis classification P / R | centroid error (m) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for sigma, row in rows.items():
         (tp, tr), (cp, cr) = THESIS[sigma]
-        lines.append(
-            f"| {sigma:.1f} | {100 * row['precision']:.1f}% / {100 * row['recall']:.1f}% | "
-            f"{tp:.1f}% / {tr:.1f}% | {100 * row['class_accuracy']:.1f}% | {cp:.1f}% / {cr:.1f}% "
-            f"| {row['centroid_error']:.2f} |"
-        )
+        for name in ("footprint", "radius"):
+            r = row[name]
+            lines.append(
+                f"| {sigma:.1f} | {name} | {100 * r['precision']:.1f}% / "
+                f"{100 * r['recall']:.1f}% | {tp:.1f}% / {tr:.1f}% | "
+                f"{100 * r['class_accuracy']:.1f}% | {cp:.1f}% / {cr:.1f}% | "
+                f"{r['centroid_error']:.2f} |"
+            )
     lines += [
         "",
         f"Scans per noise level: {next(iter(rows.values()))['scans']}.",

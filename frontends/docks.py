@@ -1,15 +1,22 @@
 """LiDAR dock detector (thesis 3.2.2, after Pereira), with open3d: level the cloud with the IMU
-attitude, remove the water surface (RANSAC plane), voxel-downsample, cluster (DBSCAN), describe
-each cluster (oriented box, extent, footprint occupancy) and classify it as a T, U or straight dock
-with a geometric classifier. No I/O: points in, standardized features out."""
+attitude, remove the water surface (RANSAC plane), voxel-downsample, cluster (DBSCAN), merge the
+pieces of one dock that occlusion split apart, describe each cluster (oriented box, extent,
+footprint occupancy, the straight runs of its visible faces) and classify it as a T, U or
+straight dock with a geometric classifier. No I/O: points in, standardized features out.
+
+A LiDAR level with the deck sees a dock's vertical faces, often only those turned to it, so the
+classifier reads the arrangement of face segments (where two faces meet, and how far apart
+parallel faces are) rather than the filled footprint, which it rarely sees."""
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
 from pydantic import Field
+from scipy.spatial import cKDTree
 
 from slam.config import StrictModel
 from slam.measurements import Feature
@@ -18,12 +25,17 @@ from slam.measurements import Feature
 class DockDetectorConfig(StrictModel):
     water_distance: float = Field(0.35, gt=0)  # m: RANSAC inlier band around the water plane
     min_height_above_water: float = Field(0.3, ge=0)  # m
+    # Points kept above the water plane by this many noise sigmas more, but never by more than
+    # a dock's freeboard: at high noise a wider clearance would cut the docks away, and the
+    # wave noise that a narrower one lets through is left to the clustering.
+    water_clearance: float = Field(3.5, ge=0)
+    dock_freeboard: float = Field(1.0, gt=0)  # m
     voxel: float = Field(0.25, gt=0)  # m
     cluster_eps: float = Field(3.0, gt=0)  # m, DBSCAN neighbourhood (a dock's faces may gap)
     cluster_min_points: int = Field(6, ge=1)
     min_extent: float = Field(2.5, gt=0)  # m: smaller clusters are buoys or boats, not docks
     max_extent: float = Field(80.0, gt=0)
-    max_range: float = Field(80.0, gt=0)
+    max_range: float = Field(120.0, gt=0)
     min_range: float = Field(1.0, ge=0)  # m: no-return beams come as zeros; the hull is near
     straight_aspect: float = Field(2.5, gt=1)  # length / width of a straight pier
     grid: int = Field(5, ge=3)  # footprint occupancy grid, cells per side of the box
@@ -31,6 +43,33 @@ class DockDetectorConfig(StrictModel):
     # A cluster may be only the faces turned to the sensor: its box centre can be off by about
     # half the unseen depth of the dock.
     unseen_depth_sigma: float = Field(0.8, ge=0)  # m
+    # Clusters whose points come this close are pieces of one dock; so are clusters with faces
+    # that would meet within `junction_reach` of their visible ends (an occluded junction).
+    merge_gap: float = Field(2.0, ge=0)  # m
+    junction_reach: float = Field(6.0, ge=0)  # m
+    # Face segments: RANSAC line inlier band, the shortest run kept, the gap that splits a run.
+    segment_inlier: float = Field(0.3, gt=0)  # m
+    segment_min_length: float = Field(1.5, gt=0)  # m
+    segment_gap: float = Field(1.5, gt=0)  # m
+    # Parallel faces at least this far apart are the two arms of a U (a pier's own two sides
+    # are its width apart).
+    u_arm_separation: float = Field(4.5, gt=0)  # m
+    # Two faces meeting end to end, both at least this long: the corner of a U's base.
+    u_corner_length: float = Field(4.0, gt=0)  # m
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A straight run of visible face, top view of the levelled sensor frame."""
+
+    center: np.ndarray  # (2,) m
+    direction: np.ndarray  # (2,) unit
+    length: float  # m
+    points: int
+
+    def position_along(self, point: np.ndarray) -> float:
+        """Where `point` projects on the segment: 0 at one end, 1 at the other."""
+        return float((point - self.center) @ self.direction / self.length + 0.5)
 
 
 @dataclass(frozen=True)
@@ -44,6 +83,7 @@ class DockCluster:
     bands: np.ndarray  # occupancy of the left, middle and right thirds (along the minor axis)
     ends: np.ndarray  # occupancy of the first and last third along the major axis
     points: int
+    segments: tuple[Segment, ...] = ()  # the visible faces, longest first
 
 
 def level_rotation(roll: float, pitch: float) -> np.ndarray:
@@ -85,8 +125,45 @@ class DockDetector:
         sparse = above.voxel_down_sample(config.voxel)
         labels = np.asarray(sparse.cluster_dbscan(config.cluster_eps, config.cluster_min_points))
         xyz = np.asarray(sparse.points)
-        described = [self._describe(xyz[labels == label]) for label in range(labels.max() + 1)]
+        pieces = [xyz[labels == label] for label in range(labels.max() + 1)]
+        described = [self._describe(points) for points in self._merge(pieces)]
         return [c for c in described if c is not None]
+
+    def _merge(self, pieces: list[np.ndarray]) -> list[np.ndarray]:
+        """Join the pieces of one dock, as long as the union is no larger than a dock can be:
+        pieces whose points come within `merge_gap`, or whose faces meet (one face, extended
+        by at most `junction_reach`, runs into the other: the stem of a T whose end near the
+        bar is hidden)."""
+        pieces = [p for p in pieces if len(p)]
+        faces = [self.face_segments(p[:, :2]) for p in pieces]
+        merged = True
+        while merged and len(pieces) > 1:
+            merged = False
+            for i, j in itertools.combinations(range(len(pieces)), 2):
+                union = np.vstack([pieces[i], pieces[j]])
+                if np.ptp(union[:, :2], axis=0).max() > self.config.max_extent:
+                    continue
+                if self._touch(pieces[i], pieces[j]) or self._faces_meet(faces[i], faces[j]):
+                    keep = [k for k in range(len(pieces)) if k not in (i, j)]
+                    pieces = [pieces[k] for k in keep] + [union]
+                    faces = [faces[k] for k in keep] + [self.face_segments(union[:, :2])]
+                    merged = True
+                    break
+        return pieces
+
+    def _touch(self, a: np.ndarray, b: np.ndarray) -> bool:
+        gap, _ = cKDTree(b[:, :2]).query(a[:, :2], distance_upper_bound=self.config.merge_gap)
+        return bool(np.isfinite(gap).any())
+
+    def _faces_meet(self, faces_a: list[Segment], faces_b: list[Segment]) -> bool:
+        reach = self.config.junction_reach
+        for a, b in itertools.product(faces_a, faces_b):
+            if abs(float(a.direction @ b.direction)) >= 0.4:
+                continue
+            where = _junction(a, b)
+            if where is not None and _reaches(a, where, reach) and _reaches(b, where, reach):
+                return True
+        return False
 
     def _remove_water(self, cloud: o3d.geometry.PointCloud) -> o3d.geometry.PointCloud:
         # The water band widens with the point noise: noisy water must not pass as a dock.
@@ -100,7 +177,8 @@ class DockDetector:
         offset = d * np.sign(c)
         xyz = np.asarray(cloud.points)
         height = xyz @ normal + offset
-        keep = height > self.config.min_height_above_water + 3.5 * noise
+        clearance = min(self.config.water_clearance * noise, self.config.dock_freeboard)
+        keep = height > self.config.min_height_above_water + clearance
         return cloud.select_by_index(np.flatnonzero(keep))
 
     def _describe(self, xyz: np.ndarray) -> DockCluster | None:
@@ -129,11 +207,70 @@ class DockDetector:
         bands = np.array([grid[:, 0].mean(), grid[:, last // 2].mean(), grid[:, last].mean()])
         ends = np.array([grid[0].mean(), grid[-1].mean()])
         extent = np.array([size[0], max(size[1], config.voxel), np.ptp(xyz[:, 2])])
-        return DockCluster(center, axes, extent, float(grid.mean()), bands, ends, len(xyz))
+        segments = tuple(self.face_segments(xy))
+        return DockCluster(
+            center, axes, extent, float(grid.mean()), bands, ends, len(xyz), segments
+        )
+
+    def face_segments(self, xy: np.ndarray, max_segments: int = 5) -> list[Segment]:
+        """Straight runs of face by sequential RANSAC lines (seeded: the same scan gives the
+        same answer), longest first."""
+        config = self.config
+        rng = np.random.default_rng(0)
+        remaining, segments = xy, []
+        for _ in range(max_segments):
+            if len(remaining) < config.cluster_min_points:
+                break
+            inliers = _ransac_line(remaining, rng, config.segment_inlier)
+            runs = _runs(remaining[inliers], config.segment_gap)
+            segments += [
+                run
+                for run in runs
+                if run.length >= config.segment_min_length
+                and run.points >= config.cluster_min_points
+            ]
+            remaining = remaining[~inliers]
+        return sorted(segments, key=lambda segment: -segment.length)
 
     def classify(self, cluster: DockCluster) -> tuple[str, float]:
-        """Straight: a long, solid bar. U: both side bands full, the middle open. T: the middle
-        band full, the sides only at one end. Anything else: unknown."""
+        """From the visible faces: T where one face meets another near its middle (the stem on
+        the bar); U where two parallel faces stand an arm's separation apart, or two long faces
+        meet end to end (a corner of the base); straight where the faces are one long run with
+        at most a short end face. Otherwise the footprint bands decide (see `_classify_bands`)."""
+        faces = cluster.segments
+        config = self.config
+        for a, b in itertools.combinations(faces, 2):
+            cosine = abs(float(a.direction @ b.direction))
+            if cosine < 0.4:  # about perpendicular
+                where = _junction(a, b)
+                if where is None:
+                    continue
+                ta, tb = a.position_along(where), b.position_along(where)
+                reach = config.junction_reach
+                a_end, b_end = _reaches_end(a, where, reach), _reaches_end(b, where, reach)
+                if min(a.length, b.length) >= 2.0 and (
+                    (_near_middle(ta) and b_end) or (_near_middle(tb) and a_end)
+                ):
+                    return "dock_t", 0.8
+                if min(a.length, b.length) >= config.u_corner_length and (
+                    _reaches_end(a, where, 1.0) and _reaches_end(b, where, 1.0)
+                ):
+                    return "dock_u", 0.7
+            elif cosine > 0.94 and min(a.length, b.length) >= 3.0:  # about parallel
+                normal = np.array([-a.direction[1], a.direction[0]])
+                if abs(float((b.center - a.center) @ normal)) >= config.u_arm_separation:
+                    return "dock_u", 0.75
+        if faces and faces[0].length >= 2.5 * max(
+            [config.segment_min_length]
+            + [f.length for f in faces[1:] if abs(float(f.direction @ faces[0].direction)) < 0.4]
+        ):
+            return "dock_straight", 0.8
+        return self._classify_bands(cluster)
+
+    def _classify_bands(self, cluster: DockCluster) -> tuple[str, float]:
+        """Footprint occupancy, for a dock seen whole: straight is a long solid bar, U has both
+        side bands full and the middle open, T the middle band full and the sides only at one
+        end."""
         length, width = cluster.extent[:2]
         left, middle, right = cluster.bands
         if length / width >= self.config.straight_aspect and cluster.occupancy > 0.5:
@@ -160,3 +297,64 @@ class DockDetector:
         covariance = np.eye(3) * 0.3**2
         covariance[:2, :2] = horizontal + np.eye(2) * 1e-4
         return covariance
+
+
+def _ransac_line(xy: np.ndarray, rng: np.random.Generator, band: float, tries: int = 60):
+    """Inlier mask of the line through two points that most points lie within `band` of."""
+    best = np.zeros(len(xy), dtype=bool)
+    for _ in range(tries):
+        i, j = rng.choice(len(xy), 2, replace=False)
+        direction = xy[j] - xy[i]
+        norm = np.linalg.norm(direction)
+        if norm < 1e-6:
+            continue
+        normal = np.array([-direction[1], direction[0]]) / norm
+        inliers = np.abs((xy - xy[i]) @ normal) < band
+        if inliers.sum() > best.sum():
+            best = inliers
+    return best
+
+
+def _runs(points: np.ndarray, gap: float) -> list[Segment]:
+    """The inliers of one line split where consecutive points along it are `gap` apart."""
+    if len(points) < 2:
+        return []
+    mean = points.mean(axis=0)
+    _, vectors = np.linalg.eigh(np.cov((points - mean).T))
+    direction = vectors[:, -1]
+    along = (points - mean) @ direction
+    order = np.argsort(along)
+    breaks = np.flatnonzero(np.diff(along[order]) > gap) + 1
+    runs = []
+    for run in np.split(order, breaks):
+        low, high = along[run].min(), along[run].max()
+        center = mean + direction * (low + high) / 2
+        offset = float(np.mean((points[run] - center) @ np.array([-direction[1], direction[0]])))
+        center = center + offset * np.array([-direction[1], direction[0]])
+        runs.append(Segment(center, direction, float(max(high - low, 1e-6)), len(run)))
+    return runs
+
+
+def _junction(a: Segment, b: Segment) -> np.ndarray | None:
+    """Where the lines of two segments cross."""
+    matrix = np.column_stack([a.direction, -b.direction])
+    if abs(np.linalg.det(matrix)) < 1e-6:
+        return None
+    s, _ = np.linalg.solve(matrix, b.center - a.center)
+    return a.center + s * a.direction
+
+
+def _reaches(segment: Segment, point: np.ndarray, reach: float) -> bool:
+    """Whether `point` lies on the segment or beyond one of its ends by at most `reach` m."""
+    t = segment.position_along(point)
+    return -reach / segment.length <= t <= 1 + reach / segment.length
+
+
+def _reaches_end(segment: Segment, point: np.ndarray, reach: float) -> bool:
+    """Whether `point` is near an end of the segment (its last fifth, or beyond by <= reach)."""
+    t = segment.position_along(point)
+    return _reaches(segment, point, reach) and (t <= 0.2 or t >= 0.8)
+
+
+def _near_middle(t: float) -> bool:
+    return 0.3 <= t <= 0.7

@@ -53,3 +53,38 @@ def test_levelling_with_the_imu_attitude():
     points, _ = scanner.scan(rotation, np.array([20.0, 0.0, 1.0]), 0.0, np.random.default_rng(3))
     features = DockDetector().detect(points, roll=roll)
     assert [f.object_class for f in features] == ["dock_straight"]
+
+
+def test_partial_views_of_each_dock_type():
+    """Each dock type seen from 12 bearings at 20 and 35 m, mostly only the faces turned to the
+    sensor: one detection per dock (the pieces occlusion splits apart are joined), and the type
+    read from how the visible faces meet. Side views of a T or U can look like a straight pier,
+    so the bar for those is lower; a straight pier is never called T or U."""
+    shapes = {
+        "dock_t": (12.0, 8.0),
+        "dock_u": (14.0, 10.0),
+        "dock_straight": (20.0, 3.0),
+    }
+    single = right = views = 0
+    for object_class, (length, width) in shapes.items():
+        dock = WorldObject(
+            id="dock",
+            object_class=object_class,
+            position=(0.0, 0.0, 0.5),
+            yaw_deg=30.0,
+            length=length,
+            width=width,
+        )
+        scanner = HarborScanner([dock], OS1_128)
+        for k, bearing in enumerate(np.radians(np.arange(0, 360, 30))):
+            for distance in (20.0, 35.0):
+                position = np.array([distance * np.cos(bearing), distance * np.sin(bearing), 1.0])
+                points, _ = scanner.scan(np.eye(3), position, 0.0, np.random.default_rng(k))
+                found = DockDetector().detect(points)
+                views += 1
+                single += len(found) == 1
+                right += len(found) == 1 and found[0].object_class == object_class
+                if object_class == "dock_straight":
+                    assert [f.object_class for f in found] == ["dock_straight"]
+    assert single / views >= 0.8
+    assert right / views >= 0.45

@@ -120,7 +120,6 @@ def _run_command(args: argparse.Namespace) -> None:
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
-    daemon.recover()
     daemon.run(stop)
 
 

@@ -85,7 +85,7 @@ def segment_paths(data_dir: Path) -> list[Path]:
 
 
 class Daemon:
-    """One vessel's SLAM service. `recover()` then `run(stop)`; `stop.set()` ends it cleanly."""
+    """One vessel's SLAM service: `run(stop)` recovers and serves; `stop.set()` ends it cleanly."""
 
     def __init__(self, config: SlamConfig, data_dir: Path | None = None) -> None:
         self.config = config
@@ -169,9 +169,12 @@ class Daemon:
     # ---------------------------------------------------------------- worker
 
     def run(self, stop: threading.Event, ready: threading.Event | None = None) -> None:
+        """Open the session (listening at once, so clients can connect and wait), recover from
+        the recording, then serve: the liveliness token is declared only once recovered."""
         key = f"{self.prefix}/slam"
         with zenoh.open(session_config(self.config.zenoh)) as session:
             self._session = session
+            self.recover()
             # indirect=False: run the (enqueue-only) callback on Zenoh's own receive thread.
             # The default hands each subscriber its own Python thread, which reorders samples
             # of different keys that arrived in order on the same link.
