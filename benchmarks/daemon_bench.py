@@ -29,6 +29,17 @@ from transport.zenoh_session import json_encoding
 RESULTS = Path(__file__).resolve().parent / "results" / "daemon.md"
 PREFIX = "asv/nautilus"
 TICKS = os.sysconf("SC_CLK_TCK")
+READING = [
+    "## Reading the latency rows",
+    "",
+    "The daemon buffers a detection frame within about 0.5 ms (p50) of its arrival and pushes "
+    "it, placed, at once; but the worker that does so also runs the iSAM2 updates, and gtsam "
+    "holds Python's GIL through each one (the update row above): a frame that arrives during "
+    "one waits for it, which makes the tail. Removing it needs the estimator in a process of "
+    "its own beside a thin Zenoh-facing one that gets the latest state (pose, velocity, bias, "
+    "map) from it to place detections: not done yet.",
+    "",
+]
 
 
 def _port() -> int:
@@ -59,8 +70,12 @@ class DaemonUnderTest:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        self.client = SlamClient([self.endpoint], PREFIX)
-        self.client.wait_alive(timeout=600)
+        try:
+            self.client = SlamClient([self.endpoint], PREFIX)
+            self.client.wait_alive(timeout=600)
+        except BaseException:
+            self.process.kill()
+            raise
 
     def cpu_seconds(self) -> float:
         fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -358,7 +373,8 @@ def report(load: dict, queries: list[dict]) -> str:
         "# Daemon benchmark",
         "",
         "Command: `.venv/bin/python -m benchmarks.daemon_bench`. The daemon is its own process "
-        "pinned to core 0 (`taskset -c 0`); publisher and autopilot probe run in another process.",
+        "pinned to core 0 (`taskset -c 0`); the publisher and the autopilot are two more "
+        "processes (on the other core).",
         "",
         f"## Sustained real-time load ({load['seconds']:.0f} s)",
         "",
@@ -408,7 +424,7 @@ def report(load: dict, queries: list[dict]) -> str:
     for name in names:
         cells = " | ".join(f"{q[name][0]:.2f} / {q[name][1]:.2f}" for q in queries)
         lines.append(f"| `{name}` | {cells} |")
-    lines.append("")
+    lines += ["", *READING]
     return "\n".join(lines)
 
 

@@ -81,8 +81,13 @@ class DaemonProcess:
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
-        self.client = SlamClient([self.endpoint], PREFIX, self.client_settings)
-        self.client.wait_alive(timeout=30)
+        try:
+            self.client = SlamClient([self.endpoint], PREFIX, self.client_settings)
+            self.client.wait_alive(timeout=30)
+        except BaseException:
+            self.process.kill()  # a daemon that never came up must not outlive the test
+            self.process.wait()
+            raise
         return self
 
     def received(self) -> int:

@@ -252,40 +252,37 @@ def _add_stream_options(parser: argparse.ArgumentParser, what: str) -> None:
     )
 
 
+def _line_source_parser(kinds, name: str, summary: str, add_client_options: Callable):
+    """A front-end reading lines (NMEA, CSV) from a file, UDP, TCP or serial source."""
+    parser = kinds.add_parser(name, help=summary)
+    parser.add_argument(
+        "--source",
+        required=True,
+        help="file:PATH, udp:PORT (10110 for NMEA), tcp:HOST:PORT or serial:DEVICE[:BAUD]",
+    )
+    parser.add_argument("--config", default="nautilus", help="vessel config (frames, prefix)")
+    parser.add_argument("--record", help="write a recording here instead of publishing")
+    parser.add_argument(
+        "--idle-timeout", type=float, help="s without data before a stream counts as ended"
+    )
+    add_client_options(parser)
+    return parser
+
+
 def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
     frontend = verbs.add_parser("frontend", help="run a sensor front-end")
     kinds = frontend.add_subparsers(dest="frontend", required=True)
-    gps = kinds.add_parser("gps", help="NMEA 0183 receiver -> GPS fixes")
-    gps.add_argument(
-        "--source",
-        required=True,
-        help="file:PATH, udp:PORT (10110), tcp:HOST:PORT or serial:DEVICE[:BAUD]",
-    )
-    gps.add_argument("--config", default="nautilus", help="vessel config (frame, key prefix)")
-    gps.add_argument("--record", help="write a recording here instead of publishing")
+    gps = _line_source_parser(kinds, "gps", "NMEA 0183 receiver -> GPS fixes", add_client_options)
     gps.add_argument("--uere", type=float, default=3.0, help="m, for the HDOP fallback")
-    gps.add_argument(
-        "--idle-timeout", type=float, help="s without data before a stream counts as ended"
-    )
-    add_client_options(gps)
     gps.set_defaults(run=gps_command)
 
-    imu = kinds.add_parser("imu", help="IMU CSV lines -> IMU sample batches (+ AHRS attitude)")
-    imu.add_argument(
-        "--source",
-        required=True,
-        help="file:PATH, udp:PORT, tcp:HOST:PORT or serial:DEVICE[:BAUD]; CSV layout in the docs",
+    imu = _line_source_parser(
+        kinds, "imu", "IMU CSV lines -> IMU sample batches (+ AHRS attitude)", add_client_options
     )
-    imu.add_argument("--config", default="nautilus", help="vessel config (IMU frame, prefix)")
-    imu.add_argument("--record", help="write a recording here instead of publishing")
     imu.add_argument("--batch", type=int, default=10, help="samples per published message")
     imu.add_argument(
         "--attitude-rate", type=float, default=50.0, help="Hz, most AHRS orientations sent"
     )
-    imu.add_argument(
-        "--idle-timeout", type=float, help="s without data before a stream counts as ended"
-    )
-    add_client_options(imu)
     imu.set_defaults(run=imu_command)
 
     docks = kinds.add_parser("docks", help="LiDAR dock detector over PCD scans or Zenoh clouds")
