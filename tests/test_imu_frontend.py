@@ -1,9 +1,7 @@
 """IMU front-end: the documented CSV layout from a file, a serial port and as a process whose
 recording, fused with the simulated GPS, gives the same trajectory as the simulator's own IMU."""
 
-import socketserver
 import threading
-from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -75,23 +73,28 @@ def test_positional_rows_with_orientation_and_nanosecond_stamps():
         _parse(["time,ax,ay,az,gx,gy,gz"])
 
 
-class _LineServer(socketserver.BaseRequestHandler):
-    lines: ClassVar[list[str]] = []
+def test_serial_source(run, monkeypatch):
+    """A serial IMU: the port is the one mock (the edge of hardware), pyserial's loop:// port
+    holding what the device sent; device path, baud rate and URL forms are parsed."""
+    import serial
 
-    def handle(self):
-        self.request.sendall("".join(line + "\r\n" for line in self.lines).encode())
-
-
-def test_serial_source_through_pyserial(run):
-    """A serial IMU, with pyserial's socket:// port standing in for the cable."""
     samples = _samples(run)[:200]
-    _LineServer.lines = _csv(samples)
-    with socketserver.TCPServer(("127.0.0.1", 0), _LineServer) as server:
-        threading.Thread(target=server.handle_request, daemon=True).start()
-        port = server.server_address[1]
-        lines = open_source(f"serial:socket://127.0.0.1:{port}", timeout=2.0)
-        parsed, _, _ = _parse(lines)
+    data = "".join(line + "\r\n" for line in _csv(samples)).encode()
+    opened = []
+    loopback = serial.serial_for_url
+
+    def fake_port(url, baudrate, timeout):
+        opened.append((url, baudrate))
+        port = loopback("loop://", timeout=timeout)
+        # The device sends as the reader takes it (loop:// holds only a few kB).
+        threading.Thread(target=port.write, args=(data,), daemon=True).start()
+        return port
+
+    monkeypatch.setattr(serial, "serial_for_url", fake_port)
+    parsed, _, _ = _parse(open_source("serial:/dev/ttyUSB0:460800", timeout=0.2))
     assert [s.stamp for s in parsed] == [s.stamp for s in samples]
+    _parse(open_source("serial:socket://127.0.0.1:5555", timeout=0.2))
+    assert opened == [("/dev/ttyUSB0", 460800), ("socket://127.0.0.1:5555", 9600)]
 
 
 def test_frontend_process_recording_equals_the_simulated_imu(tmp_path, run):
