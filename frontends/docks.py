@@ -19,6 +19,7 @@ from pydantic import Field
 from scipy.spatial import cKDTree
 
 from slam.config import StrictModel
+from slam.errors import ConfigError
 from slam.measurements import Feature
 
 
@@ -56,6 +57,17 @@ class DockDetectorConfig(StrictModel):
     u_arm_separation: float = Field(4.5, gt=0)  # m
     # Two faces meeting end to end, both at least this long: the corner of a U's base.
     u_corner_length: float = Field(4.0, gt=0)  # m
+    # Optional learned classifier (ONNX) in place of the geometric one. Its input is the
+    # cluster's top view (docs/frontends.md): float32 (1, 1, G, G), G = top_view_cells, cells
+    # of top_view_cell metres in the cluster's frame (major axis along the first index),
+    # centred on the box centre, 1 where a point fell; its output (1, C) scores for
+    # classifier_classes, softmaxed unless they already sum to one.
+    classifier_model: str | None = None
+    classifier_classes: list[str] = Field(
+        default_factory=lambda: ["dock_t", "dock_u", "dock_straight", "unknown"]
+    )
+    top_view_cells: int = Field(32, ge=4)
+    top_view_cell: float = Field(1.0, gt=0)  # m
 
 
 @dataclass(frozen=True)
@@ -84,6 +96,7 @@ class DockCluster:
     ends: np.ndarray  # occupancy of the first and last third along the major axis
     points: int
     segments: tuple[Segment, ...] = ()  # the visible faces, longest first
+    top_view: np.ndarray | None = None  # (G, G) occupancy in the cluster frame (classifier input)
 
 
 def level_rotation(roll: float, pitch: float) -> np.ndarray:
@@ -94,9 +107,54 @@ def level_rotation(roll: float, pitch: float) -> np.ndarray:
     return ry @ rx
 
 
+class OnnxDockClassifier:
+    """A learned dock classifier exported to ONNX, run with onnxruntime on a cluster's top view."""
+
+    def __init__(self, path: str, classes: list[str], cells: int) -> None:
+        import onnxruntime  # only needed with a model
+
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = 1
+        try:
+            self.session = onnxruntime.InferenceSession(
+                path, options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as error:  # onnxruntime raises its own unrelated exception types
+            raise ConfigError(f"dock classifier {path!r} does not load: {error}") from None
+        model_input, model_output = self.session.get_inputs()[0], self.session.get_outputs()[0]
+        if list(model_input.shape[1:]) != [1, cells, cells]:
+            raise ConfigError(
+                f"dock classifier input {model_input.shape}, expected (1, 1, {cells}, {cells})"
+            )
+        if model_output.shape[-1] != len(classes):
+            raise ConfigError(
+                f"dock classifier gives {model_output.shape[-1]} scores for {len(classes)} "
+                f"classes {classes}"
+            )
+        self.input_name, self.classes = model_input.name, classes
+
+    def classify(self, top_view: np.ndarray) -> tuple[str, float]:
+        (scores,) = self.session.run(None, {self.input_name: top_view[None, None]})
+        scores = np.asarray(scores, dtype=float).ravel()
+        if not (np.all(scores >= 0) and abs(scores.sum() - 1.0) < 1e-3):
+            scores = np.exp(scores - scores.max())
+            scores /= scores.sum()
+        best = int(np.argmax(scores))
+        return self.classes[best], float(scores[best])
+
+
 class DockDetector:
     def __init__(self, config: DockDetectorConfig | None = None) -> None:
         self.config = config or DockDetectorConfig()
+        self.learned = (
+            None
+            if self.config.classifier_model is None
+            else OnnxDockClassifier(
+                self.config.classifier_model,
+                self.config.classifier_classes,
+                self.config.top_view_cells,
+            )
+        )
 
     def detect(self, points: np.ndarray, roll: float = 0.0, pitch: float = 0.0) -> list[Feature]:
         """Docks in a scan. `points` (N, 3) in the sensor frame; roll/pitch of the sensor (rad)."""
@@ -208,9 +266,18 @@ class DockDetector:
         ends = np.array([grid[0].mean(), grid[-1].mean()])
         extent = np.array([size[0], max(size[1], config.voxel), np.ptp(xyz[:, 2])])
         segments = tuple(self.face_segments(xy))
+        top_view = self._top_view(local - center_local)
         return DockCluster(
-            center, axes, extent, float(grid.mean()), bands, ends, len(xyz), segments
+            center, axes, extent, float(grid.mean()), bands, ends, len(xyz), segments, top_view
         )
+
+    def _top_view(self, centred: np.ndarray) -> np.ndarray:
+        cells = self.config.top_view_cells
+        index = np.floor(centred / self.config.top_view_cell + cells / 2).astype(int)
+        inside = np.all((index >= 0) & (index < cells), axis=1)
+        view = np.zeros((cells, cells), dtype=np.float32)
+        view[index[inside, 0], index[inside, 1]] = 1.0
+        return view
 
     def face_segments(self, xy: np.ndarray, max_segments: int = 5) -> list[Segment]:
         """Straight runs of face by sequential RANSAC lines (seeded: the same scan gives the
@@ -233,10 +300,13 @@ class DockDetector:
         return sorted(segments, key=lambda segment: -segment.length)
 
     def classify(self, cluster: DockCluster) -> tuple[str, float]:
-        """From the visible faces: T where one face meets another near its middle (the stem on
+        """The ONNX classifier if one is configured; else from the visible faces: T where one
+        face meets another near its middle (the stem on
         the bar); U where two parallel faces stand an arm's separation apart, or two long faces
         meet end to end (a corner of the base); straight where the faces are one long run with
         at most a short end face. Otherwise the footprint bands decide (see `_classify_bands`)."""
+        if self.learned is not None:
+            return self.learned.classify(cluster.top_view)
         faces = cluster.segments
         config = self.config
         for a, b in itertools.combinations(faces, 2):

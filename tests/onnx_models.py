@@ -43,3 +43,31 @@ def constant_yolo(folder: Path, rows: np.ndarray, layout: str = "v5") -> str:
     path = Path(folder) / f"yolo_{layout}_{len(rows)}.onnx"
     onnx.save(model, path)
     return str(path)
+
+
+def linear_top_view_classifier(folder: Path, weights: np.ndarray, cells: int) -> str:
+    """A dock classifier on the (1, 1, cells, cells) top view: scores = flattened view @
+    `weights` ((cells * cells, C) logits), so which cells count for which class is known."""
+    nodes = [
+        helper.make_node("Flatten", ["top_view"], ["flat"], axis=1),
+        helper.make_node(
+            "Constant",
+            [],
+            ["weights"],
+            value=helper.make_tensor(
+                "weights", TensorProto.FLOAT, weights.shape, weights.ravel().tolist()
+            ),
+        ),
+        helper.make_node("MatMul", ["flat", "weights"], ["scores"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "top_view_classifier",
+        [helper.make_tensor_value_info("top_view", TensorProto.FLOAT, [1, 1, cells, cells])],
+        [helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, weights.shape[1]])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    onnx.checker.check_model(model)
+    path = Path(folder) / f"dock_classifier_{weights.shape[1]}.onnx"
+    onnx.save(model, path)
+    return str(path)

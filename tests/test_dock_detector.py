@@ -88,3 +88,31 @@ def test_partial_views_of_each_dock_type():
                     assert [f.object_class for f in found] == ["dock_straight"]
     assert single / views >= 0.8
     assert right / views >= 0.45
+
+
+def test_onnx_classifier_from_config(tmp_path):
+    """A learned classifier given in config decides the type from the top view: a model that
+    scores cells along the major axis for one class and along the minor axis for another puts
+    the long pier in the first, and the swapped model in the second."""
+    import pytest
+
+    from slam.errors import ConfigError
+    from tests.onnx_models import linear_top_view_classifier
+
+    cells = 32
+    classes = ["dock_t", "dock_u", "dock_straight", "unknown"]
+    index0, index1 = np.meshgrid(np.arange(cells), np.arange(cells), indexing="ij")
+    along_major = (np.abs(index1 - cells / 2) < 2).ravel().astype(np.float32)
+    along_minor = (np.abs(index0 - cells / 2) < 2).ravel().astype(np.float32)
+    points, _ = _scan([PIER], OS1_128, 0.0)
+    for major_class, minor_class in (("dock_straight", "dock_u"), ("unknown", "dock_t")):
+        weights = np.zeros((cells * cells, len(classes)), dtype=np.float32)
+        weights[:, classes.index(major_class)] = along_major
+        weights[:, classes.index(minor_class)] = along_minor
+        model = linear_top_view_classifier(tmp_path, weights, cells)
+        detector = DockDetector(DockDetectorConfig(classifier_model=model))
+        (feature,) = detector.detect(points)
+        assert feature.object_class == major_class and feature.confidence > 0.9
+    wrong = linear_top_view_classifier(tmp_path, np.zeros((16 * 16, 4), np.float32), 16)
+    with pytest.raises(ConfigError, match="expected"):
+        DockDetector(DockDetectorConfig(classifier_model=wrong))

@@ -146,7 +146,9 @@ def docks_command(args: argparse.Namespace) -> None:
     """Dock detector over `<stamp>.pcd` scans or clouds over Zenoh; features to the daemon or a
     recording. Over Zenoh each cloud is levelled with the daemon's latest attitude."""
     config = load_vessel(args.config)
-    detector = DockDetector(DockDetectorConfig(noise_sigma=args.noise_sigma))
+    detector = DockDetector(
+        DockDetectorConfig(noise_sigma=args.noise_sigma, classifier_model=args.classifier)
+    )
     frame_id = config.detectors[args.detector].frame_id
     mount = config.vessel.frames[frame_id].rotation_xyzw
     latest: deque[PoseMsg] = deque(maxlen=1)
@@ -292,6 +294,7 @@ def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
     docks.add_argument("--config", default="nautilus")
     docks.add_argument("--detector", default="lidar_docks", help="detector name in the config")
     docks.add_argument("--noise-sigma", type=float, default=0.05, help="m, LiDAR point noise")
+    docks.add_argument("--classifier", help="ONNX dock classifier on the top view (see docs)")
     docks.add_argument("--roll", type=float, default=0.0, help="rad, sensor roll without a pose")
     docks.add_argument("--pitch", type=float, default=0.0, help="rad, sensor pitch")
     docks.add_argument("--record", help="write a recording here instead of publishing")
