@@ -145,10 +145,7 @@ class EstimatorConfig(StrictModel):
     max_future: float = Field(0.5, gt=0)  # s
     keyframes: KeyframePolicy = KeyframePolicy()
     initialization: InitializationConfig = InitializationConfig()
-    # GTSAM's default. At 0.01 nearly every variable (biases included) crossed it at each
-    # relinearization, and those updates took 27 ms at p99 (63 ms max) against 7 ms, for the
-    # same accuracy (benchmarks/results/estimator.md, daemon.md).
-    relinearize_threshold: float = Field(0.1, gt=0)
+    relinearize_threshold: float = Field(0.01, gt=0)
     # Relinearizing on every update costs O(graph) per keyframe; every 10th is the GTSAM default.
     relinearize_skip: int = Field(10, ge=1)
     # Fallback motion model between keyframes that no IMU or odometry covers.
