@@ -145,6 +145,8 @@ class EstimatorConfig(StrictModel):
     max_future: float = Field(0.5, gt=0)  # s
     keyframes: KeyframePolicy = KeyframePolicy()
     initialization: InitializationConfig = InitializationConfig()
+    # Not GTSAM's 0.1: there iSAM2 stayed about 26% above the batch optimum's graph cost (0.1% at
+    # 0.01), though its relinearization spikes are 4x smaller (p99 7 vs 27 ms).
     relinearize_threshold: float = Field(0.01, gt=0)
     # Relinearizing on every update costs O(graph) per keyframe; every 10th is the GTSAM default.
     relinearize_skip: int = Field(10, ge=1)
