@@ -712,7 +712,7 @@ class Estimator:
         self, landmark: Landmark, cache: dict | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Current position and marginal covariance of a mapped landmark. A marginal costs about
-        a millisecond, so it is recomputed when the landmark has new factors or every
+        a millisecond, so it is recomputed when the landmark has new factors or about every
         `marginal_refresh` updates; in between it can only over-state the uncertainty slightly
         (other landmarks' observations shrink it through the poses). `flush` refreshes all.
 
@@ -723,11 +723,14 @@ class Estimator:
         key = L(landmark.id)
         factors = len(landmark.factor_indices)
         cached = cache.get(landmark.id)
-        if (
-            cached is None
-            or cached[1] != factors
-            or self._updates - cached[0] >= self.config.landmarks.marginal_refresh
-        ):
+        refresh = self.config.landmarks.marginal_refresh
+        age = 0 if cached is None else self._updates - cached[0]
+        # Each landmark refreshes at its own phase of the cycle, so that one query does not pay
+        # for them all at once (they were cached together); at twice the period regardless.
+        due = (
+            age >= refresh and (self._updates + landmark.id) % refresh == 0
+        ) or age >= 2 * refresh
+        if cached is None or cached[1] != factors or due:
             cached = (self._updates, factors, self._isam.marginalCovariance(key))
             cache[landmark.id] = cached
         return self._isam.calculateEstimatePoint3(key), cached[2]
