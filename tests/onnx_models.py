@@ -18,29 +18,31 @@ def constant_yolo(folder: Path, rows: np.ndarray, layout: str = "v5") -> str:
         constant = v8.T[None]
     nodes = [
         helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
-        helper.make_node(
-            "Constant", [], ["zero"], value=helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])
-        ),
+        _constant("zero", np.zeros(())),
         helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
-        helper.make_node(
-            "Constant",
-            [],
-            ["rows"],
-            value=helper.make_tensor(
-                "rows", TensorProto.FLOAT, constant.shape, constant.ravel().tolist()
-            ),
-        ),
+        _constant("rows", constant),
         helper.make_node("Add", ["rows", "nothing"], ["output0"]),
     ]
+    inputs = {"images": [1, 3, 640, 640]}
+    outputs = {"output0": list(constant.shape)}
+    return _save(nodes, inputs, outputs, Path(folder) / f"yolo_{layout}_{len(rows)}.onnx")
+
+
+def _constant(name: str, value: np.ndarray):
+    tensor = helper.make_tensor(name, TensorProto.FLOAT, value.shape, value.ravel().tolist())
+    return helper.make_node("Constant", [], [name], value=tensor)
+
+
+def _save(nodes, inputs: dict, outputs: dict, path: Path) -> str:
+    """A float32 graph of `nodes` with the named input and output shapes, checked and saved."""
     graph = helper.make_graph(
         nodes,
-        "tiny_yolo",
-        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, 640, 640])],
-        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, list(constant.shape))],
+        path.stem,
+        [helper.make_tensor_value_info(n, TensorProto.FLOAT, s) for n, s in inputs.items()],
+        [helper.make_tensor_value_info(n, TensorProto.FLOAT, s) for n, s in outputs.items()],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
     onnx.checker.check_model(model)
-    path = Path(folder) / f"yolo_{layout}_{len(rows)}.onnx"
     onnx.save(model, path)
     return str(path)
 
@@ -50,24 +52,9 @@ def linear_top_view_classifier(folder: Path, weights: np.ndarray, cells: int) ->
     `weights` ((cells * cells, C) logits), so which cells count for which class is known."""
     nodes = [
         helper.make_node("Flatten", ["top_view"], ["flat"], axis=1),
-        helper.make_node(
-            "Constant",
-            [],
-            ["weights"],
-            value=helper.make_tensor(
-                "weights", TensorProto.FLOAT, weights.shape, weights.ravel().tolist()
-            ),
-        ),
+        _constant("weights", weights),
         helper.make_node("MatMul", ["flat", "weights"], ["scores"]),
     ]
-    graph = helper.make_graph(
-        nodes,
-        "top_view_classifier",
-        [helper.make_tensor_value_info("top_view", TensorProto.FLOAT, [1, 1, cells, cells])],
-        [helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, weights.shape[1]])],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
-    onnx.checker.check_model(model)
-    path = Path(folder) / f"dock_classifier_{weights.shape[1]}.onnx"
-    onnx.save(model, path)
-    return str(path)
+    inputs = {"top_view": [1, 1, cells, cells]}
+    outputs = {"scores": [1, weights.shape[1]]}
+    return _save(nodes, inputs, outputs, Path(folder) / f"dock_classifier_{cells}.onnx")
