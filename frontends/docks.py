@@ -184,14 +184,14 @@ class DockDetector:
         labels = np.asarray(sparse.cluster_dbscan(config.cluster_eps, config.cluster_min_points))
         xyz = np.asarray(sparse.points)
         pieces = [xyz[labels == label] for label in range(labels.max() + 1)]
-        described = [self._describe(points) for points in self._merge(pieces)]
+        described = [self._describe(points, faces) for points, faces in self._merge(pieces)]
         return [c for c in described if c is not None]
 
-    def _merge(self, pieces: list[np.ndarray]) -> list[np.ndarray]:
+    def _merge(self, pieces: list[np.ndarray]) -> list[tuple[np.ndarray, list[Segment]]]:
         """Join the pieces of one dock, as long as the union is no larger than a dock can be:
         pieces whose points come within `merge_gap`, or whose faces meet (one face, extended
         by at most `junction_reach`, runs into the other: the stem of a T whose end near the
-        bar is hidden)."""
+        bar is hidden). Returns each dock's points with its face segments."""
         pieces = [p for p in pieces if len(p)]
         faces = [self.face_segments(p[:, :2]) for p in pieces]
         merged = True
@@ -207,7 +207,7 @@ class DockDetector:
                     faces = [faces[k] for k in keep] + [self.face_segments(union[:, :2])]
                     merged = True
                     break
-        return pieces
+        return list(zip(pieces, faces, strict=True))
 
     def _touch(self, a: np.ndarray, b: np.ndarray) -> bool:
         gap, _ = cKDTree(b[:, :2]).query(a[:, :2], distance_upper_bound=self.config.merge_gap)
@@ -239,7 +239,7 @@ class DockDetector:
         keep = height > self.config.min_height_above_water + clearance
         return cloud.select_by_index(np.flatnonzero(keep))
 
-    def _describe(self, xyz: np.ndarray) -> DockCluster | None:
+    def _describe(self, xyz: np.ndarray, faces: list[Segment]) -> DockCluster | None:
         config = self.config
         if len(xyz) < config.cluster_min_points:
             return None
@@ -265,7 +265,7 @@ class DockDetector:
         bands = np.array([grid[:, 0].mean(), grid[:, last // 2].mean(), grid[:, last].mean()])
         ends = np.array([grid[0].mean(), grid[-1].mean()])
         extent = np.array([size[0], max(size[1], config.voxel), np.ptp(xyz[:, 2])])
-        segments = tuple(self.face_segments(xy))
+        segments = tuple(faces)
         top_view = self._top_view(local - center_local)
         return DockCluster(
             center, axes, extent, float(grid.mean()), bands, ends, len(xyz), segments, top_view

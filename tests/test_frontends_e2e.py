@@ -33,6 +33,18 @@ PIER = WorldObject(
 SPLIT = 21.0  # s into the run: navigation before, dock scans just before it, navigation after
 
 
+def _mission(tmp_path, world_object):
+    """A short simulated run past one object: the run, its recording, and the index of the
+    first message received after SPLIT."""
+    run = simulate(
+        scenario(legs=scenario().legs[:2], objects=[world_object]), vessel(), tmp_path / "sim"
+    )
+    recording = tmp_path / "sim" / RECORDING_NAME
+    received = [r for r, _ in read_messages(recording)]
+    split = next(i for i, r in enumerate(received) if r - run.scenario.start_time > SPLIT)
+    return run, recording, split
+
+
 def _run_frontend(frontend_args, endpoint, driver, client) -> str:
     """The front-end process; with a `driver`, it reads raw data over Zenoh, which the driver
     sends once the front-end's liveliness token says it is subscribed."""
@@ -118,12 +130,8 @@ def _cloud_driver(folder, key="raw/lidar"):
 
 @pytest.mark.parametrize("source", ["files", "zenoh"])
 def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path, source):
-    config = vessel()
-    run = simulate(scenario(legs=scenario().legs[:2], objects=[PIER]), config, tmp_path / "sim")
-    recording = tmp_path / "sim" / RECORDING_NAME
-    received = [r for r, _ in read_messages(recording)]
-    split = next(i for i, r in enumerate(received) if r - run.scenario.start_time > SPLIT)
-    mount = config.vessel.frames["lidar"]
+    run, recording, split = _mission(tmp_path, PIER)
+    mount = vessel().vessel.frames["lidar"]
     scanner = HarborScanner([PIER], OS1_128)
     rng = np.random.default_rng(0)
     stamps = run.scenario.start_time + SPLIT - 0.9 + 0.1 * np.arange(8)
@@ -173,11 +181,7 @@ def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path, source):
     from frontends.vessels import CameraCalibration
     from tests.onnx_models import constant_yolo
 
-    config = vessel()
-    run = simulate(scenario(legs=scenario().legs[:2], objects=[BUOY]), config, tmp_path / "sim")
-    recording = tmp_path / "sim" / RECORDING_NAME
-    received = [r for r, _ in read_messages(recording)]
-    split = next(i for i, r in enumerate(received) if r - run.scenario.start_time > SPLIT)
+    run, recording, split = _mission(tmp_path, BUOY)
     calibration = CameraCalibration()
     extrinsics = calibration.extrinsics()
     rng = np.random.default_rng(2)

@@ -361,13 +361,13 @@ class Daemon:
     def _publish_live(self, message: FeatureArrayMsg) -> None:
         """A new detection frame, placed on arrival: pushed at once, for an autopilot that
         cannot wait the reorder lag (or poll for it)."""
-        entries = [
-            entry
-            for entry in live_entries(self.estimator)
-            if entry["detector"] == message.detector and entry["stamp"] == message.stamp
+        frame = [
+            live
+            for live in self.estimator.live_detections()
+            if live.detector == message.detector and live.stamp == message.stamp
         ]
-        if entries:
-            self._put_changes(message.stamp, live=entries)
+        if frame:
+            self._put_changes(message.stamp, live=live_entries(self.estimator, frame))
 
     def _publish_landmark_changes(self) -> None:
         """Landmarks new, changed (state, class, moved > 1 cm, velocity) or removed since the last

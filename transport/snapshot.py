@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slam.estimator import Estimator, PoseEstimate
+from slam.estimator import Estimator, LiveDetection, PoseEstimate
 from transport.schema import PoseMsg
 
 
@@ -122,9 +122,11 @@ def landmark_entries(estimator: Estimator, stamp: float | None = None) -> list[d
     return entries
 
 
-def live_entries(estimator: Estimator) -> list[dict]:
+def live_entries(estimator: Estimator, detections: list[LiveDetection] | None = None) -> list[dict]:
     """Detections the graph has not taken in yet (the reorder lag), placed with the propagated
-    pose: each matched to the landmark it would associate to, or `landmark: null` if new."""
+    pose: each matched to the landmark it would associate to, or `landmark: null` if new.
+    `detections`: a subset of `estimator.live_detections()` (default: all of them)."""
+    detections = estimator.live_detections() if detections is None else detections
     return [
         {
             "detector": live.detector,
@@ -138,7 +140,7 @@ def live_entries(estimator: Estimator) -> list[dict]:
             "ellipse": ellipse(live.covariance),
             **_georeference(estimator, live.position),
         }
-        for live in estimator.live_detections()
+        for live in detections
     ]
 
 
