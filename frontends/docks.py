@@ -227,14 +227,16 @@ class DockDetector:
         # The water band widens with the point noise: noisy water must not pass as a dock.
         noise = self.config.noise_sigma
         band = self.config.water_distance + 2.0 * noise
-        plane, _ = cloud.segment_plane(band, 3, 200)
+        # Seeded (open3d's RANSAC draws from a global generator), and with enough tries that a
+        # plane tilted by wave crests, which at 100 m leaves metres of water above it to be
+        # clustered as docks, does not win: the same scan always gives the same docks.
+        o3d.utility.random.seed(0)
+        plane, _ = cloud.segment_plane(band, 3, 1000)
         a, b, c, d = plane
         if abs(c) < 0.9:  # not horizontal: no water in view, keep everything
             return cloud
         normal = np.array([a, b, c]) * np.sign(c)
-        offset = d * np.sign(c)
-        xyz = np.asarray(cloud.points)
-        height = xyz @ normal + offset
+        height = np.asarray(cloud.points) @ normal + d * np.sign(c)
         clearance = min(self.config.water_clearance * noise, self.config.dock_freeboard)
         keep = height > self.config.min_height_above_water + clearance
         return cloud.select_by_index(np.flatnonzero(keep))
