@@ -25,6 +25,9 @@ from slam.measurements import Feature
 
 class DockDetectorConfig(StrictModel):
     water_distance: float = Field(0.35, gt=0)  # m: RANSAC inlier band around the water plane
+    # The cloud comes levelled by the attitude, so the water plane is searched for only within
+    # this tilt (the attitude error it may leave, plus the swell's slope).
+    water_max_tilt_deg: float = Field(5.0, gt=0, lt=90)
     min_height_above_water: float = Field(0.3, ge=0)  # m
     # Points kept above the water plane by this many noise sigmas more, but never by more than
     # a dock's freeboard: at high noise a wider clearance would cut the docks away, and the
@@ -227,18 +230,13 @@ class DockDetector:
         # The water band widens with the point noise: noisy water must not pass as a dock.
         noise = self.config.noise_sigma
         band = self.config.water_distance + 2.0 * noise
-        # Seeded (open3d's RANSAC draws from a global generator), and with enough tries that a
-        # plane tilted by wave crests, which at 100 m leaves metres of water above it to be
-        # clustered as docks, does not win: the same scan always gives the same docks.
-        o3d.utility.random.seed(0)
-        plane, _ = cloud.segment_plane(band, 3, 1000)
-        a, b, c, d = plane
-        if abs(c) < 0.9:  # not horizontal: no water in view, keep everything
+        xyz = np.asarray(cloud.points)
+        plane = water_plane(xyz, band, np.radians(self.config.water_max_tilt_deg))
+        if plane is None:  # no water in view: keep everything
             return cloud
-        normal = np.array([a, b, c]) * np.sign(c)
-        height = np.asarray(cloud.points) @ normal + d * np.sign(c)
+        normal, offset = plane
         clearance = min(self.config.water_clearance * noise, self.config.dock_freeboard)
-        keep = height > self.config.min_height_above_water + clearance
+        keep = xyz @ normal + offset > self.config.min_height_above_water + clearance
         return cloud.select_by_index(np.flatnonzero(keep))
 
     def _describe(self, xyz: np.ndarray, faces: list[Segment]) -> DockCluster | None:
@@ -369,6 +367,61 @@ class DockDetector:
         covariance = np.eye(3) * 0.3**2
         covariance[:2, :2] = horizontal + np.eye(2) * 1e-4
         return covariance
+
+
+def water_plane(
+    xyz: np.ndarray, band: float, max_tilt: float, tries: int = 400, sample: int = 8192
+) -> tuple[np.ndarray, float] | None:
+    """Upward unit normal and offset of the plane, tilted at most `max_tilt` (rad), that most
+    points lie within `band` of (seeded RANSAC on a subsample), or None if there is none.
+
+    Not open3d's segment_plane: its OpenMP threads draw from one generator in whatever order
+    they run, so the same scan gave a different plane from run to run (one run in six left far
+    water above a tilted plane, to be clustered as docks). Weighting inliers by squared range
+    (the water area a return stands for) was tried: recall fell from 97 to 92% at 0.2 m noise."""
+    if len(xyz) < 3:
+        return None
+    rng = np.random.default_rng(0)
+    pick = xyz[rng.choice(len(xyz), min(sample, len(xyz)), replace=False)]
+    triples = pick[rng.integers(0, len(pick), (tries, 3))]
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    valid = length[:, 0] > 1e-9
+    normals = normals[valid] / length[valid] * np.sign(normals[valid, 2:3])
+    upright = normals[:, 2] >= np.cos(max_tilt)
+    if not upright.any():
+        return None
+    normals = normals[upright]
+    offsets = -np.einsum("ij,ij->i", normals, triples[valid][upright, 0])
+    # MSAC: truncated squared residuals, not the inlier count, which a plane tilted by the
+    # waves under its three points ties with the true one.
+    cost = np.minimum((pick @ normals.T + offsets) ** 2, band**2).sum(axis=0)
+    best = int(np.argmin(cost))
+    return _refit_plane(pick, normals[best], float(offsets[best]), band, max_tilt)
+
+
+def _refit_plane(
+    xyz: np.ndarray, normal: np.ndarray, offset: float, band: float, max_tilt: float
+) -> tuple[np.ndarray, float]:
+    """Local optimisation (LO-RANSAC): the least-squares plane of the inliers, kept while it
+    lowers the MSAC cost. The best of a few hundred sampled triples is still tilted by the waves
+    under it, by enough to leave water 100 m off above it."""
+
+    def cost(normal: np.ndarray, offset: float) -> float:
+        return float(np.minimum((xyz @ normal + offset) ** 2, band**2).sum())
+
+    best = cost(normal, offset)
+    for _ in range(3):
+        inliers = xyz[np.abs(xyz @ normal + offset) < band]
+        centre = inliers.mean(axis=0)
+        _, _, vt = np.linalg.svd(inliers - centre, full_matrices=False)
+        candidate = vt[-1] * np.sign(vt[-1][2])
+        candidate_offset = -float(candidate @ centre)
+        candidate_cost = cost(candidate, candidate_offset)
+        if candidate[2] < np.cos(max_tilt) or candidate_cost >= best:
+            break
+        normal, offset, best = candidate, candidate_offset, candidate_cost
+    return normal, offset
 
 
 def _ransac_line(xy: np.ndarray, rng: np.random.Generator, band: float, tries: int = 60):
