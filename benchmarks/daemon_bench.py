@@ -6,6 +6,7 @@ core 1. Run: `.venv/bin/python -m benchmarks.daemon_bench`. Writes benchmarks/re
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 import socket
@@ -32,12 +33,12 @@ TICKS = os.sysconf("SC_CLK_TCK")
 READING = [
     "## Reading the latency rows",
     "",
-    "The daemon buffers a detection frame within about 0.5 ms (p50) of its arrival and pushes "
-    "it, placed, at once; but the worker that does so also runs the iSAM2 updates, and gtsam "
-    "holds Python's GIL through each one (the update row above): a frame that arrives during "
-    "one waits for it, which makes the tail. Removing it needs the estimator in a process of "
-    "its own beside a thin Zenoh-facing one that gets the latest state (pose, velocity, bias, "
-    "map) from it to place detections: not done yet.",
+    "The daemon is two processes: the Zenoh-facing one decodes, records and admits each input, "
+    "places a new detection frame with the estimator's latest results and pushes it; the "
+    "estimator process runs the iSAM2 updates and sends its results back after them. gtsam "
+    "holds Python's GIL through each update, so in one process a frame that arrived during an "
+    "update waited for it; now it waits only for the other process's share of the core. CPU "
+    "and RSS are those of both processes (and multiprocessing's resource tracker).",
     "",
 ]
 
@@ -77,15 +78,30 @@ class DaemonUnderTest:
             self.process.kill()
             raise
 
+    def processes(self) -> list[int]:
+        """The daemon and every process it started (the estimator, multiprocessing's tracker)."""
+        family, index = [self.process.pid], 0
+        while index < len(family):
+            for task in Path(f"/proc/{family[index]}/task").glob("*/children"):
+                family += [int(pid) for pid in task.read_text().split()]
+            index += 1
+        return family
+
     def cpu_seconds(self) -> float:
-        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / TICKS
+        """CPU time of the daemon's processes (a process that ended stops counting)."""
+        total = 0.0
+        for pid in self.processes():
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / TICKS
+        return total
 
     def rss_mb(self) -> float:
-        for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS"):
-                return int(line.split()[1]) / 1024
-        return float("nan")
+        total = 0.0
+        for pid in self.processes():
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS"):
+                    total += int(line.split()[1]) / 1024
+        return total
 
     def stop(self) -> None:
         self.client.close()
@@ -247,6 +263,32 @@ class MapProbe:
         return result
 
 
+STALL_PROBE = """
+import json, time
+gaps, t = [], time.perf_counter()
+end = t + {seconds}
+while t < end:
+    time.sleep(0.001)
+    now = time.perf_counter()
+    gaps.append(now - t)
+    t = now
+gaps.sort()
+print(json.dumps({{"p99": gaps[int(len(gaps) * 0.99)] * 1e3, "max": gaps[-1] * 1e3,
+                  "over_10ms_per_minute": sum(g > 0.01 for g in gaps) * 60 / {seconds}}}))
+"""
+
+
+def scheduler_stalls(seconds: float = 30.0) -> dict:
+    """How late a 1 ms sleep wakes on core 0 of this machine with nothing else running: the
+    floor under any latency measured here (a virtual machine's host takes its core away now
+    and then)."""
+    probe = STALL_PROBE.format(seconds=seconds)
+    out = subprocess.run(
+        ["taskset", "-c", "0", sys.executable, "-c", probe], capture_output=True, check=True
+    )
+    return json.loads(out.stdout)
+
+
 def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     scenario = load_scenario("thesis-three-docks")
     detectors = dict(scenario.detectors)
@@ -372,9 +414,9 @@ def report(load: dict, queries: list[dict]) -> str:
     lines = [
         "# Daemon benchmark",
         "",
-        "Command: `.venv/bin/python -m benchmarks.daemon_bench`. The daemon is its own process "
-        "pinned to core 0 (`taskset -c 0`); the publisher and the autopilot are two more "
-        "processes (on the other core).",
+        "Command: `.venv/bin/python -m benchmarks.daemon_bench`. The daemon (its Zenoh-facing "
+        "process and its estimator process) is pinned to core 0 (`taskset -c 0`); the publisher "
+        "and the autopilot are two more processes (on the other core).",
         "",
         f"## Sustained real-time load ({load['seconds']:.0f} s)",
         "",
@@ -382,7 +424,7 @@ def report(load: dict, queries: list[dict]) -> str:
         "",
         "| quantity | value | goal |",
         "|---|---|---|",
-        f"| daemon CPU (one core) | {load['cpu_percent']:.1f}% | < 50% |",
+        f"| daemon CPU (one core, both processes) | {load['cpu_percent']:.1f}% | < 50% |",
         f"| daemon RSS first / max | {load['rss_mb_first']:.0f} / {load['rss_mb_max']:.0f} MB | |",
         f"| queue depth max (sampled / seen by daemon) | {load['queue_depth_max']} / "
         f"{load['queue_max_depth_seen']} | bounded |",
@@ -424,13 +466,25 @@ def report(load: dict, queries: list[dict]) -> str:
     for name in names:
         cells = " | ".join(f"{q[name][0]:.2f} / {q[name][1]:.2f}" for q in queries)
         lines.append(f"| `{name}` | {cells} |")
-    lines += ["", *READING]
+    stalls = load["stalls"]
+    lines += [
+        "",
+        *READING,
+        "The machine's own floor: a 1 ms sleep on core 0 with nothing else running woke "
+        f"p99 {stalls['p99']:.1f} ms late, at worst {stalls['max']:.0f} ms, and "
+        f"{stalls['over_10ms_per_minute']:.0f} times a minute more than 10 ms late "
+        "(`scheduler_stalls`, 30 s). At 40 frames a second, stalls like these alone reach "
+        "the p99 of a run.",
+        "",
+    ]
     return "\n".join(lines)
 
 
 def main() -> None:
+    stalls = scheduler_stalls()
     with tempfile.TemporaryDirectory() as folder:
         load = sustained_load(Path(folder))
+        load["stalls"] = stalls
         queries = [query_latency(Path(folder), n) for n in (1000, 10000)]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(report(load, queries))

@@ -256,6 +256,13 @@ class DaemonConfig(StrictModel):
     # Most landmark change messages a second on <prefix>/slam/map/changes (live detections are
     # pushed as they arrive).
     map_changes_rate: float = Field(5.0, gt=0)
+    # Most results a second the estimator process sends the Zenoh-facing one (after its iSAM2
+    # updates): the map and pose queries answer from the latest.
+    snapshot_rate: float = Field(25.0, gt=0)
+    # Niceness the estimator process adds to its own: on a shared core the Zenoh-facing process
+    # (light, and what the autopilot waits on) preempts an iSAM2 update instead of queueing
+    # behind it.
+    estimator_nice: int = Field(5, ge=0, le=19)
     queues: QueueConfig = QueueConfig()
     data_dir: str = "runs/daemon"  # recording segments and recovery
     fsync: bool = False  # fsync each line; flush alone already survives a process kill

@@ -11,3 +11,7 @@ class ConfigError(SlamError):
 
 class RecordingError(SlamError):
     """A recording is missing, unreadable or of an unknown format."""
+
+
+class DaemonError(SlamError):
+    """The daemon cannot go on (its estimator process failed or ended)."""

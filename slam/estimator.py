@@ -41,17 +41,27 @@ from slam.measurements import (
     Odometry,
     kind_name,
 )
-from slam.odometry import OdometryAccumulator, pose_from
+from slam.odometry import OdometryAccumulator
+from slam.placement import (
+    LiveDetection,
+    MotionState,
+    PoseEstimate,
+    WaitingFrames,
+    imu_params,
+    observe,
+    place_frame,
+    predict,
+    vessel_frames,
+)
 from slam.reorder import ReorderBuffer
 from slam.validation import (
-    FUTURE_TIMESTAMP,
     GPS_OUTLIER,
     IMU_GAP,
     NOT_GEOREFERENCED,
     NOT_INITIALIZED,
     OPTIMIZER_FAILURE,
-    TOO_OLD,
     Refusal,
+    check_time,
     validate,
 )
 
@@ -61,47 +71,6 @@ log = logging.getLogger(__name__)
 GPS_LIVE_WINDOW = 1.0  # s
 # Variance (rad^2, (m/s)^2) on an axis a factor does not observe: effectively unconstrained.
 UNOBSERVED_VARIANCE = 1e4
-
-
-@dataclass(frozen=True)
-class PoseEstimate:
-    """State of base_link in the map frame at `stamp` (s since epoch).
-
-    covariance: 6x6 in order (x y z rx ry rz), position in map axes, rotation about map axes.
-    """
-
-    stamp: float
-    pose: gtsam.Pose3
-    velocity: np.ndarray
-    covariance: np.ndarray
-    keyframe: int
-
-    @property
-    def position(self) -> np.ndarray:
-        return self.pose.translation()
-
-    @property
-    def yaw(self) -> float:
-        return float(self.pose.rotation().yaw())
-
-
-@dataclass(frozen=True)
-class LiveDetection:
-    """A detection of a frame still waiting in the reorder buffer, placed with the IMU-propagated
-    pose of its capture time: what an autopilot needs before the graph takes the frame in.
-
-    landmark: the mapped (or tentative) landmark it would associate to now; None for an object
-    not on the map, or when `ambiguous` (too close to a mapped object to call it new).
-    """
-
-    detector: str
-    stamp: float  # capture time, s since epoch
-    index: int  # position in its feature array
-    object_class: str
-    position: np.ndarray  # map, m
-    covariance: np.ndarray  # map, m^2 (detection and propagated pose)
-    landmark: int | None
-    ambiguous: bool
 
 
 @dataclass
@@ -154,13 +123,9 @@ class Estimator:
     def __init__(self, config: SlamConfig) -> None:
         self.config = config
         self._buffer = ReorderBuffer(config.estimator.lag)
-        self._frames = {
-            name: pose_from(t.translation, t.rotation_xyzw)
-            for name, t in config.vessel.frames.items()
-        }
-        self._frames[config.vessel.base_frame] = gtsam.Pose3()
+        self._frames = vessel_frames(config)
         self._lever_arm = self._frames[config.gps.frame_id].translation()
-        self._imu_params = self._make_imu_params()
+        self._imu_params = imu_params(config, self._frames)
         self._gate = float(chi2.ppf(config.gps.gate_probability, 3))
         self.local_frame: LocalFrame | None = None
         if config.datum.latitude_deg is not None:
@@ -207,8 +172,7 @@ class Estimator:
         self.refusals: Counter = Counter()  # reason -> count, kept as refusals happen
         self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
         # Newest feature frame per detector still in the buffer, and its placement once asked.
-        self._waiting_frames: dict[str, FeatureArray] = {}
-        self._live_cache: dict[str, tuple[float, list[LiveDetection]]] = {}
+        self._waiting_frames = WaitingFrames()
 
     # ------------------------------------------------------------------ public API
 
@@ -230,15 +194,13 @@ class Estimator:
         kind = kind_name(measurement)
         try:
             validate(self.config, measurement)
-            self._check_time(measurement, received_at)
+            check_time(self.config, measurement, received_at, self._buffer)
         except Refusal as refusal:
             return self._refuse(measurement, refusal)
         self._buffer.push(measurement)
         self.counts[f"{kind}_queued"] += 1
         if isinstance(measurement, FeatureArray):
-            waiting = self._waiting_frames.get(measurement.detector)
-            if waiting is None or measurement.stamp >= waiting.stamp:
-                self._waiting_frames[measurement.detector] = measurement
+            self._waiting_frames.offer(measurement)
         return Decision(measurement.stamp, kind, True, "queued")
 
     def process_ready(self, limit: int | None = None) -> int:
@@ -272,6 +234,12 @@ class Estimator:
         return self._updates
 
     @property
+    def map_version(self) -> tuple[int, int]:
+        """Changes whenever the map may have: an iSAM2 update moves landmarks, a processed frame
+        adds observations, tentatives and tracks (none of which needs an update)."""
+        return self._updates, self.counts["features_used"]
+
+    @property
     def georeferenced(self) -> bool:
         """Whether the map frame is tied to WGS84 by GPS (not only by a configured datum)."""
         return self._georeferenced
@@ -284,6 +252,15 @@ class Estimator:
     def newest_stamp(self) -> float:
         """The newest capture time seen (s since epoch): "now" in sensor time."""
         return self._buffer.watermark
+
+    @property
+    def processed_until(self) -> float:
+        """The capture time (s since epoch) of the measurement processed last."""
+        return self._now
+
+    def pending(self) -> list[Measurement]:
+        """The measurements the reorder lag still holds, in capture order."""
+        return self._buffer.pending()
 
     @property
     def num_keyframes(self) -> int:
@@ -326,67 +303,39 @@ class Estimator:
     def predict(self, stamp: float) -> PoseEstimate | None:
         """Pose at `stamp`, propagated with IMU samples (processed and still buffered) from the
         latest keyframe: the fresh pose an autopilot wants between keyframes."""
+        state = self.motion_state()
+        if state is None:
+            return None
+        samples = [m for m in self._buffer.pending() if isinstance(m, ImuSample)]
+        return predict(self._imu_params, state, samples, stamp)
+
+    def motion_state(self) -> MotionState | None:
+        """The latest optimized state, carried to the capture time processed last."""
         latest = self.latest()
-        if latest is None or self._last_imu is None or stamp <= self._now:
-            return latest
-        samples = [self._last_imu] + [
-            m for m in self._buffer.pending() if isinstance(m, ImuSample) and m.stamp <= stamp
-        ]
-        pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)
-        cursor = self._now
-        for sample, following in zip(samples, [*samples[1:], None], strict=True):
-            until = stamp if following is None else following.stamp
-            if until > cursor:
-                pim.integrateMeasurement(sample.accel, sample.gyro, until - cursor)
-                cursor = until
-        nav = pim.predict(self._predicted_nav(), self._bias)
-        dt = stamp - latest.stamp
-        grown = latest.covariance.copy()
-        grown[:3, :3] += self._velocity_cov * dt * dt
-        return PoseEstimate(stamp, nav.pose(), nav.velocity(), grown, self._k)
+        if latest is None:
+            return None
+        return MotionState(
+            latest,
+            self._predicted_nav(),
+            self._bias,
+            self._now,
+            self._last_imu,
+            self._velocity_cov.copy(),
+        )
 
     def live_detections(self) -> list[LiveDetection]:
         """Each detector's newest frame not yet processed (held by the reorder lag), placed with
         `predict` and associated against the current map without changing it. The graph takes
         the frame in `lag` seconds later; until then this is how the map shows it."""
-        live = []
-        for detector, array in list(self._waiting_frames.items()):
-            if array.stamp <= self._now:
-                del self._waiting_frames[detector]
-                self._live_cache.pop(detector, None)
-                continue
-            cached = self._live_cache.get(detector)
-            if cached is None or cached[0] != array.stamp:
-                cached = (array.stamp, self._place_waiting(array))
-                self._live_cache[detector] = cached
-            live.extend(cached[1])
-        return live
+        return self._waiting_frames.live(self._now, self._place_waiting)
 
     def _place_waiting(self, array: FeatureArray) -> list[LiveDetection]:
         estimate = self.predict(array.stamp)
         if estimate is None or not self._initialized:
             return []
-        minimum = self.config.detectors[array.detector].min_confidence
-        observations = [
-            self._observation(array, i, estimate.pose, estimate.covariance)
-            for i, feature in enumerate(array.features)
-            if feature.confidence >= minimum
-        ]
-        mapped = self.mapped_landmarks()
-        matches = self.landmarks.associate(observations, lambda landmark: mapped[landmark.id])
-        return [
-            LiveDetection(
-                array.detector,
-                array.stamp,
-                observation.index,
-                observation.object_class,
-                observation.position,
-                observation.covariance,
-                None if match in (None, AMBIGUOUS) else match,
-                match == AMBIGUOUS,
-            )
-            for observation, match in zip(observations, matches, strict=True)
-        ]
+        return place_frame(
+            self.config, self._frames, self.landmarks, self.mapped_landmarks(), estimate, array
+        )
 
     def status(self) -> dict:
         return {
@@ -405,24 +354,6 @@ class Estimator:
         }
 
     # ------------------------------------------------------------------ intake
-
-    def _check_time(self, measurement: Measurement, received_at: float | None) -> None:
-        if (
-            received_at is not None
-            and measurement.stamp > received_at + self.config.estimator.max_future
-        ):
-            raise Refusal(
-                FUTURE_TIMESTAMP,
-                f"stamp {measurement.stamp:.3f} is {measurement.stamp - received_at:.3f} s "
-                "ahead of the receive time",
-            )
-        if self._buffer.is_too_old(measurement.stamp):
-            behind = self._buffer.watermark - measurement.stamp
-            raise Refusal(
-                TOO_OLD,
-                f"stamp {measurement.stamp:.3f} is {behind:.3f} s behind the newest measurement "
-                f"(lag {self.config.estimator.lag} s)",
-            )
 
     def _refuse(self, measurement: Measurement, refusal: Refusal, **extra) -> Decision:
         kind = kind_name(measurement)
@@ -650,50 +581,9 @@ class Estimator:
         self.counts["landmark_factors_skipped"] += len(again) - limit
         self._pending_landmarks = new + again[:limit]
 
-    def _observation(
-        self,
-        array: FeatureArray,
-        index: int,
-        pose: gtsam.Pose3,
-        pose_covariance: np.ndarray | None = None,
-    ) -> Observation:
-        """A detection in base_link and in map, with its covariance (detection + pose; the
-        latest keyframe's pose covariance unless one is given)."""
-        feature = array.features[index]
-        detector = self.config.detectors[array.detector]
-        mount = self._frames[array.frame_id]
-        sensor_covariance = (
-            np.asarray(feature.covariance) + np.eye(3) * detector.noise_floor_sigma**2
-        )
-        if array.planar:
-            sensor_covariance[2, 2] += detector.planar_height_sigma**2  # height unseen
-        mount_rotation = mount.rotation().matrix()
-        body = mount.transformFrom(np.asarray(feature.position, dtype=float))
-        body_covariance = mount_rotation @ sensor_covariance @ mount_rotation.T
-        rotation = pose.rotation().matrix()
-        world = pose.transformFrom(body)
-        if pose_covariance is None:
-            pose_covariance = self.latest().covariance
-        lever = rotation @ body
-        skew = np.array(
-            [[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]]
-        )
-        covariance = (
-            rotation @ body_covariance @ rotation.T
-            + pose_covariance[:3, :3]
-            + skew @ pose_covariance[3:, 3:] @ skew.T
-        )
-        return Observation(
-            array.stamp,
-            world,
-            covariance,
-            body,
-            body_covariance,
-            feature.object_class,
-            feature.track_id,
-            index,
-            None if feature.extent is None else np.asarray(feature.extent, dtype=float),
-        )
+    def _observation(self, array: FeatureArray, index: int, pose: gtsam.Pose3) -> Observation:
+        """A detection in base_link and in map, with the latest keyframe's pose covariance."""
+        return observe(self.config, self._frames, array, index, pose, self.latest().covariance)
 
     def mapped_landmarks(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Every static landmark's position and marginal covariance (map frame)."""
@@ -1235,14 +1125,3 @@ class Estimator:
         # Check for relinearization only where the update reached, not all of a 10k-keyframe graph.
         params.enablePartialRelinearizationCheck = True
         return gtsam.ISAM2(params)
-
-    def _make_imu_params(self) -> gtsam.PreintegrationCombinedParams:
-        noise = self.config.imu.noise
-        params = gtsam.PreintegrationCombinedParams.MakeSharedU(noise.gravity)
-        params.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density**2)
-        params.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_density**2)
-        params.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
-        params.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_random_walk**2)
-        params.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
-        params.setBodyPSensor(self._frames[self.config.imu.frame_id])
-        return params

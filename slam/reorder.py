@@ -9,7 +9,22 @@ from collections.abc import Iterator
 from slam.measurements import KIND_RANK, Measurement
 
 
-class ReorderBuffer:
+class Watermark:
+    """The newest capture time seen, and what is too old to be put in order behind it."""
+
+    def __init__(self, lag: float) -> None:
+        self.lag = lag
+        self.watermark = float("-inf")
+        self.released_until = float("-inf")
+
+    def is_too_old(self, stamp: float) -> bool:
+        return stamp < max(self.released_until, self.watermark - self.lag)
+
+    def see(self, stamp: float) -> None:
+        self.watermark = max(self.watermark, stamp)
+
+
+class ReorderBuffer(Watermark):
     """Holds each measurement until nothing older can still arrive within `lag` seconds.
 
     The watermark is the newest capture time seen. A measurement is released once its stamp is at
@@ -18,23 +33,18 @@ class ReorderBuffer:
     """
 
     def __init__(self, lag: float) -> None:
-        self.lag = lag
-        self.watermark = float("-inf")
-        self.released_until = float("-inf")
+        super().__init__(lag)
         self._heap: list[tuple[float, int, int, Measurement]] = []
         self._sequence = itertools.count()
 
     def __len__(self) -> int:
         return len(self._heap)
 
-    def is_too_old(self, stamp: float) -> bool:
-        return stamp < max(self.released_until, self.watermark - self.lag)
-
     def push(self, measurement: Measurement) -> None:
         stamp = measurement.stamp
         rank = KIND_RANK[type(measurement)]
         heapq.heappush(self._heap, (stamp, rank, next(self._sequence), measurement))
-        self.watermark = max(self.watermark, stamp)
+        self.see(stamp)
 
     def pop_ready(self) -> Iterator[Measurement]:
         horizon = self.watermark - self.lag

@@ -11,6 +11,7 @@ import numpy as np
 
 from slam.config import SlamConfig
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Measurement, Odometry
+from slam.reorder import Watermark
 
 
 class Refusal(Exception):
@@ -215,3 +216,23 @@ def _validate_features(config: SlamConfig, array: FeatureArray) -> None:
                 _vector(f"features[{i}].{name}", value, 3)
         if feature.orientation_xyzw is not None:
             _quaternion(f"features[{i}].orientation_xyzw", feature.orientation_xyzw)
+
+
+def check_time(
+    config: SlamConfig, measurement: Measurement, received_at: float | None, buffer: Watermark
+) -> None:
+    """Raise Refusal when `measurement` is stamped ahead of its receive time (s since epoch) or
+    too far behind the newest one for `buffer` to put it in order."""
+    if received_at is not None and measurement.stamp > received_at + config.estimator.max_future:
+        raise Refusal(
+            FUTURE_TIMESTAMP,
+            f"stamp {measurement.stamp:.3f} is {measurement.stamp - received_at:.3f} s "
+            "ahead of the receive time",
+        )
+    if buffer.is_too_old(measurement.stamp):
+        behind = buffer.watermark - measurement.stamp
+        raise Refusal(
+            TOO_OLD,
+            f"stamp {measurement.stamp:.3f} is {behind:.3f} s behind the newest measurement "
+            f"(lag {config.estimator.lag} s)",
+        )

@@ -90,6 +90,17 @@ class DaemonProcess:
             raise
         return self
 
+    def children(self) -> list[int]:
+        """The processes the daemon started (its estimator, multiprocessing's tracker)."""
+        tasks = Path(f"/proc/{self.process.pid}/task").glob("*/children")
+        return [int(pid) for task in tasks for pid in task.read_text().split()]
+
+    def estimator_pid(self) -> int:
+        for pid in self.children():
+            if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text():
+                return pid
+        raise LookupError("no estimator process")
+
     def received(self) -> int:
         return self.client.status()["daemon"]["counts"].get("received", 0)
 

@@ -107,7 +107,9 @@ def test_autopilot_cannot_inject_gps(tmp_path):
             autopilot.session.put(f"{PREFIX}/sensors/gps", encode(from_measurement(fixes[0])))
             sensor.session.put(f"{PREFIX}/sensors/gps", encode(from_measurement(fixes[1])))
             wait_until(lambda: daemon.received() >= 1, 20, "the sensor's fix")
-            status = autopilot.status()  # the autopilot may query
+            # The autopilot may query.
+            wait_until(lambda: autopilot.status()["estimator"]["caught_up"], 20, "the estimator")
+            status = autopilot.status()
             with pytest.raises(Exception, match="no reply"):
                 sensor.status()  # a sensor may not
     finally:

@@ -62,14 +62,23 @@ def test_published_run_equals_offline_replay(tmp_path, recording):
     assert recorded == count
 
 
-def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
-    path, count = recording
-    half = count // 2
+def _half_published(tmp_path, path, half: int) -> DaemonProcess:
+    """A daemon that has taken in and processed the first `half` messages of the recording."""
     daemon = DaemonProcess(tmp_path / "data").start()
     with SlamClient([daemon.endpoint], PREFIX) as pub:
         pub.publish_recording(path, speed=40.0, stop=half)
     daemon.wait_received(half)
+    return daemon
+
+
+def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
+    path, count = recording
+    half = count // 2
+    daemon = _half_published(tmp_path, path, half)
+    estimator = daemon.estimator_pid()
     assert daemon.kill(signal.SIGKILL) == -signal.SIGKILL
+    # The estimator process goes with it: a restart must not find one still running.
+    wait_until(lambda: not _running(estimator), 10, "the orphaned estimator to stop")
     daemon = DaemonProcess(tmp_path / "data", port=daemon.port).start()
     try:
         assert daemon.client.status()["daemon"]["recovered_messages"] == half
@@ -83,6 +92,34 @@ def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
     offline = _offline(path)
     assert live.shape == offline.shape
     assert np.abs(live[:, 1:] - offline[:, 1:]).max() < 1e-3
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def test_estimator_process_failure_stops_the_daemon_and_a_restart_recovers(tmp_path, recording):
+    """The estimator process killed mid-mission: the daemon says why and exits with an error
+    (a supervisor restarts it), and the restarted daemon has every message it had accepted."""
+    path, count = recording
+    half = count // 2
+    daemon = _half_published(tmp_path, path, half)
+    subprocess.run(["kill", "-9", str(daemon.estimator_pid())], check=True)
+    assert daemon.process.wait(timeout=30) == 2
+    daemon.client.close()
+    daemon.log.close()
+    log = (tmp_path / f"daemon-{daemon.port}.log").read_text()
+    assert "slam: error: the estimator process ended; restart the daemon to recover" in log
+    daemon = DaemonProcess(tmp_path / "data", port=daemon.port).start()
+    try:
+        assert daemon.client.status()["daemon"]["recovered_messages"] == half
+        daemon.wait_received(0)
+    finally:
+        daemon.kill(signal.SIGTERM)
 
 
 def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):

@@ -1,8 +1,11 @@
-"""The daemon: Zenoh in, one estimator worker, Zenoh out, every accepted input recorded first.
+"""The daemon: Zenoh in, the estimator in its own process, Zenoh out, every input recorded first.
 
-Zenoh callbacks only enqueue. The worker (the thread that calls `run`) owns the estimator: it
-answers queries, decodes and records inputs, feeds them to the estimator, publishes refusals on
-the diagnostics key, the pose at `pose_rate` and the status at `status_rate`.
+Zenoh callbacks only enqueue. The worker (the thread that calls `run`) answers queries, decodes
+and records inputs, admits them as the estimator will (`slam.live.LiveMap`) and forwards them to
+the estimator process (`transport.estimator_process`). It serves the map, pose and obstacles from
+the estimator's latest results plus what it has admitted since, so an iSAM2 update in the other
+process never delays a query or the push of a new detection. It publishes the estimator's
+refusals on the diagnostics key, the pose at `pose_rate` and the status at `status_rate`.
 """
 
 from __future__ import annotations
@@ -21,10 +24,11 @@ import numpy as np
 import zenoh
 
 from slam.config import SlamConfig
-from slam.estimator import Estimator
+from slam.errors import DaemonError
+from slam.live import LiveMap
 from slam.measurements import Decision
-from transport.recording import RecordingWriter, read_messages
-from transport.replay import ingest
+from transport.estimator_process import EstimatorProcess, segment_paths
+from transport.recording import RecordingWriter
 from transport.schema import (
     DiagnosticMsg,
     FeatureArrayMsg,
@@ -33,9 +37,9 @@ from transport.schema import (
     decode_input,
     encode,
     key_for,
+    to_measurements,
 )
 from transport.snapshot import (
-    graph,
     landmark_entries,
     live_entries,
     map_snapshot,
@@ -46,7 +50,6 @@ from transport.zenoh_session import json_encoding, session_config
 
 log = logging.getLogger(__name__)
 
-SEGMENT_GLOB = "recording-*.jsonl"
 # Key suffix each measurement kind arrives on (features: features/<detector>).
 INPUT_KEYS = {
     "imu": "sensors/imu",
@@ -80,10 +83,6 @@ def _percentiles(values) -> dict:
     return {"p50": float(p50), "p99": float(p99), "max": float(top)}
 
 
-def segment_paths(data_dir: Path) -> list[Path]:
-    return sorted(data_dir.glob(SEGMENT_GLOB))
-
-
 class Daemon:
     """One vessel's SLAM service: `run(stop)` recovers and serves; `stop.set()` ends it cleanly."""
 
@@ -91,7 +90,8 @@ class Daemon:
         self.config = config
         self.prefix = config.daemon.prefix.rstrip("/")
         self.data_dir = Path(data_dir or config.daemon.data_dir)
-        self.estimator = Estimator(config)
+        self.live = LiveMap(config)
+        self.estimator = EstimatorProcess(config, self.data_dir)
         self.inputs: queue.Queue[_Input] = queue.Queue(maxsize=config.daemon.queues.inputs)
         self.queries: queue.Queue[tuple[str, zenoh.Query, float]] = queue.Queue(
             maxsize=config.daemon.queues.queries
@@ -106,7 +106,9 @@ class Daemon:
             name: deque(maxlen=2000) for name in ("intake", "query_wait", "query_service")
         }
         self.recovered = 0
-        self._published_decisions = 0
+        self._consumed = 0  # inputs the estimator process has taken in
+        self._update_ms: dict = _percentiles([])
+        self._waiting: dict[int, tuple[zenoh.Query, str, float, float]] = {}
         self._reported_drops: Counter = Counter()
         self._writer: RecordingWriter | None = None
         self._session: zenoh.Session | None = None
@@ -114,21 +116,26 @@ class Daemon:
     # ---------------------------------------------------------------- recovery and recording
 
     def recover(self) -> int:
-        """Replay every recorded segment, in order, into a fresh estimator; returns messages."""
+        """Start the estimator process, which replays every recorded segment, and resume from
+        where it stands; returns the messages replayed."""
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        for segment in segment_paths(self.data_dir):
-            for received, message in read_messages(segment):
-                ingest(self.estimator, message, received)
-                self.recovered += 1
-        self._published_decisions = len(self.estimator.decisions)
-        log.info(
-            "recovered %d messages, %d keyframes from %s",
-            self.recovered,
-            self.estimator.num_keyframes,
-            self.data_dir,
-        )
-        self._open_segment()
-        return self.recovered
+        self.estimator.start()
+        while True:
+            for event in self.estimator.events(timeout=0.5):
+                if event[0] == "recovered":
+                    _, self.recovered, snapshot, pending = event
+                    self.live.resume(snapshot, pending)
+                    log.info(
+                        "recovered %d messages, %d keyframes from %s",
+                        self.recovered,
+                        self.live.num_keyframes,
+                        self.data_dir,
+                    )
+                    self._open_segment()
+                    return self.recovered
+                self._on_estimator_event(event)
+            if not self.estimator.alive():
+                raise DaemonError("the estimator process ended during recovery")
 
     def _open_segment(self) -> None:
         segments = segment_paths(self.data_dir)
@@ -174,7 +181,11 @@ class Daemon:
         key = f"{self.prefix}/slam"
         with zenoh.open(session_config(self.config.zenoh)) as session:
             self._session = session
-            self.recover()
+            try:
+                self.recover()
+            except BaseException:
+                self.estimator.join(timeout=1.0)
+                raise
             # indirect=False: run the (enqueue-only) callback on Zenoh's own receive thread.
             # The default hands each subscriber its own Python thread, which reorders samples
             # of different keys that arrived in order on the same link.
@@ -206,10 +217,10 @@ class Daemon:
             try:
                 self._loop(stop)
             finally:
-                self._drain()
                 token.undeclare()
                 for subscriber in subscribers:
                     subscriber.undeclare()
+                self._drain()
                 for queryable in queryables:
                     queryable.undeclare()
                 self._publish_status()
@@ -222,10 +233,10 @@ class Daemon:
         changes_period = 1.0 / self.config.daemon.map_changes_rate
         next_pose = next_status = next_changes = time.monotonic()
         while not stop.is_set():
-            # Priorities: queries, then intake (decode, record, buffer: cheap, and it is what
-            # makes a new detection visible), then one estimation step at a time.
+            # Priorities: queries, then intake (decode, record, admit, forward: what makes a new
+            # detection visible), then the estimator's results.
             self._answer_queries()
-            if not self._take_input() and not self._estimate_step():
+            if not self._take_input() and not self._take_results():
                 with contextlib.suppress(queue.Empty):
                     self._handle(self.inputs.get(timeout=0.002))
             self._report_drops()
@@ -234,11 +245,16 @@ class Daemon:
                 self._publish_pose()
                 next_pose = now + pose_period
             if now >= next_status:
+                self._check_estimator()
                 self._publish_status()
                 next_status = now + status_period
-            if now >= next_changes and self.estimator.updates != self._changes_version:
+            if now >= next_changes and self.live.updates != self._changes_version:
                 self._publish_landmark_changes()
                 next_changes = now + changes_period
+
+    def _check_estimator(self) -> None:
+        if not self.estimator.alive():
+            raise DaemonError("the estimator process ended; restart the daemon to recover")
 
     def _take_input(self) -> bool:
         try:
@@ -248,18 +264,52 @@ class Daemon:
         self._handle(item)
         return True
 
-    def _estimate_step(self) -> bool:
-        """Process one measurement the reorder lag has released; False when none is ready."""
-        processed = self.estimator.process_ready(limit=1)
-        self._publish_refusals()
-        return processed > 0
+    def _take_results(self) -> bool:
+        events = self.estimator.events()
+        for event in events:
+            self._on_estimator_event(event)
+        return bool(events)
+
+    def _on_estimator_event(self, event: tuple) -> None:
+        kind = event[0]
+        if kind == "snapshot":
+            _, snapshot, self._consumed, self._update_ms = event
+            self.live.update(snapshot)
+        elif kind == "refusals":
+            for decision in event[1]:
+                self._diagnose(
+                    self._input_key(decision),
+                    time.time(),
+                    decision.reason,
+                    decision.detail,
+                    capture_stamp=decision.stamp,
+                )
+        elif kind == "reply":
+            _, request, payload = event
+            query, schema, enqueued, started = self._waiting.pop(request)
+            query.reply(query.key_expr, payload, encoding=json_encoding(schema))
+            query.drop()
+            self.latencies["query_wait"].append((started - enqueued) * 1e3)
+            self.latencies["query_service"].append((time.monotonic() - started) * 1e3)
+        elif kind == "stopped":
+            self._consumed = event[1]
+        elif kind == "failed":
+            raise DaemonError(f"the estimator failed: {event[1]}")
 
     def _drain(self) -> None:
         """Shutdown: everything already queued is still recorded and applied."""
         while self._take_input():
             pass
-        while self._estimate_step():
-            pass
+        if not self.estimator.alive():
+            return
+        self.estimator.stop()
+        deadline = time.monotonic() + 60.0
+        stopped = False
+        while not stopped and time.monotonic() < deadline and self.estimator.alive():
+            for event in self.estimator.events(timeout=0.5):
+                self._on_estimator_event(event)
+                stopped |= event[0] == "stopped"
+        self.estimator.join(timeout=5.0)
 
     def _handle(self, item: _Input) -> None:
         self.max_depth = max(self.max_depth, self.inputs.qsize() + 1)
@@ -270,12 +320,13 @@ class Daemon:
             self._diagnose(item.key, item.received, "invalid_message", str(error), error.field)
             return
         self._record(message, item.received)
-        decisions = ingest(self.estimator, message, item.received, process=False)
+        measurements = to_measurements(message)
+        decisions = [self.live.admit(m, item.received) for m in measurements]
+        self.estimator.send(measurements, item.received)
         if isinstance(message, FeatureArrayMsg) and decisions[0].accepted:
             self._publish_live(message)
         self.latencies["intake"].append((time.time() - item.received) * 1e3)
         self.counts["accepted"] += 1
-        self._publish_refusals()
 
     def _decode(self, item: _Input) -> Message:
         if len(item.payload) > self.config.daemon.max_payload_bytes:
@@ -320,19 +371,6 @@ class Daemon:
         )
         self._diag_pub.put(encode(diagnostic))
 
-    def _publish_refusals(self) -> None:
-        decisions = self.estimator.decisions
-        for decision in decisions[self._published_decisions :]:
-            if not decision.accepted:
-                self._diagnose(
-                    self._input_key(decision),
-                    time.time(),
-                    decision.reason,
-                    decision.detail,
-                    capture_stamp=decision.stamp,
-                )
-        self._published_decisions = len(decisions)
-
     def _input_key(self, decision: Decision) -> str:
         """The key the refused measurement came in on."""
         if decision.kind == "features":
@@ -354,26 +392,26 @@ class Daemon:
                 self._reported_drops[key] = count
 
     def _publish_pose(self) -> None:
-        estimate = self.estimator.predict(self.estimator.newest_stamp)
+        estimate = self.live.predict(self.live.newest_stamp)
         if estimate is not None:
-            self._pose_pub.put(encode(pose_message(self.estimator, estimate)))
+            self._pose_pub.put(encode(pose_message(self.live, estimate)))
 
     def _publish_live(self, message: FeatureArrayMsg) -> None:
         """A new detection frame, placed on arrival: pushed at once, for an autopilot that
         cannot wait the reorder lag (or poll for it)."""
         frame = [
             live
-            for live in self.estimator.live_detections()
+            for live in self.live.live_detections()
             if live.detector == message.detector and live.stamp == message.stamp
         ]
         if frame:
-            self._put_changes(message.stamp, live=live_entries(self.estimator, frame))
+            self._put_changes(message.stamp, live=live_entries(self.live, frame))
 
     def _publish_landmark_changes(self) -> None:
         """Landmarks new, changed (state, class, moved > 1 cm, velocity) or removed since the last
         change message, at most `map_changes_rate` times a second."""
-        self._changes_version = self.estimator.updates
-        current = {entry["id"]: entry for entry in landmark_entries(self.estimator)}
+        self._changes_version = self.live.updates
+        current = {entry["id"]: entry for entry in landmark_entries(self.live)}
         changed = [
             entry
             for lid, entry in current.items()
@@ -381,7 +419,7 @@ class Daemon:
         ]
         removed = sorted(set(self._published_landmarks) - set(current))
         if changed or removed:
-            self._put_changes(self.estimator.newest_stamp, landmarks=changed, removed=removed)
+            self._put_changes(self.live.newest_stamp, landmarks=changed, removed=removed)
         self._published_landmarks = current
 
     def _put_changes(self, stamp: float, landmarks=(), removed=(), live=()) -> None:
@@ -391,7 +429,7 @@ class Daemon:
                     "schema": "asv.map_changes/1",
                     "stamp": stamp,
                     "frame_id": "map",
-                    "keyframes": self.estimator.num_keyframes,
+                    "keyframes": self.live.num_keyframes,
                     "landmarks": list(landmarks),
                     "removed": list(removed),
                     "live_detections": list(live),
@@ -403,25 +441,27 @@ class Daemon:
         self._status_pub.put(json.dumps(self.status()))
 
     def status(self) -> dict:
+        backlog = self.estimator.forwarded - self._consumed
+        estimator = self.live.status()
+        # Caught up: the estimator has taken in everything forwarded and processed all it can.
+        estimator["caught_up"] = bool(estimator.get("caught_up")) and backlog == 0
         return {
             "schema": "asv.status/1",
             "stamp": time.time(),
-            "estimator": self.estimator.status(),
+            "estimator": estimator,
             "daemon": {
                 "queue_depth": self.inputs.qsize(),
                 "queue_capacity": self.inputs.maxsize,
                 "queue_max_depth": self.max_depth,
+                "estimator_backlog": backlog,
                 "dropped": dict(self.dropped),
                 "counts": dict(self.counts),
                 "recovered_messages": self.recovered,
-                "update_ms": self._update_percentiles(),
+                "update_ms": self._update_ms,
                 **{f"{name}_ms": _percentiles(values) for name, values in self.latencies.items()},
                 "recording": str(self._writer.path) if self._writer else None,
             },
         }
-
-    def _update_percentiles(self) -> dict:
-        return _percentiles([t.update_seconds * 1e3 for t in self.estimator.timings[-1000:]])
 
     def _answer_queries(self) -> None:
         while True:
@@ -430,40 +470,53 @@ class Daemon:
             except queue.Empty:
                 return
             started = time.monotonic()
+            forwarded = False
             try:
-                self._answer(kind, query)
+                forwarded = self._answer(kind, query, enqueued, started)
             finally:
-                query.drop()
-            self.latencies["query_wait"].append((started - enqueued) * 1e3)
-            self.latencies["query_service"].append((time.monotonic() - started) * 1e3)
+                if not forwarded:
+                    query.drop()
+            if not forwarded:
+                self.latencies["query_wait"].append((started - enqueued) * 1e3)
+                self.latencies["query_service"].append((time.monotonic() - started) * 1e3)
 
-    def _answer(self, kind: str, query: zenoh.Query) -> None:
+    def _answer(self, kind: str, query: zenoh.Query, enqueued: float, started: float) -> bool:
+        """Reply from the latest results, or hand the query to the estimator process (the
+        trajectory and the graph are only there); returns whether it was handed on."""
         parameters = query.parameters
         if kind == "pose":
-            estimate = self.estimator.predict(self.estimator.newest_stamp)
+            estimate = self.live.predict(self.live.newest_stamp)
             if estimate is None:
                 query.reply_err("not initialized")
-                return
-            payload, schema = encode(pose_message(self.estimator, estimate)), "asv.pose/1"
+                return False
+            payload, schema = encode(pose_message(self.live, estimate)), "asv.pose/1"
         elif kind == "map":
             wanted = {
-                name: parameters.get(name) in ("true", "1", "yes")
+                f"include_{name}": parameters.get(name) in ("true", "1", "yes")
                 for name in ("trajectory", "graph")
             }
-            payload = json.dumps(
-                map_snapshot(
-                    self.estimator,
-                    include_trajectory=wanted["trajectory"],
-                    include_graph=wanted["graph"],
+            if any(wanted.values()):
+                self._waiting[self.estimator.request("map", wanted)] = (
+                    query,
+                    "asv.map/1",
+                    enqueued,
+                    started,
                 )
-            )
-            schema = "asv.map/1"
+                return True
+            payload, schema = json.dumps(map_snapshot(self.live)), "asv.map/1"
         elif kind == "obstacles":
             selection = {name: parameters.get(name) for name in ("radius", "class")}
             selection = {name: value for name, value in selection.items() if value}
-            payload, schema = json.dumps(obstacles(self.estimator, selection)), "asv.obstacles/1"
+            payload, schema = json.dumps(obstacles(self.live, selection)), "asv.obstacles/1"
         elif kind == "graph":
-            payload, schema = json.dumps(graph(self.estimator)), "asv.graph/1"
+            self._waiting[self.estimator.request("graph")] = (
+                query,
+                "asv.graph/1",
+                enqueued,
+                started,
+            )
+            return True
         else:
             payload, schema = json.dumps(self.status()), "asv.status/1"
         query.reply(query.key_expr, payload, encoding=json_encoding(schema))
+        return False

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from slam.estimator import Estimator, LiveDetection, PoseEstimate
+from slam.estimator import Estimator
+from slam.live import LiveMap
+from slam.placement import LiveDetection, PoseEstimate
 from transport.schema import PoseMsg
 
+# The estimator itself (replay), or its latest results served beside it (the daemon).
+MapSource = Estimator | LiveMap
 
-def pose_message(estimator: Estimator, estimate: PoseEstimate) -> PoseMsg:
+
+def pose_message(estimator: MapSource, estimate: PoseEstimate) -> PoseMsg:
     q = estimate.pose.rotation().toQuaternion()
     message = {
         "stamp": estimate.stamp,
@@ -29,7 +34,7 @@ def pose_message(estimator: Estimator, estimate: PoseEstimate) -> PoseMsg:
 
 
 def map_snapshot(
-    estimator: Estimator, include_trajectory: bool = False, include_graph: bool = False
+    estimator: MapSource, include_trajectory: bool = False, include_graph: bool = False
 ) -> dict:
     """The map (`asv.map/1`): datum, latest pose, landmarks and tracks, and on request every
     keyframe's estimate."""
@@ -63,7 +68,7 @@ def _xyzw(pose) -> list[float]:
     return [q.x(), q.y(), q.z(), q.w()]
 
 
-def _georeference(estimator: Estimator, position: np.ndarray) -> dict:
+def _georeference(estimator: MapSource, position: np.ndarray) -> dict:
     frame = estimator.local_frame
     if frame is None or not estimator.georeferenced:
         return {}
@@ -86,7 +91,7 @@ def ellipse(covariance: np.ndarray, sigmas: float = 3.0) -> dict:
     }
 
 
-def landmark_entries(estimator: Estimator, stamp: float | None = None) -> list[dict]:
+def landmark_entries(estimator: MapSource, stamp: float | None = None) -> list[dict]:
     """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`)."""
     stamp = estimator.newest_stamp if stamp is None else stamp
     entries = []
@@ -122,7 +127,7 @@ def landmark_entries(estimator: Estimator, stamp: float | None = None) -> list[d
     return entries
 
 
-def live_entries(estimator: Estimator, detections: list[LiveDetection] | None = None) -> list[dict]:
+def live_entries(estimator: MapSource, detections: list[LiveDetection] | None = None) -> list[dict]:
     """Detections the graph has not taken in yet (the reorder lag), placed with the propagated
     pose: each matched to the landmark it would associate to, or `landmark: null` if new.
     `detections`: a subset of `estimator.live_detections()` (default: all of them)."""
@@ -158,7 +163,7 @@ def _selected(entries: list[dict], parameters: dict, vessel_position) -> list[di
     return entries
 
 
-def obstacles(estimator: Estimator, parameters: dict) -> dict:
+def obstacles(estimator: MapSource, parameters: dict) -> dict:
     """`asv.obstacles/1`: what an obstacle-avoidance method (AVOA) needs, filtered by the selector
     parameters `radius` (m from the vessel) and `class` (comma-separated)."""
     pose = estimator.predict(estimator.newest_stamp)

@@ -1,0 +1,210 @@
+"""The estimator's results, served while it works. No I/O.
+
+`EstimatorSnapshot` is a picklable copy of what the map, pose and obstacle queries read, taken
+by the estimator after an update. `LiveMap` answers those queries from the latest snapshot and,
+with the inputs it has admitted since (IMU samples, detection frames), gives the fresh pose and
+places new detections exactly as the estimator itself would (`slam.placement`). A service keeps
+the estimator in another process, so an optimizer update never delays a query or a detection.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from slam.config import SlamConfig
+from slam.geodesy import Datum, LocalFrame
+from slam.landmarks import TENTATIVE, Landmark, LandmarkBook
+from slam.measurements import Decision, FeatureArray, ImuSample, Measurement, kind_name
+from slam.placement import (
+    LiveDetection,
+    MotionState,
+    PoseEstimate,
+    Propagation,
+    WaitingFrames,
+    imu_params,
+    place_frame,
+    vessel_frames,
+)
+from slam.reorder import Watermark
+from slam.validation import Refusal, check_time, validate
+
+
+@dataclass(frozen=True)
+class EstimatorSnapshot:
+    """An estimator's results after its `updates`-th iSAM2 update (times: s since epoch)."""
+
+    updates: int
+    motion: MotionState | None
+    keyframe: int
+    keyframe_stamp: float | None
+    initialized: bool
+    georeferenced: bool
+    datum: Datum | None
+    # Live landmarks, slimmed for association; static: position, marginal covariance. Both None
+    # when the estimator's `map_version` is the previous snapshot's.
+    landmarks: dict[int, Landmark] | None
+    mapped: dict[int, tuple[np.ndarray, np.ndarray]] | None
+    status: dict
+
+
+def snapshot_of(estimator, with_map: bool = True) -> EstimatorSnapshot:
+    """The results of `estimator` (a `slam.estimator.Estimator`) as they stand; without the
+    landmarks (`with_map=False`) when the receiver has them from the same update."""
+    frame = estimator.local_frame
+    return EstimatorSnapshot(
+        updates=estimator.updates,
+        motion=estimator.motion_state(),
+        keyframe=estimator.num_keyframes - 1,
+        keyframe_stamp=estimator.keyframe_stamps[-1] if estimator.keyframe_stamps else None,
+        initialized=estimator.initialized,
+        georeferenced=estimator.georeferenced,
+        datum=None if frame is None else frame.datum,
+        landmarks={lm.id: _slim(lm) for lm in estimator.landmarks.live()} if with_map else None,
+        mapped=dict(estimator.mapped_landmarks()) if with_map else None,
+        status=estimator.status(),
+    )
+
+
+def _slim(landmark: Landmark) -> Landmark:
+    """What association reads: the last observation (a tentative's estimate is the mean of all of
+    them), not the graph bookkeeping that grows with the mission. Copying observations was most
+    of the cost of a snapshot (pickled 25 times a second)."""
+    kept = landmark.history if landmark.state == TENTATIVE else list(landmark.history)[-1:]
+    return dataclasses.replace(
+        landmark,
+        factor_indices=[],
+        keyframes=[],
+        history=deque(kept, maxlen=landmark.history.maxlen),
+    )
+
+
+class LiveMap:
+    """Reads like an `Estimator` to the map, pose and obstacle queries (`transport.snapshot`),
+    from the latest `EstimatorSnapshot` and the inputs admitted since."""
+
+    def __init__(self, config: SlamConfig) -> None:
+        self.config = config
+        self._frames = vessel_frames(config)
+        self._imu_params = imu_params(config, self._frames)
+        self._clock = Watermark(config.estimator.lag)
+        self._snapshot: EstimatorSnapshot | None = None
+        self._propagation: Propagation | None = None
+        self._imu: deque[ImuSample] = deque()
+        self._waiting = WaitingFrames()
+        self.landmarks = LandmarkBook(config.landmarks)
+        self.local_frame: LocalFrame | None = None
+
+    # ---------------------------------------------------------------- inputs
+
+    def admit(self, measurement: Measurement, received_at: float | None = None) -> Decision:
+        """The estimator's own intake decision (validation, future and too-old stamps), taken
+        on the same arrival sequence; an admitted IMU sample or frame is used at once."""
+        try:
+            validate(self.config, measurement)
+            check_time(self.config, measurement, received_at, self._clock)
+        except Refusal as refusal:
+            return Decision(measurement.stamp, kind_name(measurement), False, refusal.reason)
+        self._clock.see(measurement.stamp)
+        if isinstance(measurement, ImuSample):
+            late = bool(self._imu) and measurement.stamp < self._imu[-1].stamp
+            self._imu.append(measurement)
+            if late:  # propagation takes the samples in capture order
+                self._imu = deque(sorted(self._imu, key=lambda sample: sample.stamp))
+            if self._propagation is not None and measurement.stamp < self._propagation.cursor:
+                self._propagation.reset()  # it arrived behind the checkpoint
+        elif isinstance(measurement, FeatureArray):
+            self._waiting.offer(measurement)
+        return Decision(measurement.stamp, kind_name(measurement), True, "queued")
+
+    def resume(self, snapshot: EstimatorSnapshot, pending: list[Measurement]) -> None:
+        """Start from a recovered estimator: its results and what its reorder lag holds."""
+        for measurement in pending:
+            self.admit(measurement)
+        self.update(snapshot)
+
+    def update(self, snapshot: EstimatorSnapshot) -> None:
+        if snapshot.landmarks is None:  # the same map as the last snapshot's
+            snapshot = dataclasses.replace(
+                snapshot, landmarks=self._snapshot.landmarks, mapped=self._snapshot.mapped
+            )
+        if snapshot.motion is not None:
+            self._propagation = Propagation(self._imu_params, snapshot.motion)
+        self._snapshot = snapshot
+        self.landmarks.landmarks = snapshot.landmarks
+        if snapshot.datum is not None and (
+            self.local_frame is None or self.local_frame.datum != snapshot.datum
+        ):
+            self.local_frame = LocalFrame(snapshot.datum)
+        now = self.processed_until
+        # Samples stay until the state has moved past them (the last one is held until then).
+        while len(self._imu) > 1 and self._imu[1].stamp <= now:
+            self._imu.popleft()
+
+    # ---------------------------------------------------------------- what queries read
+
+    @property
+    def snapshot(self) -> EstimatorSnapshot | None:
+        return self._snapshot
+
+    @property
+    def updates(self) -> int:
+        return -1 if self._snapshot is None else self._snapshot.updates
+
+    @property
+    def processed_until(self) -> float:
+        motion = None if self._snapshot is None else self._snapshot.motion
+        return float("-inf") if motion is None else motion.now
+
+    @property
+    def newest_stamp(self) -> float:
+        return self._clock.watermark
+
+    @property
+    def georeferenced(self) -> bool:
+        return self._snapshot is not None and self._snapshot.georeferenced
+
+    @property
+    def num_keyframes(self) -> int:
+        return 0 if self._snapshot is None else self._snapshot.keyframe + 1
+
+    @property
+    def keyframe_stamps(self) -> dict[int, float]:
+        """The latest keyframe's stamp, by index (the only one a live pose refers to)."""
+        snapshot = self._snapshot
+        if snapshot is None or snapshot.keyframe_stamp is None:
+            return {}
+        return {snapshot.keyframe: snapshot.keyframe_stamp}
+
+    def latest(self) -> PoseEstimate | None:
+        motion = None if self._snapshot is None else self._snapshot.motion
+        return None if motion is None else motion.latest
+
+    def mapped_landmarks(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        return {} if self._snapshot is None else self._snapshot.mapped
+
+    def predict(self, stamp: float) -> PoseEstimate | None:
+        if self._snapshot is None or self._snapshot.motion is None:
+            return None
+        return self._propagation.predict(list(self._imu), stamp, self.newest_stamp)
+
+    def live_detections(self) -> list[LiveDetection]:
+        """Each detector's newest frame the estimator has not processed, placed on the map."""
+        return self._waiting.live(self.processed_until, self._place)
+
+    def _place(self, array: FeatureArray) -> list[LiveDetection]:
+        estimate = self.predict(array.stamp)
+        if estimate is None or not self._snapshot.initialized:
+            return []
+        return place_frame(
+            self.config, self._frames, self.landmarks, self.mapped_landmarks(), estimate, array
+        )
+
+    def status(self) -> dict:
+        """The estimator's status as of the snapshot, with this side's newest capture time."""
+        status = {} if self._snapshot is None else dict(self._snapshot.status)
+        status["watermark"] = self.newest_stamp
+        return status

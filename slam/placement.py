@@ -1,0 +1,268 @@
+"""Placing the vessel and its detections without changing the map. No I/O.
+
+The fresh pose between keyframes (IMU propagation from the latest optimized state) and a
+detection frame's place on the map (its observations associated against the current landmarks)
+are the same computation in the estimator and in a process that serves the estimator's results
+while it works (`slam.live`): both call these functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from slam.config import SlamConfig
+from slam.landmarks import AMBIGUOUS, LandmarkBook, Observation
+from slam.measurements import FeatureArray, ImuSample
+from slam.odometry import pose_from
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """State of base_link in the map frame at `stamp` (s since epoch).
+
+    covariance: 6x6 in order (x y z rx ry rz), position in map axes, rotation about map axes.
+    """
+
+    stamp: float
+    pose: gtsam.Pose3
+    velocity: np.ndarray
+    covariance: np.ndarray
+    keyframe: int
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.pose.translation()
+
+    @property
+    def yaw(self) -> float:
+        return float(self.pose.rotation().yaw())
+
+
+@dataclass(frozen=True)
+class LiveDetection:
+    """A detection of a frame still waiting in the reorder buffer, placed with the IMU-propagated
+    pose of its capture time: what an autopilot needs before the graph takes the frame in.
+
+    landmark: the mapped (or tentative) landmark it would associate to now; None for an object
+    not on the map, or when `ambiguous` (too close to a mapped object to call it new).
+    """
+
+    detector: str
+    stamp: float  # capture time, s since epoch
+    index: int  # position in its feature array
+    object_class: str
+    position: np.ndarray  # map, m
+    covariance: np.ndarray  # map, m^2 (detection and propagated pose)
+    landmark: int | None
+    ambiguous: bool
+
+
+@dataclass(frozen=True)
+class MotionState:
+    """The latest optimized state and what propagating it needs (picklable).
+
+    nav: the state carried to `now` (s since epoch), the capture time processed last;
+    last_imu: the IMU sample in effect at `now`; velocity_covariance: 3x3, (m/s)^2.
+    """
+
+    latest: PoseEstimate
+    nav: gtsam.NavState
+    bias: gtsam.imuBias.ConstantBias
+    now: float
+    last_imu: ImuSample | None
+    velocity_covariance: np.ndarray
+
+
+class WaitingFrames:
+    """Each detector's newest frame not yet processed, and its placement once asked for (a
+    frame is placed once: later asks reuse it until the frame is processed)."""
+
+    def __init__(self) -> None:
+        self._newest: dict[str, FeatureArray] = {}
+        self._placed: dict[str, tuple[float, list[LiveDetection]]] = {}
+
+    def offer(self, array: FeatureArray) -> None:
+        waiting = self._newest.get(array.detector)
+        if waiting is None or array.stamp >= waiting.stamp:
+            self._newest[array.detector] = array
+
+    def live(self, processed_until: float, place) -> list[LiveDetection]:
+        """The placed detections of the frames captured after `processed_until`; `place(array)`
+        places one."""
+        live = []
+        for detector, array in list(self._newest.items()):
+            if array.stamp <= processed_until:
+                del self._newest[detector]
+                self._placed.pop(detector, None)
+                continue
+            placed = self._placed.get(detector)
+            if placed is None or placed[0] != array.stamp:
+                placed = (array.stamp, place(array))
+                self._placed[detector] = placed
+            live.extend(placed[1])
+        return live
+
+
+def vessel_frames(config: SlamConfig) -> dict[str, gtsam.Pose3]:
+    """Every sensor frame's pose in base_link (the vessel config's static transforms)."""
+    frames = {
+        name: pose_from(t.translation, t.rotation_xyzw) for name, t in config.vessel.frames.items()
+    }
+    frames[config.vessel.base_frame] = gtsam.Pose3()
+    return frames
+
+
+def imu_params(config: SlamConfig, frames: dict[str, gtsam.Pose3]):
+    """Preintegration parameters of the vessel's IMU (noise model, mount)."""
+    noise = config.imu.noise
+    params = gtsam.PreintegrationCombinedParams.MakeSharedU(noise.gravity)
+    params.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density**2)
+    params.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_density**2)
+    params.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
+    params.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_random_walk**2)
+    params.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
+    params.setBodyPSensor(frames[config.imu.frame_id])
+    return params
+
+
+def predict(params, state: MotionState, samples: list[ImuSample], stamp: float) -> PoseEstimate:
+    """The pose at `stamp`, propagated from `state` with the IMU samples captured after its
+    `now` (each held until the next); the latest estimate itself without IMU or for a past
+    `stamp`. Position covariance grows with the velocity's."""
+    if state.last_imu is None or stamp <= state.now:
+        return state.latest
+    pim, _ = _integrate(params, state.bias, state.last_imu, state.now, samples, stamp)
+    return _estimate(state, pim.predict(state.nav, state.bias), stamp)
+
+
+def _integrate(params, bias, held: ImuSample, since: float, samples, until: float):
+    """Preintegration from `since` to `until`: `held` in effect first, then each later sample
+    until the next. Returns it and the sample in effect at `until`."""
+    pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+    cursor = since
+    for sample in samples:
+        if sample.stamp < since or sample.stamp > until:
+            continue
+        if sample.stamp > cursor:
+            pim.integrateMeasurement(held.accel, held.gyro, sample.stamp - cursor)
+            cursor = sample.stamp
+        held = sample
+    if until > cursor:
+        pim.integrateMeasurement(held.accel, held.gyro, until - cursor)
+    return pim, held
+
+
+def _estimate(state: MotionState, nav: gtsam.NavState, stamp: float) -> PoseEstimate:
+    dt = stamp - state.latest.stamp
+    grown = state.latest.covariance.copy()
+    grown[:3, :3] += state.velocity_covariance * dt * dt
+    return PoseEstimate(stamp, nav.pose(), nav.velocity(), grown, state.latest.keyframe)
+
+
+class Propagation:
+    """`predict` from one state for a stream of requests, without integrating the same samples
+    again for each: the state is carried once to a checkpoint that follows the samples at least
+    `hold` seconds behind the newest (requests come for recent stamps: the newest, or a frame
+    captured shortly before it), and each request integrates only from there. Equal to `predict`
+    up to rounding. Samples must come in capture order after the checkpoint; `reset` otherwise.
+    """
+
+    def __init__(self, params, state: MotionState, hold: float = 0.25) -> None:
+        self.params, self.state, self.hold = params, state, hold
+        self.reset()
+
+    def reset(self) -> None:
+        self.nav, self.cursor, self.held = self.state.nav, self.state.now, self.state.last_imu
+
+    def predict(self, samples: list[ImuSample], stamp: float, newest: float) -> PoseEstimate:
+        state = self.state
+        if state.last_imu is None or stamp <= state.now:
+            return state.latest
+        if stamp < self.cursor:  # earlier than the checkpoint: from the state itself
+            return predict(self.params, state, samples, stamp)
+        checkpoint = min(stamp, newest - self.hold)
+        passed = [s for s in samples if self.cursor <= s.stamp <= checkpoint]
+        if passed:
+            pim, held = _integrate(
+                self.params, state.bias, self.held, self.cursor, passed, passed[-1].stamp
+            )
+            self.nav = pim.predict(self.nav, state.bias)
+            self.cursor, self.held = passed[-1].stamp, held
+        rest = [s for s in samples if self.cursor <= s.stamp <= stamp]
+        pim, _ = _integrate(self.params, state.bias, self.held, self.cursor, rest, stamp)
+        return _estimate(state, pim.predict(self.nav, state.bias), stamp)
+
+
+def observe(
+    config: SlamConfig,
+    frames: dict[str, gtsam.Pose3],
+    array: FeatureArray,
+    index: int,
+    pose: gtsam.Pose3,
+    pose_covariance: np.ndarray,
+) -> Observation:
+    """A detection in base_link and in map, with its covariance (detection + pose)."""
+    feature = array.features[index]
+    detector = config.detectors[array.detector]
+    mount = frames[array.frame_id]
+    sensor_covariance = np.asarray(feature.covariance) + np.eye(3) * detector.noise_floor_sigma**2
+    if array.planar:
+        sensor_covariance[2, 2] += detector.planar_height_sigma**2  # height unseen
+    mount_rotation = mount.rotation().matrix()
+    body = mount.transformFrom(np.asarray(feature.position, dtype=float))
+    body_covariance = mount_rotation @ sensor_covariance @ mount_rotation.T
+    rotation = pose.rotation().matrix()
+    world = pose.transformFrom(body)
+    lever = rotation @ body
+    skew = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
+    covariance = (
+        rotation @ body_covariance @ rotation.T
+        + pose_covariance[:3, :3]
+        + skew @ pose_covariance[3:, 3:] @ skew.T
+    )
+    return Observation(
+        array.stamp,
+        world,
+        covariance,
+        body,
+        body_covariance,
+        feature.object_class,
+        feature.track_id,
+        index,
+        None if feature.extent is None else np.asarray(feature.extent, dtype=float),
+    )
+
+
+def place_frame(
+    config: SlamConfig,
+    frames: dict[str, gtsam.Pose3],
+    book: LandmarkBook,
+    mapped: dict[int, tuple[np.ndarray, np.ndarray]],
+    estimate: PoseEstimate,
+    array: FeatureArray,
+) -> list[LiveDetection]:
+    """A frame's detections placed from `estimate` and associated against `book` (static
+    landmarks at their `mapped` position and marginal), the map left unchanged."""
+    minimum = config.detectors[array.detector].min_confidence
+    observations = [
+        observe(config, frames, array, i, estimate.pose, estimate.covariance)
+        for i, feature in enumerate(array.features)
+        if feature.confidence >= minimum
+    ]
+    matches = book.associate(observations, lambda landmark: mapped[landmark.id])
+    return [
+        LiveDetection(
+            array.detector,
+            array.stamp,
+            observation.index,
+            observation.object_class,
+            observation.position,
+            observation.covariance,
+            None if match in (None, AMBIGUOUS) else match,
+            match == AMBIGUOUS,
+        )
+        for observation, match in zip(observations, matches, strict=True)
+    ]

@@ -1,0 +1,70 @@
+"""The daemon's Zenoh-facing process serves the estimator's results from its snapshots
+(`slam.live`): what it answers must be what the estimator itself would answer."""
+
+import dataclasses
+import pickle
+
+import numpy as np
+
+from frontends.sim.simulator import Simulator
+from slam.estimator import Estimator
+from slam.live import LiveMap, snapshot_of
+from slam.measurements import FeatureArray, ImuSample
+from transport.configfile import load_scenario, load_vessel
+from transport.snapshot import landmark_entries, live_entries, map_snapshot, obstacles
+
+
+def _bad_copies(measurement):
+    """A frame with a NaN position and an IMU sample 5 s late: both refused on intake."""
+    if isinstance(measurement, FeatureArray) and measurement.features:
+        broken = dataclasses.replace(measurement.features[0], position=np.array([np.nan, 0, 0]))
+        yield dataclasses.replace(measurement, features=(broken, *measurement.features[1:]))
+    if isinstance(measurement, ImuSample) and int(measurement.stamp * 500) % 5000 == 0:
+        yield dataclasses.replace(measurement, stamp=measurement.stamp - 5.0)
+
+
+def _same(a, b) -> bool:
+    """Equal, numbers to within 10 um: the live side preintegrates in two pieces, and GTSAM's
+    tangent-space preintegration is not exactly associative (about 1 um over a second)."""
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float):
+        return bool(np.isclose(a, b, rtol=1e-9, atol=1e-5))
+    return a == b
+
+
+def test_live_map_answers_as_the_estimator_would():
+    """Fed the same inputs and, after each frame, the estimator's pickled snapshot (as between
+    the daemon's processes), the live map takes the same intake decisions and gives the same
+    fresh pose, live detections and map as the estimator."""
+    config = load_vessel("nautilus")
+    run = Simulator(load_scenario("thesis-three-docks"), config).run()
+    estimator, live = Estimator(config), LiveMap(config)
+    frames = refused = 0
+    for measurement in run.measurements[: len(run.measurements) // 2]:
+        for bad in _bad_copies(measurement):
+            expected, got = estimator.queue(bad), live.admit(bad)
+            assert (got.accepted, got.reason) == (expected.accepted, expected.reason)
+            refused += not expected.accepted
+        expected, got = estimator.add(measurement), live.admit(measurement)
+        assert (got.accepted, got.reason) == (expected.accepted, expected.reason)
+        if not isinstance(measurement, FeatureArray) or not estimator.initialized:
+            continue
+        live.update(pickle.loads(pickle.dumps(snapshot_of(estimator))))
+        frames += 1
+        now = estimator.newest_stamp
+        assert live.newest_stamp == now
+        for stamp in (now - 0.1, now):  # a frame's capture time and the newest
+            a, b = estimator.predict(stamp), live.predict(stamp)
+            assert np.allclose(a.position, b.position, atol=1e-5)
+            assert np.allclose(a.covariance, b.covariance, atol=1e-12)
+        assert _same(live_entries(live), live_entries(estimator))
+        if frames % 50 == 0:
+            assert _same(landmark_entries(live), landmark_entries(estimator))
+            selection = {"radius": "150"}
+            assert _same(obstacles(live, selection), obstacles(estimator, selection))
+    assert frames > 100 and refused > 100
+    assert landmark_entries(live), "the mission maps its docks"
+    assert _same(map_snapshot(live), map_snapshot(estimator))

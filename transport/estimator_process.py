@@ -1,0 +1,267 @@
+"""The estimator in its own process, beside the daemon's Zenoh-facing one.
+
+gtsam holds Python's GIL through every iSAM2 update (a spinning thread got about 2% of its
+normal count during a 0.76 s optimize), so in one process a detection or query that arrives
+during an update waits for it. Here the estimator owns a process: it recovers from the
+recording, takes the admitted measurements in arrival order, processes them in capture order
+exactly as `slam replay` does, and sends back after its updates an `EstimatorSnapshot` (at most
+`daemon.snapshot_rate` a second), every refusal, and the answers to the queries only it can give
+(the trajectory and the graph).
+
+Messages to it: ("input", measurements, received), ("query", id, kind, parameters), ("stop",).
+From it: ("recovered", messages, snapshot, pending), ("snapshot", snapshot, consumed, update_ms),
+("refusals", decisions), ("reply", id, payload), ("stopped", consumed), ("failed", error).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing
+import os
+import queue
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from slam.config import SlamConfig
+from slam.estimator import Estimator
+from slam.live import snapshot_of
+from transport.recording import read_messages
+from transport.replay import ingest
+from transport.snapshot import graph, map_snapshot
+
+log = logging.getLogger(__name__)
+
+SEGMENT_GLOB = "recording-*.jsonl"
+
+
+def segment_paths(data_dir: Path) -> list[Path]:
+    return sorted(data_dir.glob(SEGMENT_GLOB))
+
+
+def recover(estimator: Estimator, data_dir: Path) -> int:
+    """Replay every recorded segment, in order, into `estimator`; returns the messages."""
+    recovered = 0
+    for segment in segment_paths(data_dir):
+        for received, message in read_messages(segment):
+            ingest(estimator, message, received)
+            recovered += 1
+    return recovered
+
+
+def _update_ms(estimator: Estimator) -> dict:
+    times = [t.update_seconds * 1e3 for t in estimator.timings[-1000:]]
+    if not times:
+        return {"p50": None, "p99": None, "max": None}
+    p50, p99, top = np.percentile(times, [50, 99, 100])
+    return {"p50": float(p50), "p99": float(p99), "max": float(top)}
+
+
+class _Worker:
+    """The estimator side: one loop, one estimator."""
+
+    def __init__(self, config: SlamConfig, inbox, outbox, parent: int) -> None:
+        self.config = config
+        self.estimator = Estimator(config)
+        self.inbox, self.outbox, self.parent = inbox, outbox, parent
+        self.consumed = 0
+        self.reported = 0  # decisions already sent
+        self.period = 1.0 / config.daemon.snapshot_rate
+        self.sent: tuple = ()  # (map_version, processed_until, consumed) of the last snapshot
+        self.sent_at = float("-inf")
+        self.update_ms, self.timed_at = _update_ms(self.estimator), float("-inf")
+        self.map_sent: tuple = ()  # map_version of the last snapshot with the map
+
+    def start(self, data_dir: Path) -> None:
+        recovered = recover(self.estimator, data_dir)
+        self.reported = len(self.estimator.decisions)
+        log.info("recovered %d messages, %d keyframes", recovered, self.estimator.num_keyframes)
+        snapshot = snapshot_of(self.estimator)
+        self.map_sent = self.estimator.map_version
+        self.outbox.put(("recovered", recovered, snapshot, self.estimator.pending()))
+        self._mark_sent()
+
+    def loop(self) -> None:
+        while os.getppid() == self.parent:  # a killed daemon takes its estimator with it
+            busy = self._take(block=False)
+            if busy is None:
+                return
+            processed = self.estimator.process_ready(limit=1)
+            self._report()
+            if not busy and not processed and self._take(block=True) is None:
+                return
+        log.warning("daemon process gone; estimator stops")
+
+    def _take(self, block: bool) -> bool | None:
+        """Move what the inbox holds into the estimator (or wait a little for it, when idle).
+        Returns whether anything came, or None on stop."""
+        came = False
+        while True:
+            try:
+                item = self.inbox.get(timeout=self._wait()) if block else self.inbox.get_nowait()
+            except queue.Empty:
+                return came
+            block = False
+            if item[0] == "input":
+                _, measurements, received = item
+                for measurement in measurements:
+                    self.estimator.queue(measurement, received_at=received)
+                self.consumed += 1
+            elif item[0] == "query":
+                self._answer(*item[1:])
+            else:
+                self._stop()
+                return None
+            came = True
+
+    def _wait(self) -> float:
+        # Idle: wake for the snapshot still owed, else now and then to notice a dead parent.
+        if self._changed():
+            return max(0.0, self.sent_at + self.period - time.monotonic())
+        return 0.2
+
+    def _changed(self) -> bool:
+        return self._version() != self.sent
+
+    def _version(self) -> tuple:
+        return (self.estimator.map_version, self.estimator.processed_until, self.consumed)
+
+    def _report(self) -> None:
+        decisions = self.estimator.decisions
+        if len(decisions) > self.reported:
+            refused = [d for d in decisions[self.reported :] if not d.accepted]
+            self.reported = len(decisions)
+            if refused:
+                self.outbox.put(("refusals", refused))
+        if self._changed() and time.monotonic() >= self.sent_at + self.period:
+            self._send_snapshot()
+
+    def _send_snapshot(self) -> None:
+        version = self.estimator.map_version
+        snapshot = snapshot_of(self.estimator, with_map=version != self.map_sent)
+        self.map_sent = version
+        if time.monotonic() - self.timed_at >= 1.0:
+            self.update_ms, self.timed_at = _update_ms(self.estimator), time.monotonic()
+        self.outbox.put(("snapshot", snapshot, self.consumed, self.update_ms))
+        self._mark_sent()
+
+    def _mark_sent(self) -> None:
+        self.sent = self._version()
+        self.sent_at = time.monotonic()
+
+    def _answer(self, request: int, kind: str, parameters: dict) -> None:
+        if kind == "graph":
+            payload = graph(self.estimator)
+        else:
+            payload = map_snapshot(self.estimator, **parameters)
+        self.outbox.put(("reply", request, json.dumps(payload)))
+
+    def _stop(self) -> None:
+        """Everything received is applied before the estimator stops (not flushed: the reorder
+        lag still holds what a restart would hold too, after replaying the recording)."""
+        while self.estimator.process_ready(limit=1):
+            pass
+        self._report()
+        self._send_snapshot()
+        self.outbox.put(("stopped", self.consumed))
+
+
+def _main(config: SlamConfig, data_dir: Path, inbox, outbox, parent: int, level: int) -> None:
+    # Ctrl-C and `systemctl stop` signal the whole group: the daemon stops this process itself,
+    # once everything it received is forwarded.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    os.nice(config.daemon.estimator_nice)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        worker = _Worker(config, inbox, outbox, parent)
+        worker.start(data_dir)
+        worker.loop()
+    except Exception as error:  # the daemon reports it and stops; a restart recovers
+        log.exception("estimator failed")
+        outbox.put(("failed", f"{type(error).__name__}: {error}"))
+
+
+class EstimatorProcess:
+    """The daemon's handle on its estimator process."""
+
+    def __init__(self, config: SlamConfig, data_dir: Path) -> None:
+        # spawn, not fork: the daemon has Zenoh's threads running when it starts this.
+        context = multiprocessing.get_context("spawn")
+        self.inbox = context.Queue()
+        self.outbox = context.Queue()
+        self.process = context.Process(
+            target=_main,
+            args=(
+                config,
+                data_dir,
+                self.inbox,
+                self.outbox,
+                os.getpid(),
+                logging.getLogger().getEffectiveLevel(),
+            ),
+            name="asv-slam-estimator",
+            daemon=True,
+        )
+        self.forwarded = 0
+        self._requests = 0
+        # Filled by a relay thread: polling a multiprocessing queue costs a system call and a
+        # selector each time, and the daemon's worker looks for results on every turn.
+        self._events: queue.Queue[tuple] = queue.Queue()
+        self._relay = threading.Thread(
+            target=self._relay_events, name="estimator-events", daemon=True
+        )
+
+    def start(self) -> None:
+        self.process.start()
+        self._relay.start()
+
+    def _relay_events(self) -> None:
+        while True:
+            try:
+                event = self.outbox.get(timeout=0.5)
+            except queue.Empty:
+                if not self.process.is_alive():
+                    return
+                continue
+            self._events.put(event)
+            if event[0] in ("stopped", "failed"):
+                return
+
+    def send(self, measurements: list, received: float) -> None:
+        self.inbox.put(("input", measurements, received))
+        self.forwarded += 1
+
+    def request(self, kind: str, parameters: dict | None = None) -> int:
+        self._requests += 1
+        self.inbox.put(("query", self._requests, kind, parameters or {}))
+        return self._requests
+
+    def events(self, timeout: float | None = None) -> list[tuple]:
+        """What the estimator sent since the last call (waiting up to `timeout` for the first)."""
+        events = []
+        try:
+            first = self._events.get(timeout=timeout) if timeout else self._events.get_nowait()
+            events.append(first)
+            while True:
+                events.append(self._events.get_nowait())
+        except queue.Empty:
+            pass
+        return events
+
+    def stop(self) -> None:
+        self.inbox.put(("stop",))
+
+    def alive(self) -> bool:
+        return self.process.is_alive()
+
+    def join(self, timeout: float) -> None:
+        self.process.join(timeout)
+        if self.process.is_alive():
+            self.process.kill()
+        if self._relay.is_alive():
+            self._relay.join(timeout=1.0)
