@@ -194,11 +194,11 @@ def live_tail(daemon: DaemonUnderTest, sim: Path, after: float, seconds: float =
     return probe.latencies(published)
 
 
-def _poll_map(endpoint: str, stop, results) -> None:
+def _poll_map(endpoint: str, stop, results, poll_after: float) -> None:
     """The autopilot: its own process (as on the vessel, and so that the publisher's Python
     does not delay it). It notes when each feature frame first shows: pushed on
-    slam/map/changes, among the live detections of a map query polled every 5 ms (both by
-    detector and stamp), and as a landmark's last_seen."""
+    slam/map/changes, among the live detections of a map query polled every 5 ms from
+    `poll_after` seconds on (both by detector and stamp), and as a landmark's last_seen."""
     live: dict[tuple[str, float], float] = {}
     pushed: dict[tuple[str, float], float] = {}
     committed: dict[float, float] = {}
@@ -210,6 +210,7 @@ def _poll_map(endpoint: str, stop, results) -> None:
 
     with SlamClient([endpoint], PREFIX) as client:
         subscription = client.subscribe_map_changes(on_change)
+        stop.wait(poll_after)
         while not stop.is_set():
             snapshot = client.map()
             now = time.monotonic()  # CLOCK_MONOTONIC: the same clock in every process
@@ -223,12 +224,12 @@ def _poll_map(endpoint: str, stop, results) -> None:
 
 
 class MapProbe:
-    def __init__(self, client: SlamClient, endpoint: str) -> None:
+    def __init__(self, client: SlamClient, endpoint: str, poll_after: float = 0.0) -> None:
         context = multiprocessing.get_context("spawn")
         self._stop = context.Event()
         self._results = context.Queue()
         self._process = context.Process(
-            target=_poll_map, args=(endpoint, self._stop, self._results)
+            target=_poll_map, args=(endpoint, self._stop, self._results, poll_after)
         )
         self._process.start()
         client.wait_alive(30)
@@ -255,8 +256,8 @@ class MapProbe:
         ):
             ms = np.array([visible[k] - sent[k] for k in sent if k in visible]) * 1e3
             result[name] = (
-                float(np.percentile(ms, 50)),
-                float(np.percentile(ms, 99)),
+                float(np.percentile(ms, 50)) if len(ms) else float("nan"),
+                float(np.percentile(ms, 99)) if len(ms) else float("nan"),
                 len(ms),
             )
         result["frames"] = len(published)
@@ -289,6 +290,12 @@ def scheduler_stalls(seconds: float = 30.0) -> dict:
     return json.loads(out.stdout)
 
 
+def _cpu_percent(samples: list[tuple[float, float]]) -> float:
+    """CPU use between the first and last (wall, cpu seconds) sample."""
+    (wall0, cpu0), (wall1, cpu1) = samples[0], samples[-1]
+    return 100 * (cpu1 - cpu0) / (wall1 - wall0)
+
+
 def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     scenario = load_scenario("thesis-three-docks")
     detectors = dict(scenario.detectors)
@@ -309,17 +316,24 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     messages = [(r, m) for r, m in messages if r - start <= seconds]
     daemon = DaemonUnderTest(folder / "daemon")
     published: dict[tuple[str, float], float] = {}
-    probe = MapProbe(daemon.client, daemon.endpoint)
+    # The first half with the autopilot subscribed to map changes only: the input load of the
+    # goal. The second half with it also polling the map every 5 ms.
+    probe = MapProbe(daemon.client, daemon.endpoint, poll_after=seconds / 2)
     cpu0, wall0 = daemon.cpu_seconds(), time.monotonic()
-    rss, depth = [], []
+    rss, depth, cpu = [], [], [(wall0, cpu0)]
 
     def sample_daemon() -> None:
         rss.append(daemon.rss_mb())
         depth.append(daemon.client.status()["daemon"]["queue_depth"])
+        cpu.append((time.monotonic(), daemon.cpu_seconds()))
 
     publish_paced(daemon, messages, published, every_second=sample_daemon)
-    wall = time.monotonic() - wall0
-    cpu = daemon.cpu_seconds() - cpu0
+    cpu.append((time.monotonic(), daemon.cpu_seconds()))
+    wall = cpu[-1][0] - wall0
+    # Halves, with a second of margin for the poller to start.
+    middle = wall0 + seconds / 2
+    pushed_only = [c for c in cpu if c[0] <= middle]
+    polled = [c for c in cpu if c[0] >= middle + 1]
     time.sleep(1.5)  # let the last second of the reorder buffer drain before the final probe
     probe.stop()
     status = daemon.client.status()
@@ -331,14 +345,19 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
         )
     return {
         "seconds": wall,
-        "cpu_percent": 100 * cpu / wall,
+        "cpu_percent": _cpu_percent(cpu),
+        "cpu_percent_push_only": _cpu_percent(pushed_only),
+        "cpu_percent_polled": _cpu_percent(polled),
         "rss_mb_max": max(rss),
         "rss_mb_first": rss[0],
         "queue_depth_max": max(depth),
         "queue_max_depth_seen": status["daemon"]["queue_max_depth"],
         "dropped": status["daemon"]["dropped"],
         "rates": {k: v / seconds for k, v in rates.items()},
-        "latency": probe.latencies(published),
+        "latency_halves": [
+            probe.latencies({k: t for k, t in published.items() if t < middle}),
+            probe.latencies({k: t for k, t in published.items() if t >= middle}),
+        ],
         "keyframes": status["estimator"]["keyframes"],
         "inside": {
             name: status["daemon"][f"{name}_ms"]
@@ -398,10 +417,14 @@ def _ms(stats: dict) -> str:
     return f"{stats['p50']:.1f} / {stats['p99']:.1f} / {stats['max']:.1f} ms"
 
 
-def _latency_row(run: str, keyframes: int, latency: dict) -> str:
+def _latency_row(run: str, keyframes: int, latency: dict, polled: bool = True) -> str:
+    """`polled=False`: the autopilot did not poll the map, which is how it sees `live` and
+    `committed`."""
     cells = [
         f"{latency[name][0]:.1f} / {latency[name][1]:.1f} ({latency[name][2]} / "
         f"{latency['frames']})"
+        if polled or name == "pushed"
+        else "not polled"
         for name in ("pushed", "live", "committed")
     ]
     return f"| {run} | {keyframes} | {cells[0]} | {cells[1]} | {cells[2]} | p99 < 25 ms |"
@@ -424,7 +447,11 @@ def report(load: dict, queries: list[dict]) -> str:
         "",
         "| quantity | value | goal |",
         "|---|---|---|",
-        f"| daemon CPU (one core, both processes) | {load['cpu_percent']:.1f}% | < 50% |",
+        "| daemon CPU (one core, both processes), inputs and map changes pushed (first half) "
+        f"| {load['cpu_percent_push_only']:.1f}% | < 50% |",
+        "| the same, with the map also polled every 5 ms (second half) "
+        f"| {load['cpu_percent_polled']:.1f}% | |",
+        f"| the same, whole run | {load['cpu_percent']:.1f}% | |",
         f"| daemon RSS first / max | {load['rss_mb_first']:.0f} / {load['rss_mb_max']:.0f} MB | |",
         f"| queue depth max (sampled / seen by daemon) | {load['queue_depth_max']} / "
         f"{load['queue_max_depth_seen']} | bounded |",
@@ -445,14 +472,23 @@ def report(load: dict, queries: list[dict]) -> str:
         "`pushed`: the frame's detections arrive on `slam/map/changes` (placed with the "
         "IMU-propagated pose and associated on arrival). `polled`: they show among the "
         "`live_detections` of a map query polled every 5 ms (the poll period and round trip "
-        "add up to about 10 ms). `committed`: the frame is in the graph (a landmark's "
-        "`last_seen`), after the reorder lag (`estimator.lag`, 1.0 s) that keeps late and "
+        "add up to about 10 ms; under the sustained load, its second half only). "
+        "`committed`: the frame is in the graph (a landmark's `last_seen`), after the "
+        "reorder lag (`estimator.lag`, 1.0 s) that keeps late and "
         "shuffled delivery exact. Frames without detections never show and are not counted. "
         "The autopilot is its own process.",
         "",
         "| run | keyframes | pushed | polled | committed | goal |",
         "|---|---|---|---|---|---|",
-        _latency_row("sustained load", load["keyframes"], load["latency"]),
+        _latency_row(
+            "sustained load, first half (map not polled)",
+            load["keyframes"],
+            load["latency_halves"][0],
+            polled=False,
+        ),
+        _latency_row(
+            "sustained load, second half (map polled)", load["keyframes"], load["latency_halves"][1]
+        ),
         *[_latency_row("recovered + 30 s live", q["keyframes"], q["latency"]) for q in queries],
         "",
         "## Query latency (round trip, client and daemon on loopback)",

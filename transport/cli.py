@@ -25,7 +25,6 @@ from transport.daemon import Daemon
 from transport.demo import run_demo
 from transport.frontend_cli import add_frontend_parsers
 from transport.recording import read_header
-from transport.render import render_map
 from transport.replay import replay
 from transport.simulate import simulate
 from transport.tum import read_tum
@@ -108,6 +107,8 @@ def _render_command(args: argparse.Namespace) -> None:
             _, poses = read_tum(tum)
             positions = np.array([p.translation() for p in poses[::10]])
             truth_xy = reframe(positions, *frames)[:, :2]
+    from transport.render import render_map  # matplotlib: only for pictures
+
     written = render_map(snapshot, Path(args.out), truth_xy, truth_objects=truth_objects)
     print("wrote " + ", ".join(str(p) for p in written))
 

@@ -21,7 +21,6 @@ from slam.geodesy import Datum, LocalFrame
 from transport.client import SlamClient
 from transport.configfile import load_scenario, load_vessel
 from transport.recording import RECORDING_NAME, read_messages
-from transport.render import render_map
 from transport.simulate import simulate
 
 
@@ -101,6 +100,8 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         {"position": reframe(np.array([o.position]), truth_frame, map_frame)[0].tolist()}
         for o in scenario.objects
     ]
+    from transport.render import render_map  # matplotlib: only here
+
     pictures = render_map(
         snapshot,
         out / "map",

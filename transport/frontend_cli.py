@@ -14,17 +14,13 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from frontends.clouds import read_pcd_folder
-from frontends.docks import DockDetector, DockDetectorConfig
 from frontends.gps import run_gps
 from frontends.imu import ImuCsvParser, run_imu
 from frontends.nmea import NmeaAssembler
 from frontends.sources import open_source
-from frontends.vessels import CameraCalibration, DepthFusion, VesselDetector, VesselDetectorConfig
 from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.measurements import FeatureArray
@@ -145,6 +141,11 @@ def imu_command(args: argparse.Namespace) -> None:
 def docks_command(args: argparse.Namespace) -> None:
     """Dock detector over `<stamp>.pcd` scans or clouds over Zenoh; features to the daemon or a
     recording. Over Zenoh each cloud is levelled with the daemon's latest attitude."""
+    # open3d, OpenCV and onnxruntime load only in the front-end that uses them, not in every
+    # process that builds this CLI (the daemon, its estimator process).
+    from frontends.clouds import read_pcd_folder
+    from frontends.docks import DockDetector, DockDetectorConfig
+
     config = load_vessel(args.config)
     detector = DockDetector(
         DockDetectorConfig(noise_sigma=args.noise_sigma, classifier_model=args.classifier)
@@ -212,6 +213,16 @@ def _zenoh_images(client: SlamClient | None, args: argparse.Namespace, history: 
 def vessels_command(args: argparse.Namespace) -> None:
     """Camera detector over `<stamp>.png` images (or images over Zenoh) with the LiDAR cloud
     nearest in time, moved by the vessel's ego-motion from the daemon's pose."""
+    import cv2
+
+    from frontends.clouds import read_pcd_folder
+    from frontends.vessels import (
+        CameraCalibration,
+        DepthFusion,
+        VesselDetector,
+        VesselDetectorConfig,
+    )
+
     if bool(args.zenoh_images) != bool(args.zenoh_clouds) or (args.images and not args.clouds):
         raise SlamError("give --images with --clouds, or --zenoh-images with --zenoh-clouds")
     config = load_vessel(args.config)

@@ -15,7 +15,6 @@ from slam.estimator import Estimator
 from slam.measurements import Decision
 from transport.configfile import dump_toml
 from transport.recording import read_messages
-from transport.render import render_map
 from transport.schema import Message, to_measurements
 from transport.snapshot import map_snapshot
 from transport.tum import write_tum
@@ -112,6 +111,8 @@ def replay(recording: Path, config: SlamConfig, out_dir: Path, flush: bool = Tru
     write_tum(out_dir / "filtered.tum", result.estimator.filtered_trajectory())
     snapshot = map_snapshot(result.estimator, include_trajectory=True, include_graph=True)
     (out_dir / "map.json").write_text(json.dumps(snapshot, indent=1))
+    from transport.render import render_map  # matplotlib, not loaded by the daemon
+
     render_map(snapshot, out_dir / "map", title=f"asv-slam: {recording.parent.name}")
     (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, default=float))
     (out_dir / "config.toml").write_text(dump_toml(config))
