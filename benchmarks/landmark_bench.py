@@ -1,11 +1,13 @@
 """Landmark benchmark: map and trajectory RMSE on the thesis's four experiments (simulated) next to
-the thesis's method and the batch optimum; association accuracy; update time with 100 and 1,000
-landmarks. Run: `taskset -c 0 .venv/bin/python -m benchmarks.landmark_bench`.
+the thesis's method and the batch optimum; association accuracy; update time and the daemon's
+result snapshot with 100 landmarks (1,000 does not finish: see the report).
+Run: `taskset -c 0 .venv/bin/python -m benchmarks.landmark_bench`.
 Writes benchmarks/results/landmarks.md.
 """
 
 from __future__ import annotations
 
+import pickle
 import time
 from pathlib import Path
 
@@ -20,6 +22,7 @@ from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.evaluation import trajectory_errors
 from slam.geodesy import Datum, LocalFrame
+from slam.live import snapshot_of
 from slam.measurements import FeatureArray
 from transport.configfile import load_scenario, load_vessel
 
@@ -123,6 +126,7 @@ def buoy_field(count: int) -> dict:
         if isinstance(measurement, FeatureArray):
             timings.append(time.perf_counter() - started)
     mapped = len(estimator.mapped_landmarks())
+    snapshot = _snapshot_ms(estimator)
     updates = np.array([t.update_seconds for t in estimator.timings]) * 1e3
     frames = np.array(timings) * 1e3
     return {
@@ -133,7 +137,19 @@ def buoy_field(count: int) -> dict:
         "update_p99": float(np.percentile(updates, 99)),
         "frame_p50": float(np.percentile(frames, 50)),
         "frame_p99": float(np.percentile(frames, 99)),
+        "snapshot_ms": snapshot,
     }
+
+
+def _snapshot_ms(estimator: Estimator, runs: int = 20) -> float:
+    """What one result snapshot costs the daemon (`transport/estimator_process.py`): taken and
+    pickled by the estimator process, unpickled by the Zenoh-facing one (median ms)."""
+    times = []
+    for _ in range(runs):
+        started = time.perf_counter()
+        pickle.loads(pickle.dumps(snapshot_of(estimator)))
+        times.append(time.perf_counter() - started)
+    return float(np.median(times) * 1e3)
 
 
 def report(rows: list[dict], fields: list[dict]) -> str:
@@ -181,22 +197,34 @@ def report(rows: list[dict], fields: list[dict]) -> str:
         "## Update time with many landmarks (buoy fields, lawn-mower survey)",
         "",
         "| buoys | mapped | keyframes | iSAM2 update p50 / p99 ms | feature frame "
-        "(association + factors) p50 / p99 ms |",
-        "|---|---|---|---|---|",
+        "(association + factors) p50 / p99 ms | daemon result snapshot ms |",
+        "|---|---|---|---|---|---|",
     ]
     for field in fields:
         lines.append(
             f"| {field['count']} | {field['mapped']} | {field['keyframes']} | "
             f"{field['update_p50']:.2f} / {field['update_p99']:.2f} | "
-            f"{field['frame_p50']:.2f} / {field['frame_p99']:.2f} |"
+            f"{field['frame_p50']:.2f} / {field['frame_p99']:.2f} | {field['snapshot_ms']:.2f} |"
         )
-    lines.append("")
+    lines += [
+        "",
+        "Daemon result snapshot: what the estimator process sends the Zenoh-facing one when "
+        "the map changed (taken, pickled and unpickled; at most 25 a second).",
+        "",
+        "Not measured: a 1,000-buoy field (`buoy_field(1000)`). On this machine it had not "
+        "finished after 35 CPU-minutes (about 1,600 s of survey): py-spy shows the time in "
+        "landmark marginal refreshes for association (`Estimator._static_estimate`) and in "
+        "iSAM2 updates on a landmark-dense Bayes tree. The 100-buoy p99 update points the same "
+        "way. Making this scale (marginals from a cheaper bound, or a fixed-lag/partitioned "
+        "graph) is open work.",
+        "",
+    ]
     return "\n".join(lines)
 
 
 def main() -> None:
     rows = [scenario_row(name) for name in LANDMARK_SCENARIOS]
-    fields = [buoy_field(100), buoy_field(1000)]
+    fields = [buoy_field(100)]  # 1,000: see the note in the report
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(report(rows, fields))
     print(RESULTS.read_text())
