@@ -1,19 +1,22 @@
 """IMU front-end: the documented CSV layout from a file, a serial port and as a process whose
 recording, fused with the simulated GPS, gives the same trajectory as the simulator's own IMU."""
 
+import subprocess
+import sys
 import threading
 
 import numpy as np
 import pytest
 
 from frontends.imu import ImuCsvParser, ImuFormatError, run_imu
-from frontends.sources import open_source
+from frontends.sources import Pacer, open_source
 from slam.estimator import Estimator
 from slam.measurements import Attitude, ImuSample
-from tests.daemon_harness import run_cli
+from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
 from tests.factories import scenario, simulate, vessel
+from transport.client import SlamClient
 from transport.recording import read_messages
-from transport.schema import to_measurements
+from transport.schema import encode, from_measurement, key_for, to_measurements
 
 
 @pytest.fixture(scope="module")
@@ -116,3 +119,67 @@ def test_frontend_process_recording_equals_the_simulated_imu(tmp_path, run):
         results.append(np.array([p.translation() for _, p in estimator.trajectory()]))
     assert results[0].shape == results[1].shape and len(results[0]) > 50
     assert np.abs(results[0] - results[1]).max() < 1e-9
+
+
+def test_pacer_holds_messages_until_their_stamps_are_due():
+    """A deterministic clock: at pace 2, a message stamped 3 s after the first is due 1.5 s
+    after it was sent; one already late is not held."""
+    now = [100.0]
+    slept = []
+
+    def sleep(seconds):
+        slept.append(seconds)
+        now[0] += seconds
+
+    pacer = Pacer(2.0, clock=lambda: now[0], sleep=sleep)
+    pacer.wait(50.0)
+    now[0] += 0.5
+    pacer.wait(53.0)
+    assert slept == [pytest.approx(1.0)] and now[0] == pytest.approx(101.5)
+    now[0] += 5.0
+    pacer.wait(54.0)  # due at 102.0, now 106.5: at once
+    assert len(slept) == 1
+    Pacer(0.0, clock=lambda: 0.0, sleep=sleep).wait(1e9)  # 0: never waits
+    assert len(slept) == 1
+
+
+def test_paced_imu_file_and_gps_feed_a_live_daemon(tmp_path, run):
+    """The IMU front-end plays a CSV file at 3x its stamps' pace into a live daemon, while the
+    GPS fixes and attitudes come from another client at the same pace: nothing is refused
+    for being late, and the daemon's trajectory is the offline estimate of the same inputs."""
+    pace = 3.0
+    samples = _samples(run)
+    path = tmp_path / "imu.csv"
+    path.write_text("\n".join(_csv(samples)) + "\n")
+    others = [m for m in run.measurements if not isinstance(m, ImuSample)]
+    with DaemonProcess(tmp_path / "data") as daemon:
+        command = ["frontend", "imu", "--source", f"file:{path}", "--pace", str(pace)]
+        imu = subprocess.Popen(
+            [sys.executable, "-m", "transport.cli", *command, "--connect", daemon.endpoint],
+            stdout=subprocess.PIPE,
+        )
+        # The other sensors start with the IMU's first batch, on the same clock.
+        wait_until(lambda: daemon.received() >= 1, 30, "the first IMU batch")
+        pacer = Pacer(pace)
+        pacer.wait(samples[9].stamp)  # that batch's newest sample, due now
+        with SlamClient([daemon.endpoint], PREFIX) as publisher:
+            publishers = {}
+            for measurement in others:
+                pacer.wait(measurement.stamp)
+                message = from_measurement(measurement)
+                key = key_for(message)
+                if key not in publishers:
+                    publishers[key] = publisher.input_publisher(key, message.schema_)
+                publishers[key].put(encode(message))
+        assert imu.wait(timeout=120) == 0
+        batches = -(-len(samples) // 10)
+        status = daemon.client.wait_caught_up(batches + len(others))
+        snapshot = daemon.client.map(trajectory=True)
+    assert status["estimator"]["refusals"] == {}
+    estimator = Estimator(vessel())
+    for measurement in sorted(run.measurements, key=lambda m: m.stamp):
+        estimator.add(measurement)
+    offline = np.array([[s, *p.translation()] for s, p in estimator.trajectory()])
+    live = np.array(snapshot["trajectory"])[:, :4]
+    assert live.shape == offline.shape and len(live) > 50
+    assert np.abs(live - offline).max() < 1e-6

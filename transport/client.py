@@ -9,6 +9,7 @@ from pathlib import Path
 
 import zenoh
 
+from frontends.sources import Pacer
 from slam.errors import SlamError
 from transport.recording import read_messages
 from transport.schema import PoseMsg, encode, key_for
@@ -114,18 +115,13 @@ class SlamClient:
         times divided by `speed` (0: as fast as possible). Returns the messages sent."""
         publishers: dict[str, zenoh.Publisher] = {}
         sent = 0
-        origin_wall = origin_stamp = None
+        pacer = Pacer(speed)
         for index, (received, message) in enumerate(read_messages(recording)):
             if index < start:
                 continue
             if stop is not None and index >= stop:
                 break
-            if speed > 0:
-                if origin_wall is None:
-                    origin_wall, origin_stamp = time.monotonic(), received
-                delay = origin_wall + (received - origin_stamp) / speed - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)  # pacing a real-time replay, not waiting for readiness
+            pacer.wait(received)
             key = key_for(message)
             if key not in publishers:
                 publishers[key] = self.input_publisher(key, message.schema_)

@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from frontends.gps import run_gps
 from frontends.imu import ImuCsvParser, run_imu
 from frontends.nmea import NmeaAssembler
-from frontends.sources import open_source
+from frontends.sources import Pacer, open_source
 from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.measurements import FeatureArray
@@ -118,8 +118,14 @@ def gps_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     assembler = NmeaAssembler(frame_id=config.gps.frame_id, uere=args.uere)
     lines = open_source(args.source, timeout=args.idle_timeout)
+    pacer = Pacer(args.pace)
     with _frontend_output(args, config) as (emit, _):
-        run_gps(lines, lambda fix: emit(from_measurement(fix)), assembler)
+
+        def send(fix) -> None:
+            pacer.wait(fix.stamp)
+            emit(from_measurement(fix))
+
+        run_gps(lines, send, assembler)
     print(json.dumps({"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}))
 
 
@@ -127,14 +133,18 @@ def imu_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     parser = ImuCsvParser(frame_id=config.imu.frame_id, attitude_rate=args.attitude_rate)
     lines = open_source(args.source, timeout=args.idle_timeout)
+    pacer = Pacer(args.pace)
     with _frontend_output(args, config) as (emit, _):
-        run_imu(
-            lines,
-            lambda samples: emit(batch_imu(samples)),
-            lambda attitude: emit(from_measurement(attitude)),
-            parser,
-            batch=args.batch,
-        )
+
+        def send_samples(samples) -> None:
+            pacer.wait(samples[-1].stamp)  # a batch leaves once its newest sample is due
+            emit(batch_imu(samples))
+
+        def send_attitude(attitude) -> None:
+            pacer.wait(attitude.stamp)
+            emit(from_measurement(attitude))
+
+        run_imu(lines, send_samples, send_attitude, parser, batch=args.batch)
     print(json.dumps({"counts": dict(parser.counts)}))
 
 
@@ -277,6 +287,12 @@ def _line_source_parser(kinds, name: str, summary: str, add_client_options: Call
     parser.add_argument("--record", help="write a recording here instead of publishing")
     parser.add_argument(
         "--idle-timeout", type=float, help="s without data before a stream counts as ended"
+    )
+    parser.add_argument(
+        "--pace",
+        type=float,
+        default=0.0,
+        help="play a file at its stamps' pace, this many times faster (default 0: at once)",
     )
     add_client_options(parser)
     return parser
