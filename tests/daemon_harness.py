@@ -52,23 +52,28 @@ class DaemonProcess:
         config: str = "nautilus",
         port: int | None = None,
         client_settings: dict | None = None,
+        log_format: str = "text",
     ) -> None:
         self.port = port or free_port()
+        self.log_format = log_format
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.data_dir = data_dir
         self.config = config
         self.client_settings = client_settings
         self.process: subprocess.Popen | None = None
         self.client: SlamClient | None = None
+        self.log_path = data_dir.parent / f"daemon-{self.port}.log"
 
     def start(self, endpoint: str | None = None) -> DaemonProcess:
         self.endpoint = endpoint or self.endpoint
-        self.log = open(self.data_dir.parent / f"daemon-{self.port}.log", "ab")  # noqa: SIM115
+        self.log = open(self.log_path, "ab")  # noqa: SIM115
         self.process = subprocess.Popen(
             [
                 sys.executable,
                 "-m",
                 "transport.cli",
+                "--log-format",
+                self.log_format,
                 "run",
                 "--config",
                 self.config,

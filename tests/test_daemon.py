@@ -123,8 +123,11 @@ def test_estimator_process_failure_stops_the_daemon_and_a_restart_recovers(tmp_p
 
 
 def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):
+    """Each refused with a diagnostic naming the field, and logged (as JSON lines here, with the
+    same key, reason and field); the daemon keeps running and its map is unchanged."""
     path, count = recording
-    with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as pub:
+    daemon = DaemonProcess(tmp_path / "data", log_format="json")
+    with daemon, SlamClient([daemon.endpoint], PREFIX) as pub:
         pub.publish_recording(path, speed=40.0, stop=count // 2)
         daemon.wait_received(count // 2)
         before = daemon.client.map(trajectory=True)
@@ -163,6 +166,9 @@ def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):
     assert [d["field"] for d in real()] == [field for _, _, field in bad]
     assert all(d["reason"] == "invalid_message" and d["detail"] for d in real())
     assert after == before
+    records = [json.loads(line) for line in daemon.log_path.read_text().splitlines() if line]
+    logged = [(r["key"], r["field"]) for r in records if r.get("reason") == "invalid_message"]
+    assert [(key, field) for key, _, field in bad] == [k for k in logged if k[0] != probe]
 
 
 def test_third_party_zenoh_cli_reads_pose(tmp_path, recording):

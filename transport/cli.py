@@ -24,6 +24,7 @@ from transport.configfile import dump_toml, load_scenario, load_vessel, scenario
 from transport.daemon import Daemon
 from transport.demo import run_demo
 from transport.frontend_cli import add_frontend_parsers
+from transport.logs import configure_logging
 from transport.recording import read_header
 from transport.replay import replay
 from transport.simulate import simulate
@@ -176,6 +177,9 @@ def _add_client_options(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="slam", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument(
+        "--log-format", choices=("text", "json"), default="text", help="json: one object a line"
+    )
     verbs = parser.add_subparsers(dest="verb", required=True)
 
     config = verbs.add_parser("config", help="print a vessel's effective config as TOML")
@@ -240,10 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "connect", "absent") is None:
         args.connect = ["tcp/127.0.0.1:7447"]
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(logging.DEBUG if args.verbose else logging.WARNING, args.log_format == "json")
     try:
         args.run(args)
     except SlamError as error:

@@ -360,7 +360,13 @@ class Daemon:
         capture_stamp: float | None = None,
     ) -> None:
         self.counts[f"refused_{reason}"] += 1
-        log.warning("refused %s: %s %s", key, reason, detail)
+        log.warning(
+            "refused %s: %s %s",
+            key,
+            reason,
+            detail,
+            extra={"key": key, "reason": reason, "field": field, "capture_stamp": capture_stamp},
+        )
         diagnostic = DiagnosticMsg(
             stamp=stamp,
             key=key,

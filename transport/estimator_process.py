@@ -30,6 +30,7 @@ import numpy as np
 from slam.config import SlamConfig
 from slam.estimator import Estimator
 from slam.live import snapshot_of
+from transport.logs import JsonFormatter, configure_logging
 from transport.recording import read_messages
 from transport.replay import ingest
 from transport.snapshot import graph, map_snapshot
@@ -170,13 +171,15 @@ class _Worker:
         self.outbox.put(("stopped", self.consumed))
 
 
-def _main(config: SlamConfig, data_dir: Path, inbox, outbox, parent: int, level: int) -> None:
+def _main(
+    config: SlamConfig, data_dir: Path, inbox, outbox, parent: int, level: int, json_lines: bool
+) -> None:
     # Ctrl-C and `systemctl stop` signal the whole group: the daemon stops this process itself,
     # once everything it received is forwarded.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     os.nice(config.daemon.estimator_nice)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    configure_logging(level, json_lines)
     try:
         worker = _Worker(config, inbox, outbox, parent)
         worker.start(data_dir)
@@ -184,6 +187,11 @@ def _main(config: SlamConfig, data_dir: Path, inbox, outbox, parent: int, level:
     except Exception as error:  # the daemon reports it and stops; a restart recovers
         log.exception("estimator failed")
         outbox.put(("failed", f"{type(error).__name__}: {error}"))
+
+
+def _logs_json() -> bool:
+    """Whether this process logs JSON lines (the estimator process then does too)."""
+    return any(isinstance(h.formatter, JsonFormatter) for h in logging.getLogger().handlers)
 
 
 class EstimatorProcess:
@@ -203,6 +211,7 @@ class EstimatorProcess:
                 self.outbox,
                 os.getpid(),
                 logging.getLogger().getEffectiveLevel(),
+                _logs_json(),
             ),
             name="asv-slam-estimator",
             daemon=True,
