@@ -13,6 +13,8 @@ import pytest
 from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
 from tests.factories import scenario, vessel
 from transport.client import SlamClient
+from transport.configfile import dump_toml
+from transport.estimator_process import segment_paths
 from transport.recording import RECORDING_NAME, read_messages
 from transport.replay import run_recording
 from transport.simulate import simulate
@@ -200,3 +202,34 @@ def test_third_party_zenoh_cli_reads_pose(tmp_path, recording):
         ).stdout
     assert '"schema": "asv.pose/1"' in out or '"schema":"asv.pose/1"' in out
     assert "position" in out
+
+
+def test_recording_rotates_and_recovery_reads_every_segment(tmp_path, recording):
+    """Small segments (`daemon.rotate_bytes`): the recording is spread over many files, each
+    ending on a whole line, and a restart replays all of them in order."""
+    path, count = recording
+    half = count // 2
+    config = vessel()
+    config = config.model_copy(
+        update={"daemon": config.daemon.model_copy(update={"rotate_bytes": 64 * 1024})}
+    )
+    config_path = tmp_path / "small-segments.toml"
+    config_path.write_text(dump_toml(config))
+    daemon = DaemonProcess(tmp_path / "data", config=str(config_path)).start()
+    with SlamClient([daemon.endpoint], PREFIX) as pub:
+        pub.publish_recording(path, speed=40.0, stop=half)
+    daemon.wait_received(half)
+    before = daemon.client.map(trajectory=True)
+    daemon.kill(signal.SIGTERM)
+    segments = segment_paths(tmp_path / "data")
+    assert len(segments) > 3
+    assert all(s.read_bytes().endswith(b"\n") for s in segments)
+    assert sum(1 for s in segments for _ in read_messages(s)) == half
+    daemon = DaemonProcess(tmp_path / "data", config=str(config_path), port=daemon.port).start()
+    try:
+        assert daemon.client.status()["daemon"]["recovered_messages"] == half
+        daemon.wait_received(0)
+        after = daemon.client.map(trajectory=True)
+    finally:
+        daemon.kill(signal.SIGTERM)
+    assert np.abs(_trajectory(after)[:, 1:4] - _trajectory(before)[:, 1:4]).max() < 1e-9

@@ -149,7 +149,7 @@ class Daemon:
 
     def _record(self, message: Message, received: float) -> None:
         self._writer.write(message, received)
-        if self._writer.path.stat().st_size >= self.config.daemon.rotate_bytes:
+        if self._writer.size >= self.config.daemon.rotate_bytes:
             self._open_segment()
 
     # ---------------------------------------------------------------- callbacks: enqueue only

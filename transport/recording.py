@@ -38,6 +38,7 @@ class RecordingWriter:
         if not new:
             _truncate_torn_tail(self.path)
         self._file = self.path.open("a", encoding="utf-8")
+        self.size = self.path.stat().st_size  # bytes, kept up to date by each write
         if new:
             header = {"schema": RECORDING_SCHEMA, "vessel": vessel, "created": time.time()}
             self._write_line(json.dumps(header))
@@ -50,6 +51,7 @@ class RecordingWriter:
     def _write_line(self, line: str) -> None:
         self._file.write(line + "\n")
         self._file.flush()
+        self.size += len(line.encode()) + 1
         if self.fsync:
             os.fsync(self._file.fileno())
 
