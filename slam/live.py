@@ -53,7 +53,7 @@ class EstimatorSnapshot:
 
 def snapshot_of(estimator, with_map: bool = True) -> EstimatorSnapshot:
     """The results of `estimator` (a `slam.estimator.Estimator`) as they stand; without the
-    landmarks (`with_map=False`) when the receiver has them from the same update."""
+    landmarks (`with_map=False`) when the receiver has them from the same `map_version`."""
     frame = estimator.local_frame
     return EstimatorSnapshot(
         updates=estimator.updates,
@@ -145,10 +145,6 @@ class LiveMap:
             self._imu.popleft()
 
     # ---------------------------------------------------------------- what queries read
-
-    @property
-    def snapshot(self) -> EstimatorSnapshot | None:
-        return self._snapshot
 
     @property
     def updates(self) -> int:

@@ -114,18 +114,23 @@ def _ego_motion(pose: PoseMsg | None, mount_xyzw) -> Callable[[float, float], np
     return motion
 
 
+def _paced(pacer: Pacer, emit: Callable[[Message], None]) -> Callable:
+    """A sink that sends each measurement once its stamp is due."""
+
+    def send(measurement) -> None:
+        pacer.wait(measurement.stamp)
+        emit(from_measurement(measurement))
+
+    return send
+
+
 def gps_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     assembler = NmeaAssembler(frame_id=config.gps.frame_id, uere=args.uere)
     lines = open_source(args.source, timeout=args.idle_timeout)
     pacer = Pacer(args.pace)
     with _frontend_output(args, config) as (emit, _):
-
-        def send(fix) -> None:
-            pacer.wait(fix.stamp)
-            emit(from_measurement(fix))
-
-        run_gps(lines, send, assembler)
+        run_gps(lines, _paced(pacer, emit), assembler)
     print(json.dumps({"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}))
 
 
@@ -140,11 +145,7 @@ def imu_command(args: argparse.Namespace) -> None:
             pacer.wait(samples[-1].stamp)  # a batch leaves once its newest sample is due
             emit(batch_imu(samples))
 
-        def send_attitude(attitude) -> None:
-            pacer.wait(attitude.stamp)
-            emit(from_measurement(attitude))
-
-        run_imu(lines, send_samples, send_attitude, parser, batch=args.batch)
+        run_imu(lines, send_samples, _paced(pacer, emit), parser, batch=args.batch)
     print(json.dumps({"counts": dict(parser.counts)}))
 
 
