@@ -9,9 +9,11 @@ the estimator in another process, so an optimizer update never delays a query or
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +34,9 @@ from slam.placement import (
 from slam.reorder import Watermark
 from slam.validation import Refusal, check_time, validate
 
+if TYPE_CHECKING:  # the estimator does not import this module; the hint only names it
+    from slam.estimator import Estimator
+
 
 @dataclass(frozen=True)
 class EstimatorSnapshot:
@@ -51,8 +56,8 @@ class EstimatorSnapshot:
     status: dict
 
 
-def snapshot_of(estimator, with_map: bool = True) -> EstimatorSnapshot:
-    """The results of `estimator` (a `slam.estimator.Estimator`) as they stand; without the
+def snapshot_of(estimator: Estimator, with_map: bool = True) -> EstimatorSnapshot:
+    """The results of `estimator` as they stand; without the
     landmarks (`with_map=False`) when the receiver has them from the same `map_version`."""
     frame = estimator.local_frame
     return EstimatorSnapshot(
@@ -110,10 +115,8 @@ class LiveMap:
             return Decision(measurement.stamp, kind_name(measurement), False, refusal.reason)
         self._clock.see(measurement.stamp)
         if isinstance(measurement, ImuSample):
-            late = bool(self._imu) and measurement.stamp < self._imu[-1].stamp
-            self._imu.append(measurement)
-            if late:  # propagation takes the samples in capture order
-                self._imu = deque(sorted(self._imu, key=lambda sample: sample.stamp))
+            # In capture order, as propagation takes them (a late one goes in its place).
+            bisect.insort(self._imu, measurement, key=lambda sample: sample.stamp)
             if self._propagation is not None and measurement.stamp < self._propagation.cursor:
                 self._propagation.reset()  # it arrived behind the checkpoint
         elif isinstance(measurement, FeatureArray):

@@ -27,7 +27,7 @@ from slam.config import SlamConfig
 from slam.errors import DaemonError
 from slam.live import LiveMap
 from slam.measurements import Decision
-from transport.estimator_process import EstimatorProcess, segment_paths
+from transport.estimator_process import EstimatorProcess, percentiles, segment_paths
 from transport.recording import RecordingWriter
 from transport.schema import (
     DiagnosticMsg,
@@ -76,13 +76,6 @@ def _landmark_changed(before: dict | None, after: dict) -> bool:
     return bool(moved > 0.01 or sped > 0.01)
 
 
-def _percentiles(values) -> dict:
-    if not values:
-        return {"p50": None, "p99": None, "max": None}
-    p50, p99, top = np.percentile(list(values), [50, 99, 100])
-    return {"p50": float(p50), "p99": float(p99), "max": float(top)}
-
-
 class Daemon:
     """One vessel's SLAM service: `run(stop)` recovers and serves; `stop.set()` ends it cleanly."""
 
@@ -107,7 +100,7 @@ class Daemon:
         }
         self.recovered = 0
         self._consumed = 0  # inputs the estimator process has taken in
-        self._update_ms: dict = _percentiles([])
+        self._update_ms: dict = percentiles([])
         self._waiting: dict[int, tuple[zenoh.Query, str, float, float]] = {}
         self._reported_drops: Counter = Counter()
         self._writer: RecordingWriter | None = None
@@ -289,8 +282,7 @@ class Daemon:
             query, schema, enqueued, started = self._waiting.pop(request)
             query.reply(query.key_expr, payload, encoding=json_encoding(schema))
             query.drop()
-            self.latencies["query_wait"].append((started - enqueued) * 1e3)
-            self.latencies["query_service"].append((time.monotonic() - started) * 1e3)
+            self._note_query(enqueued, started)
         elif kind == "stopped":
             self._consumed = event[1]
         elif kind == "failed":
@@ -464,7 +456,7 @@ class Daemon:
                 "counts": dict(self.counts),
                 "recovered_messages": self.recovered,
                 "update_ms": self._update_ms,
-                **{f"{name}_ms": _percentiles(values) for name, values in self.latencies.items()},
+                **{f"{name}_ms": percentiles(values) for name, values in self.latencies.items()},
                 "recording": str(self._writer.path) if self._writer else None,
             },
         }
@@ -483,8 +475,12 @@ class Daemon:
                 if not forwarded:
                     query.drop()
             if not forwarded:
-                self.latencies["query_wait"].append((started - enqueued) * 1e3)
-                self.latencies["query_service"].append((time.monotonic() - started) * 1e3)
+                self._note_query(enqueued, started)
+
+    def _note_query(self, enqueued: float, started: float) -> None:
+        """A query answered now: its wait in the worker and its service time (ms)."""
+        self.latencies["query_wait"].append((started - enqueued) * 1e3)
+        self.latencies["query_service"].append((time.monotonic() - started) * 1e3)
 
     def _answer(self, kind: str, query: zenoh.Query, enqueued: float, started: float) -> bool:
         """Reply from the latest results, or hand the query to the estimator process (the

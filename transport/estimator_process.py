@@ -54,12 +54,16 @@ def recover(estimator: Estimator, data_dir: Path) -> int:
     return recovered
 
 
-def _update_ms(estimator: Estimator) -> dict:
-    times = [t.update_seconds * 1e3 for t in estimator.timings[-1000:]]
-    if not times:
+def percentiles(values) -> dict:
+    """p50, p99 and max of `values` (None when there are none), as status reports them."""
+    if not values:
         return {"p50": None, "p99": None, "max": None}
-    p50, p99, top = np.percentile(times, [50, 99, 100])
+    p50, p99, top = np.percentile(list(values), [50, 99, 100])
     return {"p50": float(p50), "p99": float(p99), "max": float(top)}
+
+
+def _update_ms(estimator: Estimator) -> dict:
+    return percentiles([t.update_seconds * 1e3 for t in estimator.timings[-1000:]])
 
 
 class _Worker:
