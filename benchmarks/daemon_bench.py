@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -19,13 +18,14 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
-from transport.client import SlamClient
-from transport.configfile import load_scenario, load_vessel
-from transport.recording import RECORDING_NAME, read_messages
-from transport.schema import FeatureArrayMsg, ImuBatchMsg, encode, key_for
-from transport.simulate import simulate
-from transport.tum import read_tum
-from transport.zenoh_session import json_encoding
+from tests.daemon_harness import DaemonProcess
+from transport.service.client import SlamClient
+from transport.service.configfile import load_vessel
+from transport.service.session import json_encoding
+from transport.tools.simulate import load_scenario, simulate
+from transport.wire.recording import RECORDING_NAME, read_messages
+from transport.wire.schema import FeatureArrayMsg, ImuBatchMsg, encode, key_for
+from transport.wire.tum import read_tum
 
 RESULTS = Path(__file__).resolve().parent / "results" / "daemon.md"
 PREFIX = "asv/nautilus"
@@ -43,74 +43,31 @@ READING = [
 ]
 
 
-def _port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+def start_daemon(data_dir: Path) -> DaemonProcess:
+    """The daemon on core 0 (its estimator process too), as the tests run it."""
+    return DaemonProcess(data_dir, cpus="0", ready_timeout=600).start()
 
 
-class DaemonUnderTest:
-    def __init__(self, data_dir: Path) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{_port()}"
-        self.process = subprocess.Popen(
-            [
-                "taskset",
-                "-c",
-                "0",
-                sys.executable,
-                "-m",
-                "transport.cli",
-                "run",
-                "--config",
-                "nautilus",
-                "--data-dir",
-                str(data_dir),
-                "--listen",
-                self.endpoint,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        try:
-            self.client = SlamClient([self.endpoint], PREFIX)
-            self.client.wait_alive(timeout=600)
-        except BaseException:
-            self.process.kill()
-            raise
+def cpu_seconds(daemon: DaemonProcess) -> float:
+    """CPU time of the daemon's processes (a process that ended stops counting)."""
+    total = 0.0
+    for pid in daemon.processes():
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / TICKS
+    return total
 
-    def processes(self) -> list[int]:
-        """The daemon and every process it started (the estimator, multiprocessing's tracker)."""
-        family, index = [self.process.pid], 0
-        while index < len(family):
-            for task in Path(f"/proc/{family[index]}/task").glob("*/children"):
-                family += [int(pid) for pid in task.read_text().split()]
-            index += 1
-        return family
 
-    def cpu_seconds(self) -> float:
-        """CPU time of the daemon's processes (a process that ended stops counting)."""
-        total = 0.0
-        for pid in self.processes():
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            total += (int(fields[11]) + int(fields[12])) / TICKS
-        return total
-
-    def rss_mb(self) -> float:
-        total = 0.0
-        for pid in self.processes():
-            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS"):
-                    total += int(line.split()[1]) / 1024
-        return total
-
-    def stop(self) -> None:
-        self.client.close()
-        self.process.terminate()
-        self.process.wait(timeout=60)
+def rss_mb(daemon: DaemonProcess) -> float:
+    total = 0.0
+    for pid in daemon.processes():
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS"):
+                total += int(line.split()[1]) / 1024
+    return total
 
 
 def publish_paced(
-    daemon: DaemonUnderTest,
+    daemon: DaemonProcess,
     messages: list[tuple[float, object]],
     published: dict[tuple[str, float], float],
     every_second=None,
@@ -176,7 +133,7 @@ def buoy_frames(sim: Path, stamps: np.ndarray, latency: float = 0.05) -> list[tu
     return frames
 
 
-def live_tail(daemon: DaemonUnderTest, sim: Path, after: float, seconds: float = 30.0) -> dict:
+def live_tail(daemon: DaemonProcess, sim: Path, after: float, seconds: float = 30.0) -> dict:
     """Continue the mission the daemon recovered, in real time, with buoy frames at 10 Hz."""
     tail = [
         (r, m)
@@ -314,21 +271,21 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     messages = [(r, m) for r, m in read_messages(folder / "sim" / RECORDING_NAME)]
     start = messages[0][0]
     messages = [(r, m) for r, m in messages if r - start <= seconds]
-    daemon = DaemonUnderTest(folder / "daemon")
+    daemon = start_daemon(folder / "daemon")
     published: dict[tuple[str, float], float] = {}
     # The first half with the autopilot subscribed to map changes only: the input load of the
     # goal. The second half with it also polling the map every 5 ms.
     probe = MapProbe(daemon.client, daemon.endpoint, poll_after=seconds / 2)
-    cpu0, wall0 = daemon.cpu_seconds(), time.monotonic()
+    cpu0, wall0 = cpu_seconds(daemon), time.monotonic()
     rss, depth, cpu = [], [], [(wall0, cpu0)]
 
     def sample_daemon() -> None:
-        rss.append(daemon.rss_mb())
+        rss.append(rss_mb(daemon))
         depth.append(daemon.client.status()["daemon"]["queue_depth"])
-        cpu.append((time.monotonic(), daemon.cpu_seconds()))
+        cpu.append((time.monotonic(), cpu_seconds(daemon)))
 
     publish_paced(daemon, messages, published, every_second=sample_daemon)
-    cpu.append((time.monotonic(), daemon.cpu_seconds()))
+    cpu.append((time.monotonic(), cpu_seconds(daemon)))
     wall = cpu[-1][0] - wall0
     # Halves, with a second of margin for the poller to start.
     middle = wall0 + seconds / 2
@@ -389,7 +346,7 @@ def query_latency(folder: Path, keyframes: int) -> dict:
         if float(line.split('"received":')[1].split(",")[0]) - start <= seconds
     ]
     (data / "recording-000001.jsonl").write_text(header + "".join(kept))
-    daemon = DaemonUnderTest(data)
+    daemon = start_daemon(data)
     results = {"keyframes": daemon.client.status()["estimator"]["keyframes"]}
     results["latency"] = live_tail(daemon, sim, after=start + seconds)
     for what, parameters in (

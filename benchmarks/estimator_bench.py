@@ -23,10 +23,11 @@ from slam.estimator import Estimator
 from slam.evaluation import trajectory_errors
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import ImuSample
-from transport.configfile import load_scenario, load_vessel
-from transport.recording import RECORDING_NAME
-from transport.replay import run_recording
-from transport.simulate import simulate
+from slam.sensors.imu import imu_params
+from transport.service.configfile import load_vessel
+from transport.tools.replay import run_recording
+from transport.tools.simulate import load_scenario, simulate
+from transport.wire.recording import RECORDING_NAME
 
 RESULTS = Path(__file__).resolve().parent / "results" / "estimator.md"
 GROWTH_KEYFRAMES = 10_000
@@ -57,7 +58,7 @@ def update_time_growth() -> list[tuple[str, float, float]]:
 def dead_reckoning(estimator: Estimator, measurements: list) -> list[tuple[float, gtsam.Pose3]]:
     """IMU-only baseline: the estimator's first state integrated with no aiding at all."""
     first = estimator.filtered[0]
-    params = estimator._imu_params
+    params = imu_params(estimator.config, estimator.frames)
     pim = gtsam.PreintegratedCombinedMeasurements(params, gtsam.imuBias.ConstantBias())
     start = gtsam.NavState(first.pose, first.velocity)
     stamps = iter(estimator.keyframe_stamps)
@@ -157,7 +158,7 @@ def report(bands: list, mission: dict) -> str:
         "## 1-hour replay (`long-mission`)",
         "",
         f"{mission['keyframes']} keyframes; recording decoded and replayed through "
-        "`transport.replay.run_recording` (the daemon's intake path).",
+        "`transport.tools.replay.run_recording` (the daemon's intake path).",
         "",
         "| quantity | value |",
         "|---|---|",

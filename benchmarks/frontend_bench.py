@@ -18,7 +18,8 @@ from frontends.docks import DockDetector, DockDetectorConfig
 from frontends.sim.lidar import OS1_128, HarborScanner
 from frontends.sim.simulator import Trajectory
 from frontends.vessels import Box, CameraCalibration, DepthFusion, VesselDetectorConfig
-from transport.configfile import load_scenario, load_vessel
+from transport.service.configfile import load_vessel
+from transport.tools.simulate import load_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results" / "frontends.md"
 SIGMAS = (0.0, 0.2, 0.5, 1.0)

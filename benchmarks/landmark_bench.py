@@ -24,7 +24,8 @@ from slam.evaluation import trajectory_errors
 from slam.geodesy import Datum, LocalFrame
 from slam.live import snapshot_of
 from slam.measurements import FeatureArray
-from transport.configfile import load_scenario, load_vessel
+from transport.service.configfile import load_vessel
+from transport.tools.simulate import load_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results" / "landmarks.md"
 

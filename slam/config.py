@@ -5,7 +5,7 @@ Units are SI throughout; angles in config are radians unless the field name says
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -131,11 +131,32 @@ class KeyframePolicy(StrictModel):
 
 
 class InitializationConfig(StrictModel):
+    """How the first keyframe is placed (slam/initialization.py)."""
+
     # Without an AHRS, heading comes from GPS course once the vessel has moved this far.
     min_course_baseline: float = Field(12.0, gt=0)  # m between the two fixes
     initial_velocity_sigma: float = Field(1.0, gt=0)  # m/s
     initial_position_sigma: float = Field(0.1, gt=0)  # m, odometry-only start at the map origin
     gravity_alignment_samples: int = Field(20, ge=1)
+    startup_imu_samples: int = Field(200, ge=1)  # newest samples kept while waiting to start
+    # With GPS enabled, start without it once this long has passed with no fix.
+    gps_wait: float = Field(10.0, gt=0)  # s since the first measurement
+    # Fixes span at least this long before a start on them (course and velocity need two).
+    min_fix_span: float = Field(1.0, ge=0)  # s
+    # Roll and pitch at the start, from gravity or the AHRS.
+    roll_pitch_sigma: float = Field(0.02, gt=0)  # rad
+    # Yaw at a start without GPS: from the AHRS, or 0 (the start heading then defines the map's
+    # axes, so it is held tightly).
+    attitude_yaw_sigma: float = Field(0.02, gt=0)  # rad
+    gauge_yaw_sigma: float = Field(0.01, gt=0)  # rad
+    # A start yaw from an AHRS or a receiver heading is trusted this many times less than one
+    # keyframe factor of it (the start has no other yaw to check it against).
+    heading_sigma_inflation: float = Field(3.0, ge=1)
+    # Yaw from the course between two fixes: sigma from their cross-track noise, bounded.
+    course_yaw_sigma_min: float = Field(0.02, gt=0)  # rad
+    course_yaw_sigma_max: float = Field(0.6, gt=0)  # rad
+    # Without a datum or fix, a start near a configured datum may be anywhere near it.
+    datum_position_sigma: float = Field(1000.0, gt=0)  # m
 
 
 class EstimatorConfig(StrictModel):
@@ -223,55 +244,9 @@ class VesselConfig(StrictModel):
     )
 
 
-class ZenohConfig(StrictModel):
-    """The daemon's Zenoh session. Embedded default: a peer on loopback, no router, no scouting.
-
-    `settings` passes any Zenoh config key through (JSON5 paths such as "transport/link/tls" or
-    "access_control" mapped to their values), for router endpoints, TLS, user/password and ACLs.
-    """
-
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    connect: list[str] = Field(default_factory=list)
-    multicast_scouting: bool = False
-    settings: dict[str, Any] = Field(default_factory=dict)
-
-
-class QueueConfig(StrictModel):
-    """Bounded queues between Zenoh callbacks and the estimator worker.
-
-    Policy: a full input queue refuses the newest message (counted per key and reported on the
-    diagnostics channel); nothing is dropped silently and nothing already queued is lost.
-    """
-
-    inputs: int = Field(20000, ge=10)
-    queries: int = Field(256, ge=1)
-
-
-class DaemonConfig(StrictModel):
-    # Key prefix: inputs under <prefix>/sensors/**, outputs under <prefix>/slam/**.
-    prefix: str = "asv/nautilus"
-    pose_rate: float = Field(10.0, gt=0, le=200)  # Hz on <prefix>/slam/pose
-    status_rate: float = Field(1.0, gt=0)  # Hz on <prefix>/slam/status
-    # Most landmark change messages a second on <prefix>/slam/map/changes (live detections are
-    # pushed as they arrive).
-    map_changes_rate: float = Field(5.0, gt=0)
-    # Most results a second the estimator process sends the Zenoh-facing one (after its iSAM2
-    # updates): the map and pose queries answer from the latest.
-    snapshot_rate: float = Field(25.0, gt=0)
-    # Niceness the estimator process adds to its own: on a shared core the Zenoh-facing process
-    # (light, and what the autopilot waits on) preempts an iSAM2 update instead of queueing
-    # behind it.
-    estimator_nice: int = Field(5, ge=0, le=19)
-    queues: QueueConfig = QueueConfig()
-    data_dir: str = "runs/daemon"  # recording segments and recovery
-    fsync: bool = False  # fsync each line; flush alone already survives a process kill
-    rotate_bytes: int = Field(256 * 1024 * 1024, ge=1024)  # start a new segment past this size
-    max_payload_bytes: int = Field(262144, ge=1024)
-
-
 class SlamConfig(StrictModel):
-    """Everything one vessel's daemon or replay needs."""
+    """Everything one vessel's estimator needs (the service adds its own sections:
+    transport.service.config.ServiceConfig)."""
 
     vessel: VesselConfig = VesselConfig()
     estimator: EstimatorConfig = EstimatorConfig()
@@ -280,8 +255,6 @@ class SlamConfig(StrictModel):
     attitude: AttitudeConfig = AttitudeConfig()
     gps: GpsConfig = GpsConfig()
     odometry: OdometryConfig = OdometryConfig()
-    zenoh: ZenohConfig = ZenohConfig()
-    daemon: DaemonConfig = DaemonConfig()
     landmarks: LandmarkConfig = LandmarkConfig()
     detectors: dict[str, DetectorConfig] = Field(
         default_factory=lambda: {

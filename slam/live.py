@@ -18,21 +18,21 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from slam.config import SlamConfig
+from slam.frames import vessel_frames
 from slam.geodesy import Datum, LocalFrame
+from slam.intake import admit, decision_for
 from slam.landmarks import TENTATIVE, Landmark, LandmarkBook
-from slam.measurements import Decision, FeatureArray, ImuSample, Measurement, kind_name
+from slam.measurements import Decision, FeatureArray, ImuSample, Measurement
 from slam.placement import (
     LiveDetection,
     MotionState,
     PoseEstimate,
     Propagation,
     WaitingFrames,
-    imu_params,
     place_frame,
-    vessel_frames,
 )
 from slam.reorder import Watermark
-from slam.validation import Refusal, check_time, validate
+from slam.sensors.imu import imu_params
 
 if TYPE_CHECKING:  # the estimator does not import this module; the hint only names it
     from slam.estimator import Estimator
@@ -88,8 +88,8 @@ def _slim(landmark: Landmark) -> Landmark:
 
 
 class LiveMap:
-    """Reads like an `Estimator` to the map, pose and obstacle queries (`transport.snapshot`),
-    from the latest `EstimatorSnapshot` and the inputs admitted since."""
+    """A `MapView` (what the map, pose and obstacle queries read) from the latest
+    `EstimatorSnapshot` and the inputs admitted since."""
 
     def __init__(self, config: SlamConfig) -> None:
         self.config = config
@@ -106,13 +106,11 @@ class LiveMap:
     # ---------------------------------------------------------------- inputs
 
     def admit(self, measurement: Measurement, received_at: float | None = None) -> Decision:
-        """The estimator's own intake decision (validation, future and too-old stamps), taken
-        on the same arrival sequence; an admitted IMU sample or frame is used at once."""
-        try:
-            validate(self.config, measurement)
-            check_time(self.config, measurement, received_at, self._clock)
-        except Refusal as refusal:
-            return Decision(measurement.stamp, kind_name(measurement), False, refusal.reason)
+        """The estimator's own intake decision (`slam.intake.admit`), taken on the same
+        arrival sequence; an admitted IMU sample or frame is used at once."""
+        refusal = admit(self.config, measurement, received_at, self._clock)
+        if refusal is not None:
+            return decision_for(measurement, False, refusal.reason, refusal.detail)
         self._clock.see(measurement.stamp)
         if isinstance(measurement, ImuSample):
             # In capture order, as propagation takes them (a late one goes in its place).
@@ -121,7 +119,7 @@ class LiveMap:
                 self._propagation.reset()  # it arrived behind the checkpoint
         elif isinstance(measurement, FeatureArray):
             self._waiting.offer(measurement)
-        return Decision(measurement.stamp, kind_name(measurement), True, "queued")
+        return decision_for(measurement, True, "queued")
 
     def resume(self, snapshot: EstimatorSnapshot, pending: list[Measurement]) -> None:
         """Start from a recovered estimator: its results and what its reorder lag holds."""
@@ -170,13 +168,12 @@ class LiveMap:
     def num_keyframes(self) -> int:
         return 0 if self._snapshot is None else self._snapshot.keyframe + 1
 
-    @property
-    def keyframe_stamps(self) -> dict[int, float]:
-        """The latest keyframe's stamp, by index (the only one a live pose refers to)."""
+    def keyframe_time(self, index: int) -> float:
+        """The latest keyframe's stamp (the only keyframe a live pose refers to)."""
         snapshot = self._snapshot
-        if snapshot is None or snapshot.keyframe_stamp is None:
-            return {}
-        return {snapshot.keyframe: snapshot.keyframe_stamp}
+        if snapshot is None or snapshot.keyframe != index:
+            raise KeyError(f"keyframe {index} is not the latest")
+        return snapshot.keyframe_stamp
 
     def latest(self) -> PoseEstimate | None:
         motion = None if self._snapshot is None else self._snapshot.motion

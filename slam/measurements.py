@@ -6,9 +6,18 @@ Vectors are numpy float64 arrays; covariances are full matrices in the frame the
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
+
+
+def spec(default: Any = MISSING, *, shape: tuple[int, ...] | None = None, **bounds: Any) -> Any:
+    """A measurement field with what its values may be: an array's `shape`, and bounds
+    (`ge`, `le`, `gt`, `max_length`, `pattern`, `alias`) that the wire schema, generated from these
+    fields (transport.wire.schema), enforces when it decodes."""
+    metadata = {"spec": {"shape": shape, **bounds}}
+    return field(default=default, metadata=metadata)
 
 
 @dataclass(frozen=True)
@@ -21,8 +30,8 @@ class ImuSample:
 
     stamp: float
     frame_id: str
-    accel: np.ndarray
-    gyro: np.ndarray
+    accel: np.ndarray = spec(shape=(3,))
+    gyro: np.ndarray = spec(shape=(3,))
 
 
 @dataclass(frozen=True)
@@ -34,8 +43,8 @@ class Attitude:
 
     stamp: float
     frame_id: str
-    quaternion_xyzw: np.ndarray
-    covariance: np.ndarray | None = None
+    quaternion_xyzw: np.ndarray = spec(shape=(4,))
+    covariance: np.ndarray | None = spec(None, shape=(3, 3))
 
 
 @dataclass(frozen=True)
@@ -52,16 +61,16 @@ class GpsFix:
 
     stamp: float
     frame_id: str
-    latitude_deg: float
-    longitude_deg: float
-    altitude_m: float
-    covariance: np.ndarray | None
-    fix_type: int = 1
-    satellites: int = 0
-    heading_deg: float | None = None
-    heading_sigma_deg: float | None = None
-    speed_mps: float | None = None
-    course_deg: float | None = None
+    latitude_deg: float = spec(ge=-90, le=90)
+    longitude_deg: float = spec(ge=-180, le=180)
+    altitude_m: float = spec(ge=-1000, le=100000)  # WGS84 ellipsoidal height
+    covariance: np.ndarray | None = spec(shape=(3, 3))
+    fix_type: int = spec(1, ge=0, le=9)
+    satellites: int = spec(0, ge=0, le=255)
+    heading_deg: float | None = spec(None, ge=0, le=360)
+    heading_sigma_deg: float | None = spec(None, gt=0, le=180)
+    speed_mps: float | None = spec(None, ge=0, le=100)
+    course_deg: float | None = spec(None, ge=0, le=360)
 
 
 @dataclass(frozen=True)
@@ -75,12 +84,12 @@ class Odometry:
     stamp: float
     frame_id: str
     child_frame_id: str
-    position: np.ndarray | None = None
-    quaternion_xyzw: np.ndarray | None = None
-    pose_covariance: np.ndarray | None = None
-    linear_velocity: np.ndarray | None = None
-    angular_velocity: np.ndarray | None = None
-    twist_covariance: np.ndarray | None = None
+    position: np.ndarray | None = spec(None, shape=(3,))
+    quaternion_xyzw: np.ndarray | None = spec(None, shape=(4,))
+    pose_covariance: np.ndarray | None = spec(None, shape=(6, 6))
+    linear_velocity: np.ndarray | None = spec(None, shape=(3,))
+    angular_velocity: np.ndarray | None = spec(None, shape=(3,))
+    twist_covariance: np.ndarray | None = spec(None, shape=(6, 6))
 
 
 @dataclass(frozen=True)
@@ -93,14 +102,14 @@ class Feature:
     extent: (3,) m, length/width/height of the bounding box, if known.
     """
 
-    object_class: str
-    position: np.ndarray
-    covariance: np.ndarray
-    confidence: float = 1.0
-    orientation_xyzw: np.ndarray | None = None
-    velocity: np.ndarray | None = None
-    track_id: str | None = None
-    extent: np.ndarray | None = None
+    object_class: str = spec(alias="class", max_length=32)
+    position: np.ndarray = spec(shape=(3,))
+    covariance: np.ndarray = spec(shape=(3, 3))
+    confidence: float = spec(1.0, ge=0, le=1)
+    orientation_xyzw: np.ndarray | None = spec(None, shape=(4,))
+    velocity: np.ndarray | None = spec(None, shape=(3,))
+    track_id: str | None = spec(None, max_length=64)  # the detector's own tracker: a hint
+    extent: np.ndarray | None = spec(None, shape=(3,))
 
 
 @dataclass(frozen=True)
@@ -111,27 +120,17 @@ class FeatureArray:
     """
 
     stamp: float
-    detector: str
+    detector: str = spec(max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")
     frame_id: str
-    features: tuple[Feature, ...]
+    features: tuple[Feature, ...] = spec(max_length=512)
     planar: bool = False
 
 
-Measurement = ImuSample | Attitude | GpsFix | Odometry | FeatureArray
+class Measurement(Protocol):
+    """Any measurement kind (`slam.sensors` lists them): a frozen dataclass with a capture
+    `stamp`, s since epoch."""
 
-# Ties in capture time are broken by kind, so processing order never depends on arrival order:
-# inertial data first (it moves the state to the stamp), then the aiding sensors.
-KIND_RANK: dict[type, int] = {ImuSample: 0, Attitude: 1, Odometry: 2, GpsFix: 3, FeatureArray: 4}
-
-
-def kind_name(measurement: Measurement) -> str:
-    return {
-        ImuSample: "imu",
-        Attitude: "attitude",
-        GpsFix: "gps",
-        Odometry: "odometry",
-        FeatureArray: "features",
-    }[type(measurement)]
+    stamp: float
 
 
 @dataclass(frozen=True)
@@ -144,3 +143,4 @@ class Decision:
     reason: str = ""
     detail: str = ""
     extra: dict = field(default_factory=dict)
+    key: str | None = None  # the key suffix it came on ("sensors/gps"); None: no one input

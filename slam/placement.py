@@ -16,7 +16,6 @@ import numpy as np
 from slam.config import SlamConfig
 from slam.landmarks import AMBIGUOUS, LandmarkBook, Observation
 from slam.measurements import FeatureArray, ImuSample
-from slam.odometry import pose_from
 
 
 @dataclass(frozen=True)
@@ -106,38 +105,6 @@ class WaitingFrames:
         return live
 
 
-def vessel_frames(config: SlamConfig) -> dict[str, gtsam.Pose3]:
-    """Every sensor frame's pose in base_link (the vessel config's static transforms)."""
-    frames = {
-        name: pose_from(t.translation, t.rotation_xyzw) for name, t in config.vessel.frames.items()
-    }
-    frames[config.vessel.base_frame] = gtsam.Pose3()
-    return frames
-
-
-def imu_params(config: SlamConfig, frames: dict[str, gtsam.Pose3]):
-    """Preintegration parameters of the vessel's IMU (noise model, mount)."""
-    noise = config.imu.noise
-    params = gtsam.PreintegrationCombinedParams.MakeSharedU(noise.gravity)
-    params.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density**2)
-    params.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_density**2)
-    params.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
-    params.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_random_walk**2)
-    params.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
-    params.setBodyPSensor(frames[config.imu.frame_id])
-    return params
-
-
-def predict(params, state: MotionState, samples: list[ImuSample], stamp: float) -> PoseEstimate:
-    """The pose at `stamp`, propagated from `state` with the IMU samples captured after its
-    `now` (each held until the next); the latest estimate itself without IMU or for a past
-    `stamp`. Position covariance grows with the velocity's."""
-    if state.last_imu is None or stamp <= state.now:
-        return state.latest
-    pim, _ = _integrate(params, state.bias, state.last_imu, state.now, samples, stamp)
-    return _estimate(state, pim.predict(state.nav, state.bias), stamp)
-
-
 def _integrate(params, bias, held: ImuSample, since: float, samples, until: float):
     """Preintegration from `since` to `until`: `held` in effect first, then each later sample
     until the next. Returns it and the sample in effect at `until`."""
@@ -163,11 +130,15 @@ def _estimate(state: MotionState, nav: gtsam.NavState, stamp: float) -> PoseEsti
 
 
 class Propagation:
-    """`predict` from one state for a stream of requests, without integrating the same samples
-    again for each: the state is carried once to a checkpoint that follows the samples at least
-    `hold` seconds behind the newest (requests come for recent stamps: the newest, or a frame
-    captured shortly before it), and each request integrates only from there. Equal to `predict`
-    up to rounding. Samples must come in capture order after the checkpoint; `reset` otherwise.
+    """The one propagation of a `MotionState` past its `now` with IMU samples (each held until
+    the next): the pose at a later stamp, its position covariance grown with the velocity's;
+    the latest estimate itself without IMU or for a past stamp.
+
+    Given `newest` (the newest capture time), it serves a stream of requests without integrating
+    the same samples again for each: the state is carried once to a checkpoint that follows the
+    samples at least `hold` seconds behind the newest (requests come for recent stamps), and a
+    request integrates only from there. Samples must come in capture order after the
+    checkpoint; `reset` otherwise.
     """
 
     def __init__(self, params, state: MotionState, hold: float = 0.25) -> None:
@@ -177,23 +148,31 @@ class Propagation:
     def reset(self) -> None:
         self.nav, self.cursor, self.held = self.state.nav, self.state.now, self.state.last_imu
 
-    def predict(self, samples: list[ImuSample], stamp: float, newest: float) -> PoseEstimate:
+    def predict(
+        self, samples: list[ImuSample], stamp: float, newest: float | None = None
+    ) -> PoseEstimate:
         state = self.state
         if state.last_imu is None or stamp <= state.now:
             return state.latest
         if stamp < self.cursor:  # earlier than the checkpoint: from the state itself
-            return predict(self.params, state, samples, stamp)
-        checkpoint = min(stamp, newest - self.hold)
+            return self._from(state.nav, state.now, state.last_imu, samples, stamp)
+        if newest is not None:
+            self._advance(samples, min(stamp, newest - self.hold))
+        return self._from(self.nav, self.cursor, self.held, samples, stamp)
+
+    def _advance(self, samples: list[ImuSample], checkpoint: float) -> None:
         passed = [s for s in samples if self.cursor <= s.stamp <= checkpoint]
         if passed:
             pim, held = _integrate(
-                self.params, state.bias, self.held, self.cursor, passed, passed[-1].stamp
+                self.params, self.state.bias, self.held, self.cursor, passed, passed[-1].stamp
             )
-            self.nav = pim.predict(self.nav, state.bias)
+            self.nav = pim.predict(self.nav, self.state.bias)
             self.cursor, self.held = passed[-1].stamp, held
-        rest = [s for s in samples if self.cursor <= s.stamp <= stamp]
-        pim, _ = _integrate(self.params, state.bias, self.held, self.cursor, rest, stamp)
-        return _estimate(state, pim.predict(self.nav, state.bias), stamp)
+
+    def _from(self, nav, since: float, held: ImuSample, samples, stamp: float) -> PoseEstimate:
+        rest = [s for s in samples if since <= s.stamp <= stamp]
+        pim, _ = _integrate(self.params, self.state.bias, held, since, rest, stamp)
+        return _estimate(self.state, pim.predict(nav, self.state.bias), stamp)
 
 
 def observe(

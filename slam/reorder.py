@@ -6,7 +6,8 @@ import heapq
 import itertools
 from collections.abc import Iterator
 
-from slam.measurements import KIND_RANK, Measurement
+from slam.measurements import Measurement
+from slam.sensors import kind_of
 
 
 class Watermark:
@@ -42,7 +43,7 @@ class ReorderBuffer(Watermark):
 
     def push(self, measurement: Measurement) -> None:
         stamp = measurement.stamp
-        rank = KIND_RANK[type(measurement)]
+        rank = kind_of(measurement).rank
         heapq.heappush(self._heap, (stamp, rank, next(self._sequence), measurement))
         self.see(stamp)
 

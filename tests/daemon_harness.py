@@ -1,17 +1,18 @@
-"""Real daemon processes on 127.0.0.1 for end-to-end tests: free ports, readiness from the
-liveliness token, conditions polled with a deadline (never a fixed sleep)."""
+"""Real daemon processes on 127.0.0.1 for end-to-end tests and benchmarks: free ports (retried
+when another process takes one first), readiness from the liveliness token, conditions polled
+with a deadline (never a fixed sleep)."""
 
 from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from transport.client import SlamClient
+from transport.service.client import DaemonUnavailable, SlamClient
+from transport.service.session import free_port
 
 PREFIX = "asv/nautilus"
 
@@ -27,12 +28,6 @@ def run_cli(*args: str, timeout: float = 120) -> str:
     ).stdout
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def wait_until(predicate, timeout: float = 30.0, what: str = "condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -44,7 +39,8 @@ def wait_until(predicate, timeout: float = 30.0, what: str = "condition"):
 
 
 class DaemonProcess:
-    """`slam run` in a subprocess, with a client connected to it."""
+    """`slam run` in a subprocess, with a client connected to it. `cpus`: pin it (and its
+    estimator process) to these cores, as `taskset -c` takes them (benchmarks)."""
 
     def __init__(
         self,
@@ -53,22 +49,44 @@ class DaemonProcess:
         port: int | None = None,
         client_settings: dict | None = None,
         log_format: str = "text",
+        cpus: str | None = None,
+        ready_timeout: float = 30.0,
     ) -> None:
+        self.fixed_port = port
         self.port = port or free_port()
         self.log_format = log_format
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.data_dir = data_dir
         self.config = config
         self.client_settings = client_settings
+        self.cpus = cpus
+        self.ready_timeout = ready_timeout
         self.process: subprocess.Popen | None = None
         self.client: SlamClient | None = None
-        self.log_path = data_dir.parent / f"daemon-{self.port}.log"
+        self.log_path = data_dir.parent / f"daemon-{data_dir.name}.log"
 
-    def start(self, endpoint: str | None = None) -> DaemonProcess:
-        self.endpoint = endpoint or self.endpoint
+    def start(self, endpoint: str | None = None, attempts: int = 3) -> DaemonProcess:
+        """Start and wait until alive; on a free port taken meanwhile, again on another."""
+        for attempt in range(attempts):
+            if endpoint is None and attempt and self.fixed_port is None:
+                self.port = free_port()
+                self.endpoint = f"tcp/127.0.0.1:{self.port}"
+            self._spawn(endpoint or self.endpoint)
+            try:
+                self._connect()
+                return self
+            except _ExitedEarly:
+                if attempt == attempts - 1:
+                    raise
+        return self
+
+    def _spawn(self, endpoint: str) -> None:
+        self.endpoint = endpoint
         self.log = open(self.log_path, "ab")  # noqa: SIM115
+        pinned = ["taskset", "-c", self.cpus] if self.cpus else []
         self.process = subprocess.Popen(
             [
+                *pinned,
                 sys.executable,
                 "-m",
                 "transport.cli",
@@ -86,14 +104,41 @@ class DaemonProcess:
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
+
+    def _connect(self) -> None:
         try:
             self.client = SlamClient([self.endpoint], PREFIX, self.client_settings)
-            self.client.wait_alive(timeout=30)
+            wait_until(
+                lambda: self.process.poll() is not None or self._alive(),
+                self.ready_timeout,
+                "daemon alive",
+            )
+            if self.process.poll() is not None:
+                self.client.close()
+                self.log.close()
+                raise _ExitedEarly(f"daemon exited with {self.process.returncode}")
+        except _ExitedEarly:
+            raise
         except BaseException:
             self.process.kill()  # a daemon that never came up must not outlive the test
             self.process.wait()
             raise
-        return self
+
+    def _alive(self) -> bool:
+        try:
+            self.client.wait_alive(timeout=0.5)
+        except DaemonUnavailable:
+            return False
+        return True
+
+    def processes(self) -> list[int]:
+        """The daemon and every process it started (the estimator, multiprocessing's tracker)."""
+        family, index = [self.process.pid], 0
+        while index < len(family):
+            for task in Path(f"/proc/{family[index]}/task").glob("*/children"):
+                family += [int(pid) for pid in task.read_text().split()]
+            index += 1
+        return family
 
     def children(self) -> list[int]:
         """The processes the daemon started (its estimator, multiprocessing's tracker)."""
@@ -120,9 +165,17 @@ class DaemonProcess:
         self.log.close()
         return code
 
+    def stop(self) -> None:
+        """SIGTERM: the daemon drains what it received, then exits."""
+        if self.process is not None and self.process.poll() is None:
+            self.kill(signal.SIGTERM)
+
     def __enter__(self) -> DaemonProcess:
         return self.start()
 
     def __exit__(self, *exc) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.kill(signal.SIGTERM)
+        self.stop()
+
+
+class _ExitedEarly(RuntimeError):
+    """The daemon process ended before it came up (e.g. its port was taken)."""

@@ -10,7 +10,7 @@ from slam.config import SlamConfig
 from slam.estimator import Estimator
 from slam.evaluation import TrajectoryErrors, trajectory_errors
 from slam.geodesy import Datum, LocalFrame
-from transport.configfile import load_vessel
+from transport.service.configfile import load_vessel
 
 LEGS = [
     Leg(duration=25, speed=2.0),

@@ -8,11 +8,13 @@ import pytest
 from slam.measurements import GpsFix
 from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
 from tests.factories import scenario, simulate
-from transport.client import SlamClient
-from transport.configfile import CONFIG_DIR
-from transport.daemon import segment_paths
-from transport.recording import read_messages
-from transport.schema import encode, from_measurement
+from transport.service.client import SlamClient
+from transport.service.configfile import CONFIG_DIR
+from transport.service.daemon import segment_paths
+from transport.wire.recording import read_messages
+from transport.wire.schema import encode, from_measurement
+
+pytestmark = pytest.mark.slow  # real daemon processes
 
 EXAMPLE = CONFIG_DIR / "examples" / "secure-nautilus.toml"
 CERTS = "/etc/asv-slam/certs"

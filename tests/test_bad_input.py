@@ -27,7 +27,7 @@ def warmed_up():
 def _snapshot(estimator: Estimator):
     return (
         estimator.num_keyframes,
-        len(estimator._buffer),
+        len(estimator.pending()),
         [p.translation().tolist() for _, p in estimator.trajectory()],
     )
 
@@ -76,7 +76,18 @@ def test_future_timestamp_refused(warmed_up):
     assert decision.reason == v.FUTURE_TIMESTAMP
 
 
-def test_required_categories_have_distinct_reasons():
+def test_required_categories_are_refused_and_counted_apart(warmed_up):
+    """NaN, infinity, a covariance that is not positive definite, an unknown frame and a stale
+    stamp each reach status under their own reason."""
+    estimator, fix, imu = warmed_up
     required = [v.NOT_A_NUMBER, v.INFINITE, v.COVARIANCE_NOT_PD, v.UNKNOWN_FRAME, v.TOO_OLD]
-    assert len(set(required)) == len(required)
-    assert set(required) <= {reason for _, _, reason in CASES}
+    for reason in required:
+        before = estimator.status()["refusals"].get(reason, 0)
+        kind, change, _ = next(case for case in CASES if case[2] == reason)
+        good = fix if kind == "gps" else imu
+        change = dict(change)
+        stamp = change.pop("stamp", good.stamp + change.pop("stamp_offset", 0.0))
+        estimator.add(dataclasses.replace(good, stamp=stamp, **change))
+        after = estimator.status()["refusals"]
+        assert after[reason] == before + 1
+        assert sum(after.values()) == sum(estimator.refusals.values())

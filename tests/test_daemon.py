@@ -12,12 +12,14 @@ import pytest
 
 from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
 from tests.factories import scenario, vessel
-from transport.client import SlamClient
-from transport.configfile import dump_toml
-from transport.estimator_process import segment_paths
-from transport.recording import RECORDING_NAME, read_messages
-from transport.replay import run_recording
-from transport.simulate import simulate
+from transport.service.client import SlamClient
+from transport.service.configfile import dump_toml
+from transport.service.estimator_process import segment_paths
+from transport.tools.replay import run_recording
+from transport.tools.simulate import simulate
+from transport.wire.recording import RECORDING_NAME, read_messages
+
+pytestmark = pytest.mark.slow  # real daemon processes
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +116,7 @@ def test_estimator_process_failure_stops_the_daemon_and_a_restart_recovers(tmp_p
     assert daemon.process.wait(timeout=30) == 2
     daemon.client.close()
     daemon.log.close()
-    log = (tmp_path / f"daemon-{daemon.port}.log").read_text()
+    log = daemon.log_path.read_text()
     assert "slam: error: the estimator process ended; restart the daemon to recover" in log
     daemon = DaemonProcess(tmp_path / "data", port=daemon.port).start()
     try:

@@ -2,9 +2,13 @@
 
 import json
 
+import pytest
+
 from tests.factories import scenario
-from transport.configfile import dump_toml
-from transport.demo import run_demo
+from transport.service.configfile import dump_toml
+from transport.tools.demo import run_demo
+
+pytestmark = pytest.mark.slow  # real daemon processes
 
 
 def test_demo_runs_and_reports(tmp_path):

@@ -16,10 +16,12 @@ from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
 from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
 from tests.factories import scenario, vessel
-from transport.client import SlamClient
-from transport.raw import encode_cloud, encode_image
-from transport.recording import RECORDING_NAME, read_messages
-from transport.simulate import simulate
+from transport.service.client import SlamClient
+from transport.tools.simulate import simulate
+from transport.wire.raw import encode_cloud, encode_image
+from transport.wire.recording import RECORDING_NAME, read_messages
+
+pytestmark = pytest.mark.slow  # real daemon processes
 
 PIER = WorldObject(
     id="pier",

@@ -131,6 +131,7 @@ def test_tcp_source(lines):
     assert len(fixes) == 29
 
 
+@pytest.mark.slow
 def test_frontend_process_feeds_a_live_daemon(tmp_path, lines):
     with DaemonProcess(tmp_path / "data") as daemon:
         out = run_cli("frontend", "gps", "--source", f"file:{LOG}", "--connect", daemon.endpoint)

@@ -9,14 +9,16 @@ import numpy as np
 import pytest
 
 from frontends.imu import ImuCsvParser, ImuFormatError, run_imu
-from frontends.sources import Pacer, open_source
+from frontends.sources import open_source
 from slam.estimator import Estimator
 from slam.measurements import Attitude, ImuSample
 from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
 from tests.factories import scenario, simulate, vessel
-from transport.client import SlamClient
-from transport.recording import read_messages
-from transport.schema import encode, from_measurement, key_for, to_measurements
+from transport.service.client import SlamClient
+from transport.service.configfile import dump_toml
+from transport.service.pacing import Pacer
+from transport.wire.recording import read_messages
+from transport.wire.schema import encode, from_measurement, key_for, to_measurements
 
 
 @pytest.fixture(scope="module")
@@ -96,10 +98,12 @@ def test_serial_source(run, monkeypatch):
     monkeypatch.setattr(serial, "serial_for_url", fake_port)
     parsed, _, _ = _parse(open_source("serial:/dev/ttyUSB0:460800", timeout=0.2))
     assert [s.stamp for s in parsed] == [s.stamp for s in samples]
-    _parse(open_source("serial:socket://127.0.0.1:5555", timeout=0.2))
+    again, _, _ = _parse(open_source("serial:socket://127.0.0.1:5555", timeout=0.2))
+    assert [s.stamp for s in again] == [s.stamp for s in samples]
     assert opened == [("/dev/ttyUSB0", 460800), ("socket://127.0.0.1:5555", 9600)]
 
 
+@pytest.mark.slow
 def test_frontend_process_recording_equals_the_simulated_imu(tmp_path, run):
     path = tmp_path / "imu.csv"
     path.write_text("\n".join(_csv(_samples(run))) + "\n")
@@ -143,16 +147,24 @@ def test_pacer_holds_messages_until_their_stamps_are_due():
     assert len(slept) == 1
 
 
+@pytest.mark.slow
 def test_paced_imu_file_and_gps_feed_a_live_daemon(tmp_path, run):
     """The IMU front-end plays a CSV file at 3x its stamps' pace into a live daemon, while the
     GPS fixes and attitudes come from another client at the same pace: nothing is refused
-    for being late, and the daemon's trajectory is the offline estimate of the same inputs."""
+    for being late, and the daemon's trajectory is the offline estimate of the same inputs.
+    Two wall-clock pacers in two processes share 2 cores here: a 5 s lag (not the default 1 s)
+    keeps a scheduling hiccup from making an input late."""
     pace = 3.0
+    config = vessel().model_copy(
+        update={"estimator": vessel().estimator.model_copy(update={"lag": 5.0})}
+    )
+    config_path = tmp_path / "lag5.toml"
+    config_path.write_text(dump_toml(config))
     samples = _samples(run)
     path = tmp_path / "imu.csv"
     path.write_text("\n".join(_csv(samples)) + "\n")
     others = [m for m in run.measurements if not isinstance(m, ImuSample)]
-    with DaemonProcess(tmp_path / "data") as daemon:
+    with DaemonProcess(tmp_path / "data", config=str(config_path)) as daemon:
         command = ["frontend", "imu", "--source", f"file:{path}", "--pace", str(pace)]
         imu = subprocess.Popen(
             [sys.executable, "-m", "transport.cli", *command, "--connect", daemon.endpoint],
@@ -176,7 +188,7 @@ def test_paced_imu_file_and_gps_feed_a_live_daemon(tmp_path, run):
         status = daemon.client.wait_caught_up(batches + len(others))
         snapshot = daemon.client.map(trajectory=True)
     assert status["estimator"]["refusals"] == {}
-    estimator = Estimator(vessel())
+    estimator = Estimator(config)
     for measurement in sorted(run.measurements, key=lambda m: m.stamp):
         estimator.add(measurement)
     offline = np.array([[s, *p.translation()] for s, p in estimator.trajectory()])

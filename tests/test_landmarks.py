@@ -10,7 +10,8 @@ from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
 from tests.factories import errors
-from transport.configfile import load_scenario, load_vessel
+from transport.service.configfile import load_vessel
+from transport.tools.simulate import load_scenario
 
 
 def _run(scenario, measurements=None):
@@ -35,6 +36,7 @@ def runs():
     return get
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", LANDMARK_SCENARIOS)
 def test_each_static_object_once_within_3_sigma(runs, name):
     run, estimator = runs(name)
@@ -45,6 +47,7 @@ def test_each_static_object_once_within_3_sigma(runs, name):
     assert sorted(score.matched) == sorted(score.expected), "every object seen is mapped"
 
 
+@pytest.mark.slow
 def test_moving_ship_is_a_track_and_leaves_the_pose_alone(runs):
     run, estimator = runs("thesis-moving-ship")
     ship = next(o for o in run.scenario.objects if o.id == "ship")
@@ -90,6 +93,7 @@ def test_cluttered_buoys_association_above_99_percent(runs):
     assert accuracy >= 0.99
 
 
+@pytest.mark.slow
 def test_reobservation_corrects_pose_without_gps():
     scenario = load_scenario("thesis-three-docks")
     denied = scenario.model_copy(
@@ -109,6 +113,7 @@ def test_reobservation_corrects_pose_without_gps():
     assert final_with <= final_without / 3
 
 
+@pytest.mark.slow
 def test_late_detection_lands_at_capture_time_and_changes_nothing(runs):
     run, estimator = runs("thesis-atlantis")
     late = run.scenario.late_detections[0]
@@ -135,6 +140,7 @@ def test_late_detection_lands_at_capture_time_and_changes_nothing(runs):
     assert max(np.linalg.norm(a[k][0] - b[k][0]) for k in a) < 1e-3
 
 
+@pytest.mark.slow
 def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
     scenario = load_scenario("thesis-manual-L")
     leaving = WorldObject(
@@ -158,6 +164,7 @@ def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
     assert errors(estimator, run).horizontal_rmse < 0.1
 
 
+@pytest.mark.slow
 def test_live_detections_show_frames_before_the_graph_takes_them():
     run = Simulator(load_scenario("thesis-three-docks"), load_vessel("nautilus")).run()
     estimator = Estimator(load_vessel("nautilus"))

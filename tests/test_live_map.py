@@ -5,13 +5,17 @@ import dataclasses
 import pickle
 
 import numpy as np
+import pytest
 
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.live import LiveMap, snapshot_of
 from slam.measurements import FeatureArray, ImuSample
-from transport.configfile import load_scenario, load_vessel
-from transport.snapshot import landmark_entries, live_entries, map_snapshot, obstacles
+from transport.service.configfile import load_vessel
+from transport.service.views import landmark_entries, live_entries, map_snapshot, obstacles
+from transport.tools.simulate import load_scenario
+
+pytestmark = pytest.mark.slow  # real daemon processes
 
 
 def _bad_copies(measurement):

@@ -7,7 +7,8 @@ from gtsam.symbol_shorthand import L
 from frontends.sim.scenario import OdometrySim
 from slam.estimator import Estimator
 from slam.evaluation import interpolate_poses
-from slam.measurements import Odometry
+from slam.measurements import Attitude, Odometry
+from slam.sensors.attitude import AttitudeSensor
 from slam.validation import OPTIMIZER_FAILURE
 from tests.factories import errors, estimate, scenario, simulate, vessel
 
@@ -45,29 +46,34 @@ def test_odometry_gps_imu_mix():
     assert errors(estimator, run).horizontal_rmse < 0.5
 
 
-class _FaultyEstimator(Estimator):
-    """Adds, once, a factor on two landmarks nothing else constrains: a real IndeterminateSystem."""
+class _FaultyAttitude(AttitudeSensor):
+    """Adds, once, a factor on two landmarks nothing else constrains: a real IndeterminateSystem.
+    Plugged in through the sensor interface, as any sensor module is."""
 
     injected = False
 
-    def _add_attitude_factor(self, j, stamp):
-        super()._add_attitude_factor(j, stamp)
-        if j == 20 and not self.injected:
+    def keyframe_factors(self, keyframe, context):
+        super().keyframe_factors(keyframe, context)
+        if keyframe.index == 20 and not self.injected:
             self.injected = True
             noise = gtsam.noiseModel.Isotropic.Sigma(3, 1.0)
-            self._new_factors.add(gtsam.BetweenFactorPoint3(L(0), L(1), np.zeros(3), noise))
-            self._new_values.insert(L(0), np.zeros(3))
-            self._new_values.insert(L(1), np.ones(3))
+            keyframe.factors.add(gtsam.BetweenFactorPoint3(L(0), L(1), np.zeros(3), noise))
+            keyframe.values.insert(L(0), np.zeros(3))
+            keyframe.values.insert(L(1), np.ones(3))
 
 
 def test_gtsam_failure_is_refused_and_estimator_goes_on():
     run = simulate(scenario(legs=scenario().legs[:2]))
-    estimator = _FaultyEstimator(vessel())
+    estimator = Estimator(vessel())
+    faulty = _FaultyAttitude(estimator.config, estimator.frames, estimator.graph)
+    estimator.sensors[Attitude] = faulty
     for measurement in run.measurements:
         estimator.add(measurement)
     estimator.flush()
     failures = [d for d in estimator.decisions if d.reason == OPTIMIZER_FAILURE]
+    assert faulty.injected
     assert len(failures) == 1 and "Indeterminate" in failures[0].detail
+    assert failures[0].key is None  # no one input's fault: reported as the estimator's
     assert estimator.num_keyframes > 50
     assert errors(estimator, run).horizontal_rmse < 0.5
 

@@ -8,13 +8,14 @@ import tomllib
 import numpy as np
 import pytest
 
-from slam.config import SlamConfig
 from slam.errors import ConfigError
 from tests.factories import estimate, scenario, simulate
-from transport.cli import main
-from transport.configfile import load_scenario, load_vessel, scenario_names
-from transport.recording import RECORDING_NAME, read_messages
-from transport.tum import read_tum
+from transport.cli.main import main
+from transport.service.config import ServiceConfig
+from transport.service.configfile import load_vessel
+from transport.tools.simulate import load_scenario, scenario_names
+from transport.wire.recording import RECORDING_NAME, read_messages
+from transport.wire.tum import read_tum
 
 STABLE_SCENARIOS = {
     "open-water",
@@ -32,7 +33,7 @@ STABLE_SCENARIOS = {
 def test_replay_reproduces_in_process(tmp_path):
     scn = scenario(legs=scenario().legs[:3])
     scenario_file = tmp_path / "scn.toml"
-    from transport.configfile import dump_toml
+    from transport.service.configfile import dump_toml
 
     scenario_file.write_text(dump_toml(scn))
     assert main(["simulate", str(scenario_file), "--out", str(tmp_path / "sim")]) == 0
@@ -54,7 +55,7 @@ def test_replay_reproduces_in_process(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["keyframes"] == len(in_process)
     assert summary["status"]["mode"] == "attitude+gps+imu"
-    effective = SlamConfig.model_validate(
+    effective = ServiceConfig.model_validate(
         tomllib.loads((tmp_path / "out" / "config.toml").read_text())
     )
     assert effective == load_vessel("nautilus")
@@ -62,12 +63,12 @@ def test_replay_reproduces_in_process(tmp_path):
 
 def test_recording_batches_imu_and_round_trips(tmp_path):
     run = simulate(scenario(legs=scenario().legs[:1]))
-    from transport.recording import write_measurements
+    from transport.wire.recording import write_measurements
 
     lines = write_measurements(tmp_path / "r.jsonl", "nautilus", run.measurements)
     messages = list(read_messages(tmp_path / "r.jsonl"))
     assert len(messages) == lines < len(run.measurements)
-    from transport.schema import to_measurements
+    from transport.wire.schema import to_measurements
 
     decoded = [m for _, msg in messages for m in to_measurements(msg)]
     assert len(decoded) == len(run.measurements)
@@ -76,7 +77,7 @@ def test_recording_batches_imu_and_round_trips(tmp_path):
 
 def test_torn_last_line_is_ignored(tmp_path):
     run = simulate(scenario(legs=scenario().legs[:1]))
-    from transport.recording import write_measurements
+    from transport.wire.recording import write_measurements
 
     write_measurements(tmp_path / "r.jsonl", "nautilus", run.measurements[:500])
     complete = len(list(read_messages(tmp_path / "r.jsonl")))
@@ -100,7 +101,7 @@ def test_default_config_dump_round_trips():
         text=True,
         check=True,
     ).stdout
-    assert SlamConfig.model_validate(tomllib.loads(out)) == SlamConfig()
+    assert ServiceConfig.model_validate(tomllib.loads(out)) == ServiceConfig()
 
 
 def test_unknown_config_key_is_one_line_error(tmp_path, capsys):

@@ -20,14 +20,13 @@ from frontends.sim.scenario import Scenario
 from slam.config import SlamConfig
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import (
-    KIND_RANK,
     Attitude,
-    FeatureArray,
     GpsFix,
     ImuSample,
     Measurement,
     Odometry,
 )
+from slam.sensors import kind_of
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 _GRID_STEP = 0.01  # s, for integrating heading and position
@@ -208,11 +207,11 @@ class Simulator:
             measurements += self._gps()
         if self.scenario.odometry.enabled:
             measurements += self._odometry()
-        arrivals = [(m.stamp, KIND_RANK[type(m)], m) for m in measurements]
+        arrivals = [(m.stamp, kind_of(m).rank, m) for m in measurements]
         detections, detection_truth = DetectorSimulator(
             self.scenario, self.vessel, self.trajectory, self.rng
         ).run()
-        arrivals += [(arrival, KIND_RANK[FeatureArray], array) for arrival, array in detections]
+        arrivals += [(arrival, kind_of(array).rank, array) for arrival, array in detections]
         # The list is in arrival order: detections come after their capture by their latency.
         arrivals.sort(key=lambda entry: (entry[0], entry[1]))
         measurements = [entry[2] for entry in arrivals]

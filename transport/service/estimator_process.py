@@ -8,9 +8,7 @@ exactly as `slam replay` does, and sends back after its updates an `EstimatorSna
 `daemon.snapshot_rate` a second), every refusal, and the answers to the queries only it can give
 (the trajectory and the graph).
 
-Messages to it: ("input", measurements, received), ("query", id, kind, parameters), ("stop",).
-From it: ("recovered", messages, snapshot, pending), ("snapshot", snapshot, consumed, update_ms),
-("refusals", decisions), ("reply", id, payload), ("stopped", consumed), ("failed", error).
+What the two processes say to each other: `transport.service.messages`.
 """
 
 from __future__ import annotations
@@ -27,13 +25,25 @@ from pathlib import Path
 
 import numpy as np
 
-from slam.config import SlamConfig
 from slam.estimator import Estimator
 from slam.live import snapshot_of
-from transport.logs import JsonFormatter, configure_logging
-from transport.recording import read_messages
-from transport.replay import ingest
-from transport.snapshot import graph, map_snapshot
+from transport.service.config import ServiceConfig
+from transport.service.logs import JsonFormatter, configure_logging
+from transport.service.messages import (
+    Failed,
+    FromEstimator,
+    Inputs,
+    Query,
+    Recovered,
+    Refusals,
+    Reply,
+    Results,
+    Stop,
+    Stopped,
+)
+from transport.service.views import graph, map_snapshot
+from transport.wire.recording import read_messages
+from transport.wire.schema import to_measurements
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +59,9 @@ def recover(estimator: Estimator, data_dir: Path) -> int:
     recovered = 0
     for segment in segment_paths(data_dir):
         for received, message in read_messages(segment):
-            ingest(estimator, message, received)
+            for measurement in to_measurements(message):
+                estimator.queue(measurement, received_at=received)
+            estimator.process_ready()
             recovered += 1
     return recovered
 
@@ -69,7 +81,7 @@ def _update_ms(estimator: Estimator) -> dict:
 class _Worker:
     """The estimator side: one loop, one estimator."""
 
-    def __init__(self, config: SlamConfig, inbox, outbox, parent: int) -> None:
+    def __init__(self, config: ServiceConfig, inbox, outbox, parent: int) -> None:
         self.config = config
         self.estimator = Estimator(config)
         self.inbox, self.outbox, self.parent = inbox, outbox, parent
@@ -87,7 +99,7 @@ class _Worker:
         log.info("recovered %d messages, %d keyframes", recovered, self.estimator.num_keyframes)
         snapshot = snapshot_of(self.estimator)
         self.map_sent = self.estimator.map_version
-        self.outbox.put(("recovered", recovered, snapshot, self.estimator.pending()))
+        self.outbox.put(Recovered(recovered, snapshot, self.estimator.pending()))
         self._mark_sent()
 
     def loop(self) -> None:
@@ -111,16 +123,16 @@ class _Worker:
             except queue.Empty:
                 return came
             block = False
-            if item[0] == "input":
-                _, measurements, received = item
-                for measurement in measurements:
-                    self.estimator.queue(measurement, received_at=received)
-                self.consumed += 1
-            elif item[0] == "query":
-                self._answer(*item[1:])
-            else:
-                self._stop()
-                return None
+            match item:
+                case Inputs(measurements, received):
+                    for measurement in measurements:
+                        self.estimator.queue(measurement, received_at=received)
+                    self.consumed += 1
+                case Query(request, kind, parameters):
+                    self._answer(request, kind, parameters)
+                case Stop():
+                    self._stop()
+                    return None
             came = True
 
     def _wait(self) -> float:
@@ -141,7 +153,7 @@ class _Worker:
             refused = [d for d in decisions[self.reported :] if not d.accepted]
             self.reported = len(decisions)
             if refused:
-                self.outbox.put(("refusals", refused))
+                self.outbox.put(Refusals(refused))
         if self._changed() and time.monotonic() >= self.sent_at + self.period:
             self._send_snapshot()
 
@@ -151,7 +163,7 @@ class _Worker:
         self.map_sent = version
         if time.monotonic() - self.timed_at >= 1.0:
             self.update_ms, self.timed_at = _update_ms(self.estimator), time.monotonic()
-        self.outbox.put(("snapshot", snapshot, self.consumed, self.update_ms))
+        self.outbox.put(Results(snapshot, self.consumed, self.update_ms))
         self._mark_sent()
 
     def _mark_sent(self) -> None:
@@ -163,7 +175,7 @@ class _Worker:
             payload = graph(self.estimator)
         else:
             payload = map_snapshot(self.estimator, **parameters)
-        self.outbox.put(("reply", request, json.dumps(payload)))
+        self.outbox.put(Reply(request, json.dumps(payload)))
 
     def _stop(self) -> None:
         """Everything received is applied before the estimator stops (not flushed: the reorder
@@ -172,11 +184,11 @@ class _Worker:
             pass
         self._report()
         self._send_snapshot()
-        self.outbox.put(("stopped", self.consumed))
+        self.outbox.put(Stopped(self.consumed))
 
 
 def _main(
-    config: SlamConfig, data_dir: Path, inbox, outbox, parent: int, level: int, json_lines: bool
+    config: ServiceConfig, data_dir: Path, inbox, outbox, parent: int, level: int, json_lines: bool
 ) -> None:
     # Ctrl-C and `systemctl stop` signal the whole group: the daemon stops this process itself,
     # once everything it received is forwarded.
@@ -190,7 +202,7 @@ def _main(
         worker.loop()
     except Exception as error:  # the daemon reports it and stops; a restart recovers
         log.exception("estimator failed")
-        outbox.put(("failed", f"{type(error).__name__}: {error}"))
+        outbox.put(Failed(f"{type(error).__name__}: {error}"))
 
 
 def _logs_json() -> bool:
@@ -201,7 +213,7 @@ def _logs_json() -> bool:
 class EstimatorProcess:
     """The daemon's handle on its estimator process."""
 
-    def __init__(self, config: SlamConfig, data_dir: Path) -> None:
+    def __init__(self, config: ServiceConfig, data_dir: Path) -> None:
         # spawn, not fork: the daemon has Zenoh's threads running when it starts this.
         context = multiprocessing.get_context("spawn")
         self.inbox = context.Queue()
@@ -224,7 +236,7 @@ class EstimatorProcess:
         self._requests = 0
         # Filled by a relay thread: polling a multiprocessing queue costs a system call and a
         # selector each time, and the daemon's worker looks for results on every turn.
-        self._events: queue.Queue[tuple] = queue.Queue()
+        self._events: queue.Queue[FromEstimator] = queue.Queue()
         self._relay = threading.Thread(
             target=self._relay_events, name="estimator-events", daemon=True
         )
@@ -242,19 +254,19 @@ class EstimatorProcess:
                     return
                 continue
             self._events.put(event)
-            if event[0] in ("stopped", "failed"):
+            if isinstance(event, Stopped | Failed):
                 return
 
     def send(self, measurements: list, received: float) -> None:
-        self.inbox.put(("input", measurements, received))
+        self.inbox.put(Inputs(measurements, received))
         self.forwarded += 1
 
     def request(self, kind: str, parameters: dict | None = None) -> int:
         self._requests += 1
-        self.inbox.put(("query", self._requests, kind, parameters or {}))
+        self.inbox.put(Query(self._requests, kind, parameters or {}))
         return self._requests
 
-    def events(self, timeout: float | None = None) -> list[tuple]:
+    def events(self, timeout: float | None = None) -> list[FromEstimator]:
         """What the estimator sent since the last call (waiting up to `timeout` for the first)."""
         events = []
         try:
@@ -267,7 +279,7 @@ class EstimatorProcess:
         return events
 
     def stop(self) -> None:
-        self.inbox.put(("stop",))
+        self.inbox.put(Stop())
 
     def alive(self) -> bool:
         return self.process.is_alive()

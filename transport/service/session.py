@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import socket
 
 import zenoh
 
-from slam.config import ZenohConfig
+from transport.service.config import ZenohConfig
 
 
 def session_config(config: ZenohConfig) -> zenoh.Config:
@@ -38,3 +39,11 @@ JSON = "application/json"
 
 def json_encoding(schema: str) -> zenoh.Encoding:
     return zenoh.Encoding.APPLICATION_JSON.with_schema(schema)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on `host` now. Another process may take it before the daemon binds it:
+    whoever starts a daemon on it retries on a fresh port when it fails to come up."""
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        return sock.getsockname()[1]

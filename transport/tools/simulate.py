@@ -8,9 +8,9 @@ from pathlib import Path
 from frontends.sim.scenario import Scenario
 from frontends.sim.simulator import SimulatedRun, Simulator
 from slam.config import SlamConfig
-from transport.configfile import dump_toml
-from transport.recording import RECORDING_NAME, write_measurements
-from transport.tum import write_tum
+from transport.service.configfile import CONFIG_DIR, dump_toml, load_model
+from transport.wire.recording import RECORDING_NAME, write_measurements
+from transport.wire.tum import write_tum
 
 
 def simulate(scenario: Scenario, vessel: SlamConfig, out_dir: Path) -> SimulatedRun:
@@ -31,3 +31,14 @@ def simulate(scenario: Scenario, vessel: SlamConfig, out_dir: Path) -> Simulated
     (out_dir / "ground_truth_map.json").write_text(json.dumps(ground_truth_map, indent=2))
     (out_dir / "scenario.toml").write_text(dump_toml(scenario))
     return run
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    path = Path(path_or_name)
+    if not path.suffix:
+        path = CONFIG_DIR / "scenarios" / f"{path_or_name}.toml"
+    return load_model(path, Scenario)
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in (CONFIG_DIR / "scenarios").glob("*.toml"))

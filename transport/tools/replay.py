@@ -1,4 +1,5 @@
-"""Offline replay: a recording through the same intake the daemon uses, results to a folder."""
+"""Offline replay: a recording through the estimator (its one intake, in arrival order, as the
+daemon's estimator process takes it), results to a folder."""
 
 from __future__ import annotations
 
@@ -12,25 +13,13 @@ import numpy as np
 
 from slam.config import SlamConfig
 from slam.estimator import Estimator
-from slam.measurements import Decision
-from transport.configfile import dump_toml
-from transport.recording import read_messages
-from transport.schema import Message, to_measurements
-from transport.snapshot import map_snapshot
-from transport.tum import write_tum
+from transport.service.configfile import dump_toml
+from transport.service.views import georeference, map_snapshot
+from transport.wire.recording import read_messages
+from transport.wire.schema import to_measurements
+from transport.wire.tum import write_tum
 
 log = logging.getLogger(__name__)
-
-
-def ingest(
-    estimator: Estimator, message: Message, received: float | None, process: bool = True
-) -> list[Decision]:
-    """Feed one decoded wire message to the estimator: the one intake path of daemon and replay.
-    `process=False` only buffers it; the caller then runs `estimator.process_ready` itself."""
-    decisions = [estimator.queue(m, received_at=received) for m in to_measurements(message)]
-    if process:
-        estimator.process_ready()
-    return decisions
 
 
 @dataclass
@@ -47,7 +36,9 @@ def run_recording(recording: Path, config: SlamConfig, flush: bool = True) -> Re
     first = last = None
     messages = 0
     for received, message in read_messages(recording):
-        ingest(estimator, message, received)
+        for measurement in to_measurements(message):
+            estimator.queue(measurement, received_at=received)
+        estimator.process_ready()
         messages += 1
         first = received if first is None else first
         last = received
@@ -88,19 +79,14 @@ def final_pose(estimator: Estimator) -> dict | None:
     latest = estimator.latest()
     if latest is None:
         return None
-    position = latest.position
-    pose = {
+    frame = estimator.local_frame if estimator.georeferenced else None
+    return {
         "stamp": latest.stamp,
-        "map": position.tolist(),
+        "map": latest.position.tolist(),
         "yaw_rad": latest.yaw,
         "position_sigma_m": np.sqrt(np.diag(latest.covariance)[:3]).tolist(),
+        **georeference(frame, latest.position),
     }
-    frame = estimator.local_frame
-    if frame is not None and estimator.georeferenced:
-        lat, lon, h = frame.to_wgs84(position)
-        pose["wgs84"] = {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h}
-        pose["utm"] = frame.to_utm(position)
-    return pose
 
 
 def replay(recording: Path, config: SlamConfig, out_dir: Path, flush: bool = True) -> ReplayResult:
@@ -111,7 +97,7 @@ def replay(recording: Path, config: SlamConfig, out_dir: Path, flush: bool = Tru
     write_tum(out_dir / "filtered.tum", result.estimator.filtered_trajectory())
     snapshot = map_snapshot(result.estimator, include_trajectory=True, include_graph=True)
     (out_dir / "map.json").write_text(json.dumps(snapshot, indent=1))
-    from transport.render import render_map  # matplotlib, not loaded by the daemon
+    from transport.tools.render import render_map  # matplotlib, not loaded by the daemon
 
     render_map(snapshot, out_dir / "map", title=f"asv-slam: {recording.parent.name}")
     (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, default=float))

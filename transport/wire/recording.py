@@ -14,7 +14,7 @@ from pathlib import Path
 
 from slam.errors import RecordingError
 from slam.measurements import ImuSample, Measurement
-from transport.schema import (
+from transport.wire.schema import (
     Message,
     SchemaError,
     batch_imu,

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import zenoh
 
-from frontends.sources import Pacer
 from slam.errors import SlamError
-from transport.recording import read_messages
-from transport.schema import PoseMsg, encode, key_for
-from transport.zenoh_session import client_config, json_encoding
+from transport.service.pacing import Pacer
+from transport.service.session import client_config, json_encoding
+from transport.wire.recording import read_messages
+from transport.wire.schema import PoseMsg, encode, key_for
 
 
 class DaemonUnavailable(SlamError):

@@ -1,16 +1,94 @@
-"""Accumulates external odometry (poses in an odom frame, or body twists) into the relative motion
-between two keyframes, with its covariance, in GTSAM's Pose3 tangent order (rx ry rz x y z)."""
+"""External odometry (poses in an odom frame, or body twists): a relative-pose factor between
+keyframes, and the prediction between them when no IMU is integrated."""
 
 from __future__ import annotations
 
 import gtsam
 import numpy as np
+from gtsam.symbol_shorthand import X
 
-from slam.config import OdometryConfig
+from slam.config import OdometryConfig, SlamConfig
+from slam.frames import pose_from
 from slam.measurements import Odometry
+from slam.sensors.base import Context, Interval, Sensor
+from slam.validation import (
+    BAD_SHAPE,
+    COVARIANCE_MISSING,
+    UNKNOWN_FRAME,
+    Refusal,
+    check_covariance,
+    check_enabled,
+    check_quaternion,
+    check_vector,
+)
 
 # ROS orders 6x6 covariances (x y z rx ry rz); GTSAM's Pose3 tangent is (rx ry rz x y z).
 _ROS_TO_GTSAM = np.array([3, 4, 5, 0, 1, 2])
+
+
+def validate(config: SlamConfig, odom: Odometry) -> None:
+    check_enabled(config.odometry.enabled, "odometry")
+    for name, value, expected in (
+        ("frame", odom.frame_id, config.odometry.frame_id),
+        ("child frame", odom.child_frame_id, config.odometry.child_frame_id),
+    ):
+        if value != expected:
+            raise Refusal(
+                UNKNOWN_FRAME, f"odometry {name} {value!r} is not the configured {expected!r}"
+            )
+    has_pose = odom.position is not None
+    has_twist = odom.linear_velocity is not None
+    if not (has_pose or has_twist):
+        raise Refusal(BAD_SHAPE, "odometry carries neither a pose nor a twist")
+    if has_pose:
+        check_vector("position", odom.position, 3)
+        check_quaternion("quaternion_xyzw", odom.quaternion_xyzw)
+        if odom.pose_covariance is None:
+            raise Refusal(COVARIANCE_MISSING, "odometry pose needs its 6x6 covariance")
+        check_covariance("pose_covariance", odom.pose_covariance, 6)
+    if has_twist:
+        check_vector("linear_velocity", odom.linear_velocity, 3)
+        check_vector("angular_velocity", odom.angular_velocity, 3)
+        if odom.twist_covariance is None:
+            raise Refusal(COVARIANCE_MISSING, "odometry twist needs its 6x6 covariance")
+        check_covariance("twist_covariance", odom.twist_covariance, 6)
+
+
+class OdometrySensor(Sensor):
+    def __init__(self, config: SlamConfig, frames: dict[str, gtsam.Pose3], graph) -> None:
+        super().__init__(config, frames, graph)
+        self.accumulator = OdometryAccumulator(config.odometry)
+
+    def process(self, odom: Odometry, context: Context) -> None:
+        self.accumulator.add(odom)
+        if context.initialized:
+            context.ledger.accept(odom)
+
+    def start(self, stamp: float, bias) -> None:
+        self.accumulator.reset(stamp)
+
+    def predict(self, latest, now, bias) -> gtsam.NavState | None:
+        if not self.accumulator.covers(latest.stamp, now):
+            return None
+        delta, _ = self.accumulator.relative_motion(now)
+        return gtsam.NavState(latest.pose.compose(delta), latest.velocity)
+
+    def motion_factors(self, interval: Interval) -> bool:
+        if not self.accumulator.covers(interval.start_stamp, interval.end_stamp):
+            return False
+        delta, covariance = self.accumulator.relative_motion(interval.end_stamp)
+        interval.factors.add(
+            gtsam.BetweenFactorPose3(
+                X(interval.start),
+                X(interval.end),
+                delta,
+                gtsam.noiseModel.Gaussian.Covariance(covariance),
+            )
+        )
+        return True
+
+    def keyframe_done(self, stamp: float, bias) -> None:
+        self.accumulator.reset(stamp)
 
 
 def ros_to_gtsam_covariance(covariance: np.ndarray) -> np.ndarray:
@@ -20,11 +98,6 @@ def ros_to_gtsam_covariance(covariance: np.ndarray) -> np.ndarray:
 def _nearest_psd(matrix: np.ndarray) -> np.ndarray:
     values, vectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
     return (vectors * np.clip(values, 0.0, None)) @ vectors.T
-
-
-def pose_from(position: np.ndarray, quaternion_xyzw: np.ndarray) -> gtsam.Pose3:
-    x, y, z, w = quaternion_xyzw
-    return gtsam.Pose3(gtsam.Rot3.Quaternion(w, x, y, z), np.asarray(position, dtype=float))
 
 
 class OdometryAccumulator:

@@ -1,4 +1,4 @@
-"""Loading configs from TOML files in configs/ (the only place config touches the disk)."""
+"""Vessel configs from TOML files in configs/vessels/ (the only place config touches the disk)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,13 @@ from pathlib import Path
 import tomli_w
 from pydantic import BaseModel, ValidationError
 
-from frontends.sim.scenario import Scenario
-from slam.config import SlamConfig
 from slam.errors import ConfigError
+from transport.service.config import ServiceConfig
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 
-def _load(path: Path, model: type[BaseModel]) -> BaseModel:
+def load_model(path: Path, model: type[BaseModel]) -> BaseModel:
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -31,23 +30,12 @@ def _load(path: Path, model: type[BaseModel]) -> BaseModel:
         raise ConfigError(f"{path}: {problems}") from None
 
 
-def load_vessel(path_or_name: str | Path) -> SlamConfig:
+def load_vessel(path_or_name: str | Path) -> ServiceConfig:
     """A vessel config by file path, or by name from configs/vessels/."""
     path = Path(path_or_name)
     if not path.suffix:
         path = CONFIG_DIR / "vessels" / f"{path_or_name}.toml"
-    return _load(path, SlamConfig)
-
-
-def load_scenario(path_or_name: str | Path) -> Scenario:
-    path = Path(path_or_name)
-    if not path.suffix:
-        path = CONFIG_DIR / "scenarios" / f"{path_or_name}.toml"
-    return _load(path, Scenario)
-
-
-def scenario_names() -> list[str]:
-    return sorted(p.stem for p in (CONFIG_DIR / "scenarios").glob("*.toml"))
+    return load_model(path, ServiceConfig)
 
 
 def dump_toml(model: BaseModel) -> str:

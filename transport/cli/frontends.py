@@ -1,6 +1,6 @@
 """`slam frontend gps|imu|docks|vessels`: each sensor front-end as its own process. Input from
-files, line streams or raw data over Zenoh (`transport.raw`); output to the daemon over Zenoh or
-to a recording (`--record`)."""
+files, line streams or raw data over Zenoh (`transport.wire.raw`); output to the daemon over
+Zenoh or to a recording (`--record`)."""
 
 from __future__ import annotations
 
@@ -14,25 +14,24 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import numpy as np
-from scipy.spatial.transform import Rotation
-
 from frontends.gps import run_gps
 from frontends.imu import ImuCsvParser, run_imu
 from frontends.nmea import NmeaAssembler
-from frontends.sources import Pacer, open_source
-from slam.config import SlamConfig
+from frontends.pose_aids import CloudHistory, ego_motion, sensor_attitude
+from frontends.sources import open_source
 from slam.errors import SlamError
 from slam.measurements import FeatureArray
-from transport.client import SlamClient
-from transport.configfile import load_vessel
-from transport.raw import RawFrame, RawSubscriber
-from transport.recording import RecordingWriter
-from transport.schema import Message, PoseMsg, batch_imu, encode, from_measurement, key_for
+from transport.service.client import SlamClient
+from transport.service.config import ServiceConfig
+from transport.service.configfile import load_vessel
+from transport.service.pacing import Pacer
+from transport.wire.raw import RawFrame, RawSubscriber
+from transport.wire.recording import RecordingWriter
+from transport.wire.schema import Message, PoseMsg, batch_imu, encode, from_measurement, key_for
 
 
 @contextlib.contextmanager
-def _frontend_output(args: argparse.Namespace, config: SlamConfig):
+def _frontend_output(args: argparse.Namespace, config: ServiceConfig):
     """Where a front-end's messages go: a recording (`--record`) or the daemon over Zenoh.
     Yields (emit, client); client is None when recording."""
     if getattr(args, "record", None):
@@ -88,30 +87,6 @@ def _raw_frames(
         subscriber.close()
         if subscriber.dropped or subscriber.errors:
             print(json.dumps({key: {"dropped": subscriber.dropped, "bad": subscriber.errors}}))
-
-
-def _sensor_attitude(pose: PoseMsg | None, mount_xyzw, fallback: tuple[float, float]):
-    """Roll and pitch of a sensor in ENU from the daemon's latest pose and the sensor's mount."""
-    if pose is None:
-        return fallback
-    base = Rotation.from_quat(pose.quaternion_xyzw)
-    roll, pitch, _ = (base * Rotation.from_quat(mount_xyzw)).as_euler("xyz")
-    return float(roll), float(pitch)
-
-
-def _ego_motion(pose: PoseMsg | None, mount_xyzw) -> Callable[[float, float], np.ndarray]:
-    """The LiDAR's constant-velocity motion between two times, from the daemon's pose."""
-
-    def motion(t_from: float, t_to: float) -> np.ndarray:
-        transform = np.eye(4)
-        if pose is not None:
-            base = Rotation.from_quat(pose.quaternion_xyzw).as_matrix()
-            mount = Rotation.from_quat(mount_xyzw).as_matrix()
-            velocity_lidar = (base @ mount).T @ np.array(pose.velocity)
-            transform[:3, 3] = -velocity_lidar * (t_to - t_from)
-        return transform
-
-    return motion
 
 
 def _paced(pacer: Pacer, emit: Callable[[Message], None]) -> Callable:
@@ -173,8 +148,8 @@ def docks_command(args: argparse.Namespace) -> None:
             subscription = None
             scans = read_pcd_folder(Path(args.clouds))
         for stamp, points in scans:
-            pose = latest[-1] if latest else None
-            roll, pitch = _sensor_attitude(pose, mount, (args.roll, args.pitch))
+            pose = latest[-1].quaternion_xyzw if latest else None
+            roll, pitch = sensor_attitude(pose, mount, (args.roll, args.pitch))
             features = tuple(detector.detect(points, roll, pitch))
             emit(from_measurement(FeatureArray(stamp, args.detector, frame_id, features)))
             sent += 1
@@ -183,22 +158,7 @@ def docks_command(args: argparse.Namespace) -> None:
     print(json.dumps({"frames": sent}))
 
 
-class _CloudHistory:
-    """Recent LiDAR clouds, for the one nearest in time to each image."""
-
-    def __init__(self, keep: int = 20) -> None:
-        self.clouds: deque[tuple[float, np.ndarray]] = deque(maxlen=keep)
-
-    def add(self, stamp: float, points: np.ndarray) -> None:
-        self.clouds.append((stamp, points))
-
-    def nearest(self, stamp: float) -> tuple[float, np.ndarray] | None:
-        if not self.clouds:
-            return None
-        return min(self.clouds, key=lambda cloud: abs(cloud[0] - stamp))
-
-
-def _zenoh_images(client: SlamClient | None, args: argparse.Namespace, history: _CloudHistory):
+def _zenoh_images(client: SlamClient | None, args: argparse.Namespace, history: CloudHistory):
     """Images over Zenoh; clouds collected beside them. An image waits up to `--cloud-wait` s
     for a cloud captured after it, so the nearest cloud can come from either side."""
     if client is None:
@@ -211,8 +171,7 @@ def _zenoh_images(client: SlamClient | None, args: argparse.Namespace, history: 
                 frame = clouds.get(timeout=0.0)
                 if frame is not None:
                     history.add(frame.stamp, frame.data)
-                newest = history.clouds[-1][0] if history.clouds else -np.inf
-                if frame is None and (newest >= image.stamp or time.monotonic() > deadline):
+                if frame is None and (history.newest >= image.stamp or time.monotonic() > deadline):
                     break
                 if frame is None:
                     time.sleep(0.005)  # waiting on the LiDAR, with a deadline
@@ -243,7 +202,7 @@ def vessels_command(args: argparse.Namespace) -> None:
     frame_id = config.detectors[args.detector].frame_id
     mount = config.vessel.frames["lidar"].rotation_xyzw
     latest: deque[PoseMsg] = deque(maxlen=1)
-    history = _CloudHistory()
+    history = CloudHistory()
     sent = 0
     with _frontend_output(args, config) as (emit, client):
         subscription = client.subscribe_pose(latest.append)
@@ -258,7 +217,8 @@ def vessels_command(args: argparse.Namespace) -> None:
             nearest = history.nearest(stamp)
             if nearest is None:
                 continue
-            motion = _ego_motion(latest[-1] if latest else None, mount)
+            pose = latest[-1] if latest else None
+            motion = ego_motion(pose and pose.quaternion_xyzw, pose and pose.velocity, mount)
             features = fusion.fuse(detector.detect(image), nearest[1], stamp, nearest[0], motion)
             emit(from_measurement(FeatureArray(stamp, args.detector, frame_id, tuple(features))))
             sent += 1

@@ -1,11 +1,12 @@
 """The daemon: Zenoh in, the estimator in its own process, Zenoh out, every input recorded first.
 
 Zenoh callbacks only enqueue. The worker (the thread that calls `run`) answers queries, decodes
-and records inputs, admits them as the estimator will (`slam.live.LiveMap`) and forwards them to
-the estimator process (`transport.estimator_process`). It serves the map, pose and obstacles from
-the estimator's latest results plus what it has admitted since, so an iSAM2 update in the other
-process never delays a query or the push of a new detection. It publishes the estimator's
-refusals on the diagnostics key, the pose at `pose_rate` and the status at `status_rate`.
+and records inputs, admits them as the estimator will (`slam.live.LiveMap`) and forwards them
+to the estimator process (`transport.service.estimator_process`). It serves the map, pose and
+obstacles from the estimator's latest results plus what it has admitted since, so an iSAM2
+update in the other process never delays a query or the push of a new detection. It publishes
+the estimator's refusals on the diagnostics key, the pose at `pose_rate` and the status at
+`status_rate`.
 """
 
 from __future__ import annotations
@@ -23,13 +24,31 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from slam.config import SlamConfig
 from slam.errors import DaemonError
 from slam.live import LiveMap
 from slam.measurements import Decision
-from transport.estimator_process import EstimatorProcess, percentiles, segment_paths
-from transport.recording import RecordingWriter
-from transport.schema import (
+from slam.sensors import KINDS
+from transport.service.config import ServiceConfig
+from transport.service.estimator_process import EstimatorProcess, percentiles, segment_paths
+from transport.service.messages import (
+    Failed,
+    FromEstimator,
+    Recovered,
+    Refusals,
+    Reply,
+    Results,
+    Stopped,
+)
+from transport.service.session import json_encoding, session_config
+from transport.service.views import (
+    landmark_entries,
+    live_entries,
+    map_snapshot,
+    obstacles,
+    pose_message,
+)
+from transport.wire.recording import RecordingWriter
+from transport.wire.schema import (
     DiagnosticMsg,
     FeatureArrayMsg,
     Message,
@@ -39,24 +58,9 @@ from transport.schema import (
     key_for,
     to_measurements,
 )
-from transport.snapshot import (
-    landmark_entries,
-    live_entries,
-    map_snapshot,
-    obstacles,
-    pose_message,
-)
-from transport.zenoh_session import json_encoding, session_config
 
 log = logging.getLogger(__name__)
 
-# Key suffix each measurement kind arrives on (features: features/<detector>).
-INPUT_KEYS = {
-    "imu": "sensors/imu",
-    "attitude": "sensors/attitude",
-    "gps": "sensors/gps",
-    "odometry": "sensors/odom",
-}
 ACCEPTED_ENCODINGS = ("application/json", "text/json", "zenoh/bytes", "zenoh/string", "text/plain")
 
 
@@ -79,7 +83,7 @@ def _landmark_changed(before: dict | None, after: dict) -> bool:
 class Daemon:
     """One vessel's SLAM service: `run(stop)` recovers and serves; `stop.set()` ends it cleanly."""
 
-    def __init__(self, config: SlamConfig, data_dir: Path | None = None) -> None:
+    def __init__(self, config: ServiceConfig, data_dir: Path | None = None) -> None:
         self.config = config
         self.prefix = config.daemon.prefix.rstrip("/")
         self.data_dir = Path(data_dir or config.daemon.data_dir)
@@ -115,9 +119,9 @@ class Daemon:
         self.estimator.start()
         while True:
             for event in self.estimator.events(timeout=0.5):
-                if event[0] == "recovered":
-                    _, self.recovered, snapshot, pending = event
-                    self.live.resume(snapshot, pending)
+                if isinstance(event, Recovered):
+                    self.recovered = event.messages
+                    self.live.resume(event.snapshot, event.pending)
                     log.info(
                         "recovered %d messages, %d keyframes from %s",
                         self.recovered,
@@ -183,9 +187,11 @@ class Daemon:
             # The default hands each subscriber its own Python thread, which reorders samples
             # of different keys that arrived in order on the same link.
             on_sample = zenoh.handlers.Callback(self._on_sample, indirect=False)
+            # Every key under the kinds' roots, known or not: a message on an unknown key is
+            # diagnosed, not unheard.
+            roots = sorted({kind.key.split("/")[0] for kind in KINDS})
             subscribers = [
-                session.declare_subscriber(f"{self.prefix}/{inputs}/**", on_sample)
-                for inputs in ("sensors", "features")
+                session.declare_subscriber(f"{self.prefix}/{root}/**", on_sample) for root in roots
             ]
             queryables = [
                 session.declare_queryable(f"{key}/{kind}", self._on_query(kind))
@@ -263,30 +269,29 @@ class Daemon:
             self._on_estimator_event(event)
         return bool(events)
 
-    def _on_estimator_event(self, event: tuple) -> None:
-        kind = event[0]
-        if kind == "snapshot":
-            _, snapshot, self._consumed, self._update_ms = event
-            self.live.update(snapshot)
-        elif kind == "refusals":
-            for decision in event[1]:
-                self._diagnose(
-                    self._input_key(decision),
-                    time.time(),
-                    decision.reason,
-                    decision.detail,
-                    capture_stamp=decision.stamp,
-                )
-        elif kind == "reply":
-            _, request, payload = event
-            query, schema, enqueued, started = self._waiting.pop(request)
-            query.reply(query.key_expr, payload, encoding=json_encoding(schema))
-            query.drop()
-            self._note_query(enqueued, started)
-        elif kind == "stopped":
-            self._consumed = event[1]
-        elif kind == "failed":
-            raise DaemonError(f"the estimator failed: {event[1]}")
+    def _on_estimator_event(self, event: FromEstimator) -> None:
+        match event:
+            case Results(snapshot, consumed, update_ms):
+                self._consumed, self._update_ms = consumed, update_ms
+                self.live.update(snapshot)
+            case Refusals(decisions):
+                for decision in decisions:
+                    self._diagnose(
+                        self._input_key(decision),
+                        time.time(),
+                        decision.reason,
+                        decision.detail,
+                        capture_stamp=decision.stamp,
+                    )
+            case Reply(request, payload):
+                query, schema, enqueued, started = self._waiting.pop(request)
+                query.reply(query.key_expr, payload, encoding=json_encoding(schema))
+                query.drop()
+                self._note_query(enqueued, started)
+            case Stopped(consumed):
+                self._consumed = consumed
+            case Failed(error):
+                raise DaemonError(f"the estimator failed: {error}")
 
     def _drain(self) -> None:
         """Shutdown: everything already queued is still recorded and applied."""
@@ -300,7 +305,7 @@ class Daemon:
         while not stopped and time.monotonic() < deadline and self.estimator.alive():
             for event in self.estimator.events(timeout=0.5):
                 self._on_estimator_event(event)
-                stopped |= event[0] == "stopped"
+                stopped |= isinstance(event, Stopped)
         self.estimator.join(timeout=5.0)
 
     def _handle(self, item: _Input) -> None:
@@ -370,10 +375,9 @@ class Daemon:
         self._diag_pub.put(encode(diagnostic))
 
     def _input_key(self, decision: Decision) -> str:
-        """The key the refused measurement came in on."""
-        if decision.kind == "features":
-            return f"{self.prefix}/features/{decision.extra.get('detector', '*')}"
-        return f"{self.prefix}/{INPUT_KEYS[decision.kind]}"
+        """The key the refused measurement came in on (the estimator's own, for a failure that
+        was no one input's)."""
+        return f"{self.prefix}/{decision.key or 'slam/estimator'}"
 
     def _report_drops(self) -> None:
         """A full queue refused messages in a callback: say so here, once per batch of drops."""

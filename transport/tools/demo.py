@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,16 +17,11 @@ from rich.table import Table
 
 from slam.evaluation import reframe, trajectory_errors
 from slam.geodesy import Datum, LocalFrame
-from transport.client import SlamClient
-from transport.configfile import load_scenario, load_vessel
-from transport.recording import RECORDING_NAME, read_messages
-from transport.simulate import simulate
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+from transport.service.client import SlamClient
+from transport.service.configfile import load_vessel
+from transport.service.session import free_port
+from transport.tools.simulate import load_scenario, simulate
+from transport.wire.recording import RECORDING_NAME, read_messages
 
 
 def _cli(*args: str, log: Path) -> subprocess.Popen:
@@ -45,7 +39,7 @@ def run_demo(scenario_name: str, out: Path, speed: float) -> dict:
     run = simulate(scenario, vessel, out / "sim")
     recording = out / "sim" / RECORDING_NAME
     messages = sum(1 for _ in read_messages(recording))
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     daemon = _cli(
         "run",
         "--config",
@@ -100,7 +94,7 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         {"position": reframe(np.array([o.position]), truth_frame, map_frame)[0].tolist()}
         for o in scenario.objects
     ]
-    from transport.render import render_map  # matplotlib: only here
+    from transport.tools.render import render_map  # matplotlib: only here
 
     pictures = render_map(
         snapshot,

@@ -15,26 +15,26 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from slam.config import SlamConfig
 from slam.errors import SlamError
-from slam.evaluation import reframe, trajectory_errors
+from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
-from transport.client import SlamClient
-from transport.configfile import dump_toml, load_scenario, load_vessel, scenario_names
-from transport.daemon import Daemon
-from transport.demo import run_demo
-from transport.frontend_cli import add_frontend_parsers
-from transport.logs import configure_logging
-from transport.recording import read_header
-from transport.replay import replay
-from transport.simulate import simulate
-from transport.tum import read_tum
+from transport.cli.frontends import add_frontend_parsers
+from transport.service.client import SlamClient
+from transport.service.config import ServiceConfig
+from transport.service.configfile import dump_toml, load_vessel
+from transport.service.daemon import Daemon
+from transport.service.logs import configure_logging
+from transport.tools.demo import run_demo
+from transport.tools.replay import replay
+from transport.tools.simulate import load_scenario, scenario_names, simulate
+from transport.wire.recording import read_header
+from transport.wire.tum import read_tum
 
 log = logging.getLogger("slam")
 
 
 def _config_command(args: argparse.Namespace) -> None:
-    config = SlamConfig() if args.default else load_vessel(args.vessel)
+    config = ServiceConfig() if args.default else load_vessel(args.vessel)
     sys.stdout.write(dump_toml(config))
 
 
@@ -60,34 +60,6 @@ def _replay_command(args: argparse.Namespace) -> None:
     )
 
 
-def evaluate_folder(run_dir: Path) -> dict:
-    """Errors of a replay (trajectory.tum, filtered.tum, summary.json) against the simulator's
-    ground truth (ground_truth.tum, ground_truth_map.json) in the same folder."""
-    truth_stamps, truth_poses = read_tum(run_dir / "ground_truth.tum")
-    truth_datum = json.loads((run_dir / "ground_truth_map.json").read_text())["datum"]
-    estimate_datum = json.loads((run_dir / "summary.json").read_text())["datum"]
-    truth_frame, estimate_frame = (
-        LocalFrame(Datum(**truth_datum)),
-        LocalFrame(Datum(**estimate_datum)),
-    )
-    result = {}
-    for name in ("trajectory", "filtered"):
-        stamps, poses = read_tum(run_dir / f"{name}.tum")
-        errors = trajectory_errors(
-            list(zip(stamps, poses, strict=True)),
-            truth_stamps,
-            truth_poses,
-            estimate_frame,
-            truth_frame,
-        )
-        result[name] = {
-            "horizontal_rmse": errors.horizontal_rmse,
-            "rmse_3d": errors.rmse_3d,
-            "max_yaw_error_deg": errors.max_yaw_deg,
-        }
-    return result
-
-
 def _demo_command(args: argparse.Namespace) -> None:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}")
     run_demo(args.scenario, out, args.speed)
@@ -108,7 +80,7 @@ def _render_command(args: argparse.Namespace) -> None:
             _, poses = read_tum(tum)
             positions = np.array([p.translation() for p in poses[::10]])
             truth_xy = reframe(positions, *frames)[:, :2]
-    from transport.render import render_map  # matplotlib: only for pictures
+    from transport.tools.render import render_map  # matplotlib: only for pictures
 
     written = render_map(snapshot, Path(args.out), truth_xy, truth_objects=truth_objects)
     print("wrote " + ", ".join(str(p) for p in written))

@@ -5,15 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from slam.estimator import Estimator
-from slam.live import LiveMap
+from slam.geodesy import LocalFrame
+from slam.mapview import MapView
 from slam.placement import LiveDetection, PoseEstimate
-from transport.schema import PoseMsg
-
-# The estimator itself (replay), or its latest results served beside it (the daemon).
-MapSource = Estimator | LiveMap
+from transport.wire.schema import PoseMsg
 
 
-def pose_message(estimator: MapSource, estimate: PoseEstimate) -> PoseMsg:
+def pose_message(estimator: MapView, estimate: PoseEstimate) -> PoseMsg:
     q = estimate.pose.rotation().toQuaternion()
     message = {
         "stamp": estimate.stamp,
@@ -22,19 +20,15 @@ def pose_message(estimator: MapSource, estimate: PoseEstimate) -> PoseMsg:
         "velocity": np.asarray(estimate.velocity).tolist(),
         "covariance": estimate.covariance.tolist(),
         "keyframe": estimate.keyframe,
-        "keyframe_stamp": estimator.keyframe_stamps[estimate.keyframe],
-        "propagated": estimate.stamp > estimator.keyframe_stamps[estimate.keyframe],
+        "keyframe_stamp": estimator.keyframe_time(estimate.keyframe),
+        "propagated": estimate.stamp > estimator.keyframe_time(estimate.keyframe),
+        **georeference(_tied_frame(estimator), estimate.position),
     }
-    frame = estimator.local_frame
-    if frame is not None and estimator.georeferenced:
-        lat, lon, h = frame.to_wgs84(estimate.position)
-        message["wgs84"] = {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h}
-        message["utm"] = frame.to_utm(estimate.position)
     return PoseMsg.model_validate(message)
 
 
 def map_snapshot(
-    estimator: MapSource, include_trajectory: bool = False, include_graph: bool = False
+    estimator: MapView, include_trajectory: bool = False, include_graph: bool = False
 ) -> dict:
     """The map (`asv.map/1`): datum, latest pose, landmarks and tracks, and on request every
     keyframe's estimate."""
@@ -60,6 +54,7 @@ def map_snapshot(
             [stamp, *pose.translation().tolist(), *_xyzw(pose)]
             for stamp, pose in estimator.trajectory()
         ]
+        snapshot.update(estimator.map_layers())
     return snapshot
 
 
@@ -68,15 +63,19 @@ def _xyzw(pose) -> list[float]:
     return [q.x(), q.y(), q.z(), q.w()]
 
 
-def _georeference(estimator: MapSource, position: np.ndarray) -> dict:
-    frame = estimator.local_frame
-    if frame is None or not estimator.georeferenced:
+def georeference(frame: LocalFrame | None, position: np.ndarray) -> dict:
+    """`wgs84` and `utm` of a map position, when the map is tied to WGS84 (`frame`)."""
+    if frame is None:
         return {}
     lat, lon, h = frame.to_wgs84(position)
     return {
         "wgs84": {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h},
         "utm": frame.to_utm(position),
     }
+
+
+def _tied_frame(estimator: MapView) -> LocalFrame | None:
+    return estimator.local_frame if estimator.georeferenced else None
 
 
 def ellipse(covariance: np.ndarray, sigmas: float = 3.0) -> dict:
@@ -91,7 +90,7 @@ def ellipse(covariance: np.ndarray, sigmas: float = 3.0) -> dict:
     }
 
 
-def landmark_entries(estimator: MapSource, stamp: float | None = None) -> list[dict]:
+def landmark_entries(estimator: MapView, stamp: float | None = None) -> list[dict]:
     """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`)."""
     stamp = estimator.newest_stamp if stamp is None else stamp
     entries = []
@@ -121,13 +120,13 @@ def landmark_entries(estimator: MapSource, stamp: float | None = None) -> list[d
             covariance=covariance.tolist(),
             velocity=velocity.tolist(),
             ellipse=ellipse(covariance),
-            **_georeference(estimator, position),
+            **georeference(_tied_frame(estimator), position),
         )
         entries.append(entry)
     return entries
 
 
-def live_entries(estimator: MapSource, detections: list[LiveDetection] | None = None) -> list[dict]:
+def live_entries(estimator: MapView, detections: list[LiveDetection] | None = None) -> list[dict]:
     """Detections the graph has not taken in yet (the reorder lag), placed with the propagated
     pose: each matched to the landmark it would associate to, or `landmark: null` if new.
     `detections`: a subset of `estimator.live_detections()` (default: all of them)."""
@@ -143,7 +142,7 @@ def live_entries(estimator: MapSource, detections: list[LiveDetection] | None = 
             "position": live.position.tolist(),
             "covariance": live.covariance.tolist(),
             "ellipse": ellipse(live.covariance),
-            **_georeference(estimator, live.position),
+            **georeference(_tied_frame(estimator), live.position),
         }
         for live in detections
     ]
@@ -163,7 +162,7 @@ def _selected(entries: list[dict], parameters: dict, vessel_position) -> list[di
     return entries
 
 
-def obstacles(estimator: MapSource, parameters: dict) -> dict:
+def obstacles(estimator: MapView, parameters: dict) -> dict:
     """`asv.obstacles/1`: what an obstacle-avoidance method (AVOA) needs, filtered by the selector
     parameters `radius` (m from the vessel) and `class` (comma-separated)."""
     pose = estimator.predict(estimator.newest_stamp)

@@ -1,0 +1,31 @@
+"""Static frames of the vessel and pose/covariance conventions shared by the core. No I/O."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from slam.config import SlamConfig
+
+
+def pose_from(position: np.ndarray, quaternion_xyzw: np.ndarray) -> gtsam.Pose3:
+    x, y, z, w = quaternion_xyzw
+    return gtsam.Pose3(gtsam.Rot3.Quaternion(w, x, y, z), np.asarray(position, dtype=float))
+
+
+def vessel_frames(config: SlamConfig) -> dict[str, gtsam.Pose3]:
+    """Every sensor frame's pose in base_link (the vessel config's static transforms)."""
+    frames = {
+        name: pose_from(t.translation, t.rotation_xyzw) for name, t in config.vessel.frames.items()
+    }
+    frames[config.vessel.base_frame] = gtsam.Pose3()
+    return frames
+
+
+def world_covariance(pose: gtsam.Pose3, tangent_covariance: np.ndarray) -> np.ndarray:
+    """GTSAM's body-tangent Pose3 covariance (rx ry rz x y z) -> map axes (x y z rx ry rz)."""
+    rotation = pose.rotation().matrix()
+    jacobian = np.zeros((6, 6))
+    jacobian[:3, 3:] = rotation  # translation perturbation R*dv
+    jacobian[3:, :3] = rotation  # rotation perturbation R*dw
+    return jacobian @ tangent_covariance @ jacobian.T

@@ -1,0 +1,80 @@
+"""The one intake: what becomes of a measurement when it arrives, and the ledger of decisions.
+
+`admit` is the whole arrival decision (well-formed, expected by this vessel, not from the future,
+not too old to be put in order); the estimator and the live map beside it both call it, so they
+decide alike on the same arrival sequence. `Ledger` keeps every decision and the counts that
+status reports.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+
+import numpy as np
+
+from slam.config import SlamConfig
+from slam.measurements import Decision, FeatureArray, Measurement
+from slam.reorder import Watermark
+from slam.sensors import kind_of
+from slam.validation import Refusal, check_finite, check_time
+
+log = logging.getLogger(__name__)
+
+
+def admit(
+    config: SlamConfig, measurement: Measurement, received_at: float | None, clock: Watermark
+) -> Refusal | None:
+    """None when `measurement` may be buffered, else why not. `received_at` (s since epoch)
+    enables the future-stamp check; `clock` knows what is too old to be put in order."""
+    try:
+        check_finite("stamp", np.array([measurement.stamp]))
+        kind_of(measurement).validate(config, measurement)
+        check_time(config, measurement, received_at, clock)
+    except Refusal as refusal:
+        return refusal
+    return None
+
+
+def decision_for(
+    measurement: Measurement, accepted: bool, reason: str, detail: str = "", **extra
+) -> Decision:
+    kind = kind_of(measurement)
+    if isinstance(measurement, FeatureArray):
+        extra.setdefault("detector", measurement.detector)
+    return Decision(
+        measurement.stamp, kind.name, accepted, reason, detail, extra, kind.key_of(measurement)
+    )
+
+
+class Ledger:
+    """Every decision taken, and counts by kind, by refusal reason and by input used."""
+
+    def __init__(self) -> None:
+        self.decisions: list[Decision] = []
+        self.counts: Counter = Counter()
+        self.refusals: Counter = Counter()  # reason -> count, kept as refusals happen
+        self.inputs_used: Counter = Counter()
+
+    def refuse(self, measurement: Measurement, refusal: Refusal, **extra) -> Decision:
+        decision = decision_for(measurement, False, refusal.reason, refusal.detail, **extra)
+        self.decisions.append(decision)
+        self.refusals[refusal.reason] += 1
+        self.counts[f"{decision.kind}_refused"] += 1
+        log.info("refused %s at %.3f: %s", decision.kind, measurement.stamp, refusal)
+        return decision
+
+    def accept(self, measurement: Measurement, **extra) -> None:
+        self.use(kind_of(measurement).name)
+        if kind_of(measurement).logs_use:
+            self.decisions.append(decision_for(measurement, True, "used", **extra))
+
+    def use(self, input_name: str) -> None:
+        """An input contributed to the estimate (a measurement, or a part of one)."""
+        self.counts[f"{input_name}_used"] += 1
+        self.inputs_used[input_name] += 1
+
+    def failure(self, stamp: float, reason: str, detail: str) -> None:
+        """Something that was no one measurement's fault (an update that could not be solved)."""
+        self.decisions.append(Decision(stamp, "estimator", False, reason, detail, {}, None))
+        self.refusals[reason] += 1

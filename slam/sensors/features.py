@@ -1,0 +1,273 @@
+"""Detections (docks, buoys, vessels): associated with the map's landmarks, confirmed, tracked
+when they move, and bearing-range factors between keyframes and static landmarks (thesis 3.3)."""
+
+from __future__ import annotations
+
+import logging
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, X
+
+from slam.config import SlamConfig
+from slam.landmarks import AMBIGUOUS, MOVING, STATIC, Landmark, LandmarkBook, Observation
+from slam.measurements import FeatureArray
+from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
+from slam.sensors.base import Context, Keyframe, Sensor
+from slam.validation import (
+    BAD_SHAPE,
+    NOT_INITIALIZED,
+    UNKNOWN_CLASS,
+    UNKNOWN_DETECTOR,
+    Refusal,
+    check_covariance,
+    check_frame,
+    check_quaternion,
+    check_vector,
+)
+
+log = logging.getLogger(__name__)
+
+
+def validate(config: SlamConfig, array: FeatureArray) -> None:
+    detector = config.detectors.get(array.detector)
+    if detector is None:
+        raise Refusal(
+            UNKNOWN_DETECTOR, f"detector {array.detector!r} is not among {sorted(config.detectors)}"
+        )
+    check_frame(config, array.frame_id, detector.frame_id)
+    for i, feature in enumerate(array.features):
+        if feature.object_class not in detector.classes:
+            raise Refusal(
+                UNKNOWN_CLASS,
+                f"features[{i}].class {feature.object_class!r} is not among {detector.classes}",
+            )
+        check_vector(f"features[{i}].position", feature.position, 3)
+        check_covariance(f"features[{i}].covariance", feature.covariance, 3)
+        if not 0.0 <= feature.confidence <= 1.0:
+            raise Refusal(BAD_SHAPE, f"features[{i}].confidence {feature.confidence} not in [0, 1]")
+        for name in ("velocity", "extent"):
+            value = getattr(feature, name)
+            if value is not None:
+                check_vector(f"features[{i}].{name}", value, 3)
+        if feature.orientation_xyzw is not None:
+            check_quaternion(f"features[{i}].orientation_xyzw", feature.orientation_xyzw)
+
+
+class FeatureSensor(Sensor):
+    """The landmark book and the graph's side of it (factors, marginals, removals)."""
+
+    makes_keyframes = False  # a frame with landmark factors asks for its own update
+
+    def __init__(self, config: SlamConfig, frames: dict[str, gtsam.Pose3], graph) -> None:
+        super().__init__(config, frames, graph)
+        self.book = LandmarkBook(config.landmarks)
+        self.associations: list[tuple[float, int, int]] = []  # (stamp, feature index, landmark)
+        self._pending: list[tuple[Landmark, Observation, bool]] = []
+        # landmark id -> (update, factor count, marginal): for association, and for queries
+        self._marginals: dict[int, tuple[int, int, np.ndarray]] = {}
+        self._query_marginals: dict[int, tuple[int, int, np.ndarray]] = {}
+        self._slots: list[tuple[int, Landmark, int]] = []
+        self._positions: dict[int, list[int]] = {}  # landmark id -> positions among accepted
+        self._mapped: tuple[int, dict] = (-1, {})
+        self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
+        self.waiting = WaitingFrames()  # each detector's newest frame still in the buffer
+
+    def queued(self, array: FeatureArray) -> None:
+        self.waiting.offer(array)
+
+    # ---------------------------------------------------------------- processing
+
+    def process(self, array: FeatureArray, context: Context) -> None:
+        if not context.initialized:
+            raise Refusal(NOT_INITIALIZED, "no pose yet to place the detections from")
+        context.bring_to(array.stamp)
+        pose = context.predicted().pose()
+        detector = self.config.detectors[array.detector]
+        observations = [
+            observe(self.config, self.frames, array, i, pose, context.latest().covariance)
+            for i, feature in enumerate(array.features)
+            if feature.confidence >= detector.min_confidence
+        ]
+        matches = self.book.associate(observations, self._static_estimate)
+        allowed = self._factors_allowed(array.stamp, pose)
+        for observation, match in zip(observations, matches, strict=True):
+            self._take(array, observation, match, allowed, context)
+        self.book.expire(array.stamp)
+        context.ledger.accept(array, detections=len(observations))
+        self._keep_most_informative(context)
+        if self._pending:
+            self._last_landmark_keyframe = (array.stamp, pose.translation())
+            context.add_update(array.stamp)
+
+    def _take(self, array, observation, match, allowed: bool, context: Context) -> None:
+        movable = observation.object_class in self.config.detectors[array.detector].movable_classes
+        if match == AMBIGUOUS:
+            context.ledger.counts["detections_ambiguous"] += 1
+            self.associations.append((array.stamp, observation.index, AMBIGUOUS))
+            return
+        if match is None:
+            landmark = self.book.new_landmark(observation)
+        else:
+            landmark = self.book.landmarks[match]
+            self.book.record(landmark, observation)
+        self.associations.append((array.stamp, observation.index, landmark.id))
+        self._advance(landmark, observation, movable, allowed, context)
+
+    def _advance(self, landmark, observation, movable: bool, allowed: bool, context) -> None:
+        """What one more observation does to a tentative, static or moving object."""
+        book, config = self.book, self.config.landmarks
+        if landmark.state == MOVING:
+            book.update_track(landmark, observation)
+            landmark.keyframes.append(context.keyframe)  # an odometry-moving edge of the graph
+        elif landmark.state == STATIC:
+            if book.is_moving(landmark, movable):
+                self._make_moving(landmark, context)
+            elif allowed:
+                self._pending.append((landmark, observation, False))
+        elif book.recent_observations(landmark, observation.stamp) >= config.confirm_observations:
+            span = observation.stamp - landmark.first_seen
+            if book.is_moving(landmark, movable):
+                book.start_track(landmark)
+            elif not movable or span >= config.movable_confirm_time:
+                # Confirmed: only now does the object touch the graph.
+                landmark.state = STATIC
+                self._pending.append((landmark, observation, True))
+
+    def _keep_most_informative(self, context: Context) -> None:
+        """At most `max_factors_per_keyframe` re-observations per keyframe, the most precise
+        ones: every landmark factor links a keyframe to an old variable, and many of them make
+        the Bayes tree dense and each update slow. New landmarks always get their first factor."""
+        limit = self.config.landmarks.max_factors_per_keyframe
+        new = [entry for entry in self._pending if entry[2]]
+        again = [entry for entry in self._pending if not entry[2]]
+        if len(again) <= limit:
+            return
+        again.sort(key=lambda entry: np.linalg.det(entry[1].body_covariance))
+        context.ledger.counts["landmark_factors_skipped"] += len(again) - limit
+        self._pending = new + again[:limit]
+
+    def _factors_allowed(self, stamp: float, pose: gtsam.Pose3) -> bool:
+        """Thesis "minimum feature distance" as a rate limit on landmark keyframes."""
+        last = self._last_landmark_keyframe
+        if last is None:
+            return True
+        config = self.config.landmarks
+        travelled = float(np.linalg.norm(pose.translation() - last[1]))
+        return travelled >= config.min_travel or stamp - last[0] >= config.max_interval
+
+    def _make_moving(self, landmark: Landmark, context: Context) -> None:
+        """A mapped object turned out to move: its factors leave iSAM2 and it becomes a track."""
+        key = L(landmark.id)
+        mean, _ = self._static_estimate(landmark)
+        # A weak prior keeps the now factor-less variable determined; it constrains nothing else.
+        prior = gtsam.NonlinearFactorGraph()
+        prior.add(gtsam.PriorFactorPoint3(key, mean, gtsam.noiseModel.Isotropic.Sigma(3, 1e3)))
+        positions = self._positions.pop(landmark.id, [])
+        self.graph.remove(landmark.factor_indices, positions, prior)
+        context.ledger.counts["landmark_factors_removed"] += len(landmark.factor_indices)
+        landmark.factor_indices = []
+        self.book.start_track(landmark)
+        log.info(
+            "landmark %d (%s) is moving: factors removed, now a track",
+            landmark.id,
+            landmark.object_class,
+        )
+
+    # ---------------------------------------------------------------- factors
+
+    def keyframe_factors(self, keyframe: Keyframe, context: Context) -> None:
+        kernel = gtsam.noiseModel.mEstimator.Huber.Create(self.config.landmarks.robust_kernel_width)
+        for landmark, observation, new in self._pending:
+            body = observation.body_position
+            distance = float(np.linalg.norm(body))
+            bearing = gtsam.Unit3(body)
+            # Cartesian covariance -> (bearing tangent, range): J = [B^T / r; d^T].
+            jacobian = np.vstack([bearing.basis().T / distance, body / distance])
+            covariance = jacobian @ observation.body_covariance @ jacobian.T
+            noise = gtsam.noiseModel.Robust.Create(
+                kernel, gtsam.noiseModel.Gaussian.Covariance(covariance)
+            )
+            position = keyframe.factors.size()
+            keyframe.factors.add(
+                gtsam.BearingRangeFactor3D(
+                    X(keyframe.index), L(landmark.id), bearing, distance, noise
+                )
+            )
+            self._slots.append((position, landmark, keyframe.index))
+            if new:
+                initial, _ = landmark.tentative_estimate()
+                keyframe.values.insert(L(landmark.id), initial)
+        self._pending = []
+
+    def factors_placed(self, result: gtsam.ISAM2Result, offset: int) -> None:
+        """The update took this keyframe's factors: where its landmark factors went."""
+        indices = result.getNewFactorsIndices()
+        for position, landmark, j in self._slots:
+            landmark.factor_indices.append(int(indices[position]))
+            landmark.keyframes.append(j)
+            self._positions.setdefault(landmark.id, []).append(offset + position)
+        self._slots = []
+
+    def update_failed(self) -> None:
+        self._slots = []
+
+    # ---------------------------------------------------------------- the map
+
+    def mapped_landmarks(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Every static landmark's position and marginal covariance (map frame)."""
+        # Every map, obstacle and graph query asks; the answer changes only with an update.
+        if self._mapped[0] != self.graph.updates:
+            self._mapped = (
+                self.graph.updates,
+                {
+                    lm.id: self._static_estimate(lm, self._query_marginals)
+                    for lm in self.book.live(STATIC)
+                },
+            )
+        return self._mapped[1]
+
+    def refresh_all(self) -> None:
+        """The final map with every marginal current (end of a recording)."""
+        self._query_marginals.clear()
+        self._mapped = (-1, {})
+
+    def _static_estimate(
+        self, landmark: Landmark, cache: dict | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Current position and marginal covariance of a mapped landmark. A marginal costs about
+        a millisecond, so it is recomputed when the landmark has new factors or about every
+        `marginal_refresh` updates; in between it can only over-state the uncertainty slightly
+        (other landmarks' observations shrink it through the poses).
+
+        Association uses its own cache, queries theirs (`cache`): the moment a query arrives
+        must not change what the estimator decides, or a live run would differ from its replay.
+        """
+        cache = self._marginals if cache is None else cache
+        isam, updates = self.graph.isam, self.graph.updates
+        key = L(landmark.id)
+        factors = len(landmark.factor_indices)
+        cached = cache.get(landmark.id)
+        refresh = self.config.landmarks.marginal_refresh
+        age = 0 if cached is None else updates - cached[0]
+        # Each landmark refreshes at its own phase of the cycle, so that one query does not pay
+        # for them all at once (they were cached together); at twice the period regardless.
+        due = (age >= refresh and (updates + landmark.id) % refresh == 0) or age >= 2 * refresh
+        if cached is None or cached[1] != factors or due:
+            cached = (updates, factors, isam.marginalCovariance(key))
+            cache[landmark.id] = cached
+        return isam.calculateEstimatePoint3(key), cached[2]
+
+    def live_detections(self, now: float, predict) -> list[LiveDetection]:
+        """Each detector's newest frame captured after `now`, placed with `predict(stamp)` (the
+        propagated pose) and associated against the map without changing it. The graph takes
+        the frame in `lag` seconds later; until then this is how the map shows it."""
+
+        def place(array: FeatureArray) -> list[LiveDetection]:
+            estimate = predict(array.stamp)
+            if estimate is None:
+                return []
+            mapped = self.mapped_landmarks()
+            return place_frame(self.config, self.frames, self.book, mapped, estimate, array)
+
+        return self.waiting.live(now, place)

@@ -1,0 +1,139 @@
+"""IMU samples: preintegrated between keyframes (GTSAM's CombinedImuFactor), and the source of
+roll and pitch at start-up when no AHRS is there."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from slam.config import SlamConfig
+from slam.measurements import ImuSample
+from slam.sensors.base import Context, Interval, Sensor, Startup
+from slam.validation import IMU_GAP, Refusal, check_enabled, check_frame, check_vector
+
+
+def validate(config: SlamConfig, sample: ImuSample) -> None:
+    check_enabled(config.imu.enabled, "imu")
+    check_frame(config, sample.frame_id, config.imu.frame_id)
+    check_vector("accel", sample.accel, 3)
+    check_vector("gyro", sample.gyro, 3)
+
+
+def imu_params(config: SlamConfig, frames: dict[str, gtsam.Pose3]):
+    """Preintegration parameters of the vessel's IMU (noise model, mount)."""
+    noise = config.imu.noise
+    params = gtsam.PreintegrationCombinedParams.MakeSharedU(noise.gravity)
+    params.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density**2)
+    params.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_density**2)
+    params.setIntegrationCovariance(np.eye(3) * noise.integration_sigma**2)
+    params.setBiasOmegaCovariance(np.eye(3) * noise.gyro_bias_random_walk**2)
+    params.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
+    params.setBodyPSensor(frames[config.imu.frame_id])
+    return params
+
+
+def gravity_roll_pitch(
+    config: SlamConfig, frames: dict[str, gtsam.Pose3], startup: Startup
+) -> tuple[float, float] | None:
+    """Roll and pitch of base_link from the specific force at (near) rest, which points up;
+    None until enough samples are in."""
+    if len(startup.imu) < config.estimator.initialization.gravity_alignment_samples:
+        return None
+    imu_rotation = frames[config.imu.frame_id].rotation().matrix()
+    force = imu_rotation @ np.mean([s.accel for s in startup.imu], axis=0)
+    roll = float(np.arctan2(force[1], force[2]))
+    pitch = float(np.arctan2(-force[0], np.hypot(force[1], force[2])))
+    return roll, pitch
+
+
+class ImuSensor(Sensor):
+    """The preintegration since the latest keyframe; each sample held until the next."""
+
+    def __init__(self, config: SlamConfig, frames: dict[str, gtsam.Pose3], graph) -> None:
+        super().__init__(config, frames, graph)
+        self.params = imu_params(config, frames)
+        self.last: ImuSample | None = None
+        self._integrated_until: float | None = None
+        self._broken = False
+        self._pim: gtsam.PreintegratedCombinedMeasurements | None = None
+
+    def process(self, sample: ImuSample, context: Context) -> None:
+        if not context.initialized:
+            most = self.config.estimator.initialization.startup_imu_samples
+            context.startup.keep_imu(sample, most)
+            self.last = sample
+            return
+        self.integrate_to(sample.stamp, context)
+        self.last = sample
+        context.ledger.accept(sample)
+
+    def start(self, stamp: float, bias: gtsam.imuBias.ConstantBias) -> None:
+        self._integrated_until = stamp
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self.params, bias)
+
+    @property
+    def integrated_until(self) -> float | None:
+        return self._integrated_until
+
+    def integrate_to(self, stamp: float, context: Context) -> None:
+        """Hold the last sample (zero-order) from where integration stopped up to `stamp`."""
+        if self.last is None or self._integrated_until is None:
+            return
+        dt = stamp - self._integrated_until
+        if dt <= 0:
+            return
+        if stamp - self.last.stamp > self.config.imu.max_sample_gap:
+            self._broken = True
+            context.ledger.refuse(self.last, Refusal(IMU_GAP, f"no IMU sample for {dt:.3f} s"))
+        else:
+            self._pim.integrateMeasurement(self.last.accel, self.last.gyro, dt)
+        self._integrated_until = stamp
+
+    def _measured(self) -> bool:
+        return self._pim is not None and self._pim.deltaTij() > 0 and not self._broken
+
+    def predict(self, latest, now, bias) -> gtsam.NavState | None:
+        if not self._measured():
+            return None
+        return self._pim.predict(gtsam.NavState(latest.pose, latest.velocity), bias)
+
+    def position_covariance(self, rotation: np.ndarray) -> np.ndarray | None:
+        """The preintegrated position covariance in map axes (None: nothing integrated)."""
+        if self._pim is None or self._pim.deltaTij() <= 0:
+            return None
+        return rotation @ self._pim.preintMeasCov()[3:6, 3:6] @ rotation.T
+
+    def angular_rate(self, bias: gtsam.imuBias.ConstantBias) -> np.ndarray:
+        """Bias-corrected angular rate of base_link (rad/s, base_link axes) now."""
+        if self.last is None:
+            return np.zeros(3)
+        rotation = self.frames[self.config.imu.frame_id].rotation()
+        return rotation.rotate(self.last.gyro - bias.gyroscope())
+
+    def motion_factors(self, interval: Interval) -> bool:
+        """The IMU factor; without one, random walks keep bias and velocity determined."""
+        k, j = interval.start, interval.end
+        if self._measured():
+            interval.factors.add(
+                gtsam.CombinedImuFactor(X(k), V(k), X(j), V(j), B(k), B(j), self._pim)
+            )
+            return True
+        dt = interval.end_stamp - interval.start_stamp
+        noise = self.config.imu.noise
+        walk = gtsam.noiseModel.Diagonal.Sigmas(
+            np.sqrt(dt)
+            * np.array([noise.accel_bias_random_walk] * 3 + [noise.gyro_bias_random_walk] * 3)
+        )
+        interval.factors.add(
+            gtsam.BetweenFactorConstantBias(B(k), B(j), gtsam.imuBias.ConstantBias(), walk)
+        )
+        velocity_walk = gtsam.noiseModel.Isotropic.Sigma(
+            3, self.config.estimator.fallback_velocity_sigma * np.sqrt(dt)
+        )
+        interval.factors.add(gtsam.BetweenFactorVector(V(k), V(j), np.zeros(3), velocity_walk))
+        return False
+
+    def keyframe_done(self, stamp: float, bias: gtsam.imuBias.ConstantBias) -> None:
+        self._pim.resetIntegrationAndSetBias(bias)
+        self._broken = False

@@ -1,0 +1,65 @@
+"""The service's configuration: the vessel's estimator config plus the daemon's own sections
+(Zenoh session, queues, rates, data directory). One vessel file holds both."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from slam.config import SlamConfig, StrictModel
+
+
+class ZenohConfig(StrictModel):
+    """The daemon's Zenoh session. Embedded default: a peer on loopback, no router, no scouting.
+
+    `settings` passes any Zenoh config key through (JSON5 paths such as "transport/link/tls" or
+    "access_control" mapped to their values), for router endpoints, TLS, user/password and ACLs.
+    """
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: list[str] = Field(default_factory=list)
+    multicast_scouting: bool = False
+    settings: dict[str, Any] = Field(default_factory=dict)
+
+
+class QueueConfig(StrictModel):
+    """Bounded queues between Zenoh callbacks and the estimator worker.
+
+    Policy: a full input queue refuses the newest message (counted per key and reported on the
+    diagnostics channel); nothing is dropped silently and nothing already queued is lost.
+    """
+
+    inputs: int = Field(20000, ge=10)
+    queries: int = Field(256, ge=1)
+
+
+class DaemonConfig(StrictModel):
+    # Key prefix: inputs under <prefix>/sensors/**, outputs under <prefix>/slam/**.
+    prefix: str = "asv/nautilus"
+    pose_rate: float = Field(10.0, gt=0, le=200)  # Hz on <prefix>/slam/pose
+    status_rate: float = Field(1.0, gt=0)  # Hz on <prefix>/slam/status
+    # Most landmark change messages a second on <prefix>/slam/map/changes (live detections are
+    # pushed as they arrive).
+    map_changes_rate: float = Field(5.0, gt=0)
+    # Most results a second the estimator process sends the Zenoh-facing one (after its iSAM2
+    # updates): the map and pose queries answer from the latest.
+    snapshot_rate: float = Field(25.0, gt=0)
+    # Niceness the estimator process adds to its own: on a shared core the Zenoh-facing process
+    # (light, and what the autopilot waits on) preempts an iSAM2 update instead of queueing
+    # behind it.
+    estimator_nice: int = Field(5, ge=0, le=19)
+    queues: QueueConfig = QueueConfig()
+    data_dir: str = "runs/daemon"  # recording segments and recovery
+    fsync: bool = False  # fsync each line; flush alone already survives a process kill
+    rotate_bytes: int = Field(256 * 1024 * 1024, ge=1024)  # start a new segment past this size
+    max_payload_bytes: int = Field(262144, ge=1024)
+
+
+class ServiceConfig(SlamConfig):
+    """Everything one vessel's daemon or replay needs: the estimator's sections and the
+    service's."""
+
+    zenoh: ZenohConfig = ZenohConfig()
+    daemon: DaemonConfig = DaemonConfig()
