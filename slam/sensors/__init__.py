@@ -9,7 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Measurement, Odometry
-from slam.sensors import attitude, features, gps, imu, odometry
+from slam.sensors import attitude, depth, features, gps, imu, odometry
 from slam.sensors.base import Sensor
 
 
@@ -85,6 +85,15 @@ KINDS: tuple[SensorKind, ...] = (
         4,
         features.validate,
         features.FeatureSensor,
+    ),
+    SensorKind(
+        "depth",
+        depth.DepthSounding,
+        "asv.depth/1",
+        "sensors/depth",
+        5,
+        depth.validate,
+        depth.DepthSensor,
     ),
 )
 
