@@ -54,6 +54,13 @@ class Estimator:
         self.frames = vessel_frames(config)
         self.graph = Graph(config.estimator)
         self.ledger = Ledger()
+        # The ledger's own (mutated, never replaced): decisions taken, counts, refusal reasons.
+        ledger = self.ledger
+        self.decisions, self.counts, self.refusals = (
+            ledger.decisions,
+            ledger.counts,
+            ledger.refusals,
+        )
         self.startup = Startup()
         self.georeference = Georeference.from_config(config)
         self.sensors: dict[type, Sensor] = {
@@ -73,12 +80,9 @@ class Estimator:
     # ------------------------------------------------------------------ intake
 
     def add(self, measurement: Measurement, received_at: float | None = None) -> Decision:
-        """Queue one measurement and process whatever the reorder lag releases.
-
-        `received_at` (s since epoch) enables the future-stamp check. Returns the immediate
-        decision: refused (malformed, too old, from the future) or queued. Later refusals (a GPS
-        outlier, an optimizer failure) are appended to `decisions`.
-        """
+        """Queue one measurement (`received_at`, s since epoch, enables the future-stamp check)
+        and process what the reorder lag releases. Returns the immediate decision (refused or
+        queued); later ones (a GPS outlier, an optimizer failure) go to `decisions`."""
         decision = self.queue(measurement, received_at)
         self.process_ready()
         return decision
@@ -276,18 +280,6 @@ class Estimator:
             self.keyframe_stamps.pop()
 
     # ------------------------------------------------------------------ results
-
-    @property
-    def decisions(self) -> list[Decision]:
-        return self.ledger.decisions
-
-    @property
-    def counts(self) -> Counter:
-        return self.ledger.counts
-
-    @property
-    def refusals(self) -> Counter:
-        return self.ledger.refusals
 
     @property
     def updates(self) -> int:
