@@ -179,22 +179,33 @@ def kind_of_message(message: Message) -> SensorKind:
     return _BY_SCHEMA[message.schema_]
 
 
+@cache
+def _conversions(cls: type) -> tuple[frozenset, dict]:
+    """Which fields of `cls` are arrays, and which hold nested dataclasses (by item type)."""
+    hints = typing.get_type_hints(cls)
+    arrays = frozenset(
+        name for name, hint in hints.items() if np.ndarray in (hint, *typing.get_args(hint))
+    )
+    nested = {
+        name: typing.get_args(hint)[0]
+        for name, hint in hints.items()
+        if typing.get_origin(hint) is tuple
+    }
+    return arrays, nested
+
+
 def _to_value(cls: type, values: dict) -> Any:
     """Wire values (by field name) -> the dataclass, arrays as float64 numpy arrays."""
-    hints = typing.get_type_hints(cls)
-    converted = {}
+    arrays, nested = _conversions(cls)
+    values.pop("schema_", None)
     for name, value in values.items():
-        if value is None or name == "schema_":
-            converted[name] = value
-        elif hints[name] is np.ndarray or np.ndarray in typing.get_args(hints[name]):
-            converted[name] = np.asarray(value, dtype=float)
-        elif typing.get_origin(hints[name]) is tuple:
-            item = typing.get_args(hints[name])[0]
-            converted[name] = tuple(_to_value(item, dict(v)) for v in value)
-        else:
-            converted[name] = value
-    converted.pop("schema_", None)
-    return cls(**converted)
+        if value is None:
+            continue
+        if name in arrays:
+            values[name] = np.asarray(value, dtype=float)
+        elif name in nested:
+            values[name] = tuple(_to_value(nested[name], dict(v)) for v in value)
+    return cls(**values)
 
 
 def to_measurements(message: Message) -> list[Measurement]:
