@@ -65,8 +65,9 @@ class Ledger:
         return decision
 
     def accept(self, measurement: Measurement, **extra) -> None:
-        self.use(kind_of(measurement).name)
-        if kind_of(measurement).logs_use:
+        kind = kind_of(measurement)
+        self.use(kind.name)
+        if kind.logs_use:
             self.decisions.append(decision_for(measurement, True, "used", **extra))
 
     def use(self, input_name: str) -> None:

@@ -113,16 +113,14 @@ class DaemonProcess:
                 self.ready_timeout,
                 "daemon alive",
             )
-            if self.process.poll() is not None:
-                self.client.close()
-                self.log.close()
-                raise _ExitedEarly(f"daemon exited with {self.process.returncode}")
-        except _ExitedEarly:
-            raise
         except BaseException:
             self.process.kill()  # a daemon that never came up must not outlive the test
             self.process.wait()
             raise
+        if self.process.poll() is not None:
+            self.client.close()
+            self.log.close()
+            raise _ExitedEarly(f"daemon exited with {self.process.returncode}")
 
     def _alive(self) -> bool:
         try:

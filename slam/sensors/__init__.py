@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Measurement, Odometry
 from slam.sensors import attitude, depth, features, gps, imu, odometry
@@ -36,12 +37,14 @@ class SensorKind:
     batch: str | None = None
     logs_use: bool = True
 
-    def key_of(self, measurement: Measurement) -> str:
-        return self.key.format(**{name: getattr(measurement, name) for name in self.key_fields})
+    def key_of(self, item: object) -> str:
+        """The key suffix of a measurement, or of its wire message (same field names)."""
+        return self.key.format(**{name: getattr(item, name) for name in self._key_fields})
 
-    @property
-    def key_fields(self) -> list[str]:
-        return re.findall(r"\{(\w+)\}", self.key)
+    @cached_property
+    def _key_fields(self) -> tuple[str, ...]:
+        # Parsed once: every admitted measurement asks for its key.
+        return tuple(re.findall(r"\{(\w+)\}", self.key))
 
 
 # In the order the estimator consults its sensors: motion (IMU, odometry) before keyframe

@@ -4,7 +4,6 @@ moves with every correction of the poses. Soundings constrain no pose (no chart 
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass
 
 import gtsam
@@ -41,7 +40,9 @@ class DepthSensor(Sensor):
 
     def __init__(self, config: SlamConfig, frames: dict[str, gtsam.Pose3], graph) -> None:
         super().__init__(config, frames, graph)
-        self.soundings: list[tuple[int, DepthSounding]] = []  # (keyframe at or before, sounding)
+        # (keyframe at or before it, sounding): processed in capture order, after anything at
+        # its stamp that makes keyframes (its rank is the last), so the newest keyframe is it.
+        self.soundings: list[tuple[int, DepthSounding]] = []
 
     def process(self, sounding: DepthSounding, context: Context) -> None:
         if not context.initialized:
@@ -66,7 +67,7 @@ class DepthSensor(Sensor):
             layer.append(
                 {
                     "stamp": sounding.stamp,
-                    "keyframe": _keyframe_at(stamps, sounding.stamp, keyframe),
+                    "keyframe": keyframe,
                     "depth_m": sounding.depth_m,
                     "sigma_m": sounding.sigma_m,
                     "transducer": transducer.tolist(),
@@ -74,9 +75,3 @@ class DepthSensor(Sensor):
                 }
             )
         return {"soundings": layer}
-
-
-def _keyframe_at(stamps: np.ndarray, stamp: float, processed_at: int) -> int:
-    """The keyframe at or before `stamp` (a sounding processed before its keyframe existed
-    keeps the one it was processed at)."""
-    return max(processed_at, bisect.bisect_right(stamps, stamp) - 1)

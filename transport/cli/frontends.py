@@ -27,7 +27,14 @@ from transport.service.configfile import load_vessel
 from transport.service.pacing import Pacer
 from transport.wire.raw import RawFrame, RawSubscriber
 from transport.wire.recording import RecordingWriter
-from transport.wire.schema import Message, PoseMsg, batch_imu, encode, from_measurement, key_for
+from transport.wire.schema import (
+    Message,
+    PoseMsg,
+    encode,
+    from_measurement,
+    from_measurements,
+    key_for,
+)
 
 
 @contextlib.contextmanager
@@ -118,7 +125,7 @@ def imu_command(args: argparse.Namespace) -> None:
 
         def send_samples(samples) -> None:
             pacer.wait(samples[-1].stamp)  # a batch leaves once its newest sample is due
-            emit(batch_imu(samples))
+            emit(from_measurements(samples))
 
         run_imu(lines, send_samples, _paced(pacer, emit), parser, batch=args.batch)
     print(json.dumps({"counts": dict(parser.counts)}))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from slam.estimator import Estimator
-from slam.geodesy import LocalFrame
 from slam.mapview import MapView
 from slam.placement import LiveDetection, PoseEstimate
 from transport.wire.schema import PoseMsg
@@ -22,7 +21,7 @@ def pose_message(estimator: MapView, estimate: PoseEstimate) -> PoseMsg:
         "keyframe": estimate.keyframe,
         "keyframe_stamp": estimator.keyframe_time(estimate.keyframe),
         "propagated": estimate.stamp > estimator.keyframe_time(estimate.keyframe),
-        **georeference(_tied_frame(estimator), estimate.position),
+        **georeference(estimator, estimate.position),
     }
     return PoseMsg.model_validate(message)
 
@@ -63,19 +62,16 @@ def _xyzw(pose) -> list[float]:
     return [q.x(), q.y(), q.z(), q.w()]
 
 
-def georeference(frame: LocalFrame | None, position: np.ndarray) -> dict:
-    """`wgs84` and `utm` of a map position, when the map is tied to WGS84 (`frame`)."""
-    if frame is None:
+def georeference(view: MapView, position: np.ndarray) -> dict:
+    """`wgs84` and `utm` of a map position, when the map is tied to WGS84."""
+    frame = view.local_frame
+    if frame is None or not view.georeferenced:
         return {}
     lat, lon, h = frame.to_wgs84(position)
     return {
         "wgs84": {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": h},
         "utm": frame.to_utm(position),
     }
-
-
-def _tied_frame(estimator: MapView) -> LocalFrame | None:
-    return estimator.local_frame if estimator.georeferenced else None
 
 
 def ellipse(covariance: np.ndarray, sigmas: float = 3.0) -> dict:
@@ -120,7 +116,7 @@ def landmark_entries(estimator: MapView, stamp: float | None = None) -> list[dic
             covariance=covariance.tolist(),
             velocity=velocity.tolist(),
             ellipse=ellipse(covariance),
-            **georeference(_tied_frame(estimator), position),
+            **georeference(estimator, position),
         )
         entries.append(entry)
     return entries
@@ -142,7 +138,7 @@ def live_entries(estimator: MapView, detections: list[LiveDetection] | None = No
             "position": live.position.tolist(),
             "covariance": live.covariance.tolist(),
             "ellipse": ellipse(live.covariance),
-            **georeference(_tied_frame(estimator), live.position),
+            **georeference(estimator, live.position),
         }
         for live in detections
     ]

@@ -79,13 +79,12 @@ def final_pose(estimator: Estimator) -> dict | None:
     latest = estimator.latest()
     if latest is None:
         return None
-    frame = estimator.local_frame if estimator.georeferenced else None
     return {
         "stamp": latest.stamp,
         "map": latest.position.tolist(),
         "yaw_rad": latest.yaw,
         "position_sigma_m": np.sqrt(np.diag(latest.covariance)[:3]).tolist(),
-        **georeference(frame, latest.position),
+        **georeference(estimator, latest.position),
     }
 
 

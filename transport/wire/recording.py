@@ -17,10 +17,10 @@ from slam.measurements import ImuSample, Measurement
 from transport.wire.schema import (
     Message,
     SchemaError,
-    batch_imu,
     decode_input,
     encode,
     from_measurement,
+    from_measurements,
     key_for,
 )
 
@@ -92,13 +92,13 @@ def write_measurements(
             if isinstance(measurement, ImuSample):
                 pending.append(measurement)
                 if len(pending) == imu_batch:
-                    writer.write(batch_imu(pending), received=arrival)
+                    writer.write(from_measurements(pending), received=arrival)
                     pending, lines = [], lines + 1
                 continue
             writer.write(from_measurement(measurement), received=arrival)
             lines += 1
         if pending:
-            writer.write(batch_imu(pending), received=received[-1])
+            writer.write(from_measurements(pending), received=received[-1])
             lines += 1
     return lines
 

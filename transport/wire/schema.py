@@ -30,7 +30,7 @@ from pydantic import (
 )
 
 from slam.measurements import Measurement
-from slam.sensors import KINDS, SensorKind, kind_of
+from slam.sensors import KINDS, SensorKind, kind_named, kind_of
 
 
 def _finite(value: float) -> float:
@@ -144,8 +144,8 @@ _MODELS = tuple(message_model(kind) for kind in KINDS)
 InputMessage = Annotated[typing.Union[_MODELS], Field(discriminator="schema_")]  # noqa: UP007
 _INPUT = TypeAdapter(InputMessage)
 INPUT_SCHEMAS = tuple(_BY_SCHEMA)
-FeatureArrayMsg = message_model(kind_of.__globals__["_BY_NAME"]["features"])
-ImuBatchMsg = message_model(kind_of.__globals__["_BY_NAME"]["imu"])
+FeatureArrayMsg = message_model(kind_named("features"))
+ImuBatchMsg = message_model(kind_named("imu"))
 
 
 class SchemaError(ValueError):
@@ -258,14 +258,9 @@ def from_measurements(measurements: list[Measurement]) -> Message:
     return model.model_validate({**shared, kind.batch: batch})
 
 
-def batch_imu(samples: list) -> Message:
-    return from_measurements(samples)
-
-
 def key_for(message: Message) -> str:
     """Key suffix under the vessel prefix, e.g. 'sensors/gps' or 'features/lidar_docks'."""
-    kind = kind_of_message(message)
-    return kind.key.format(**{name: getattr(message, name) for name in kind.key_fields})
+    return kind_of_message(message).key_of(message)
 
 
 class PoseMsg(Message):
