@@ -253,12 +253,13 @@ def _cpu_percent(samples: list[tuple[float, float]]) -> float:
     return 100 * (cpu1 - cpu0) / (wall1 - wall0)
 
 
-def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
+def _sustained_scenario():
+    """The three-docks harbor at a heavy vessel's rates, with a dozen buoys added."""
     scenario = load_scenario("thesis-three-docks")
     detectors = dict(scenario.detectors)
     detectors["lidar_docks"] = detectors["lidar_docks"].model_copy(update={"rate": 10.0})
     detectors["camera_objects"] = detectors["camera_objects"].model_copy(update={"rate": 30.0})
-    scenario = scenario.model_copy(
+    return scenario.model_copy(
         update={
             "vessel": "nautilus",
             "imu": scenario.imu.model_copy(update={"rate": 500.0}),
@@ -267,6 +268,19 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
             "objects": [*scenario.objects, *load_scenario("cluttered-buoys").objects[:12]],
         }
     )
+
+
+def _input_rates(messages: list, seconds: float) -> dict[str, float]:
+    """Measurements per second by schema (an IMU batch counts its samples)."""
+    counts: dict[str, int] = {}
+    for _, message in messages:
+        samples = len(message.samples) if hasattr(message, "samples") else 1
+        counts[message.schema_] = counts.get(message.schema_, 0) + samples
+    return {schema: count / seconds for schema, count in counts.items()}
+
+
+def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
+    scenario = _sustained_scenario()
     simulate(scenario, load_vessel("nautilus"), folder / "sim")
     messages = [(r, m) for r, m in read_messages(folder / "sim" / RECORDING_NAME)]
     start = messages[0][0]
@@ -295,11 +309,6 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
     probe.stop()
     status = daemon.client.status()
     daemon.stop()
-    rates = {}
-    for _, message in messages:
-        rates[message.schema_] = rates.get(message.schema_, 0) + (
-            len(message.samples) if hasattr(message, "samples") else 1
-        )
     return {
         "seconds": wall,
         "cpu_percent": _cpu_percent(cpu),
@@ -310,7 +319,7 @@ def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
         "queue_depth_max": max(depth),
         "queue_max_depth_seen": status["daemon"]["queue_max_depth"],
         "dropped": status["daemon"]["dropped"],
-        "rates": {k: v / seconds for k, v in rates.items()},
+        "rates": _input_rates(messages, seconds),
         "latency_halves": [
             probe.latencies({k: t for k, t in published.items() if t < middle}),
             probe.latencies({k: t for k, t in published.items() if t >= middle}),
@@ -388,9 +397,6 @@ def _latency_row(run: str, keyframes: int, latency: dict, polled: bool = True) -
 
 
 def report(load: dict, queries: list[dict]) -> str:
-    rates = ", ".join(
-        f"{k.split('/')[0].removeprefix('asv.')} {v:.0f}/s" for k, v in load["rates"].items()
-    )
     lines = [
         "# Daemon benchmark",
         "",
@@ -398,6 +404,29 @@ def report(load: dict, queries: list[dict]) -> str:
         "process and its estimator process) is pinned to core 0 (`taskset -c 0`); the publisher "
         "and the autopilot are two more processes (on the other core).",
         "",
+        *_load_section(load),
+        *_latency_section(load, queries),
+        *_query_section(queries),
+    ]
+    stalls = load["stalls"]
+    lines += [
+        "",
+        *READING,
+        "The machine's own floor: a 1 ms sleep on core 0 with nothing else running woke "
+        f"p99 {stalls['p99']:.1f} ms late, at worst {stalls['max']:.0f} ms, and "
+        f"{stalls['over_10ms_per_minute']:.0f} times a minute more than 10 ms late "
+        "(`scheduler_stalls`, 30 s). At 40 frames a second, stalls like these alone reach "
+        "the p99 of a run.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _load_section(load: dict) -> list[str]:
+    rates = ", ".join(
+        f"{k.split('/')[0].removeprefix('asv.')} {v:.0f}/s" for k, v in load["rates"].items()
+    )
+    return [
         f"## Sustained real-time load ({load['seconds']:.0f} s)",
         "",
         f"Input: {rates} (IMU samples counted individually, sent in batches of 10).",
@@ -424,6 +453,11 @@ def report(load: dict, queries: list[dict]) -> str:
             )
         ],
         "",
+    ]
+
+
+def _latency_section(load: dict, queries: list[dict]) -> list[str]:
+    return [
         "## Feature publish -> seen by the autopilot (p50 / p99 ms, frames seen / published)",
         "",
         "`pushed`: the frame's detections arrive on `slam/map/changes` (placed with the "
@@ -448,6 +482,11 @@ def report(load: dict, queries: list[dict]) -> str:
         ),
         *[_latency_row("recovered + 30 s live", q["keyframes"], q["latency"]) for q in queries],
         "",
+    ]
+
+
+def _query_section(queries: list[dict]) -> list[str]:
+    lines = [
         "## Query latency (round trip, client and daemon on loopback)",
         "",
         "| query | "
@@ -459,18 +498,7 @@ def report(load: dict, queries: list[dict]) -> str:
     for name in names:
         cells = " | ".join(f"{q[name][0]:.2f} / {q[name][1]:.2f}" for q in queries)
         lines.append(f"| `{name}` | {cells} |")
-    stalls = load["stalls"]
-    lines += [
-        "",
-        *READING,
-        "The machine's own floor: a 1 ms sleep on core 0 with nothing else running woke "
-        f"p99 {stalls['p99']:.1f} ms late, at worst {stalls['max']:.0f} ms, and "
-        f"{stalls['over_10ms_per_minute']:.0f} times a minute more than 10 ms late "
-        "(`scheduler_stalls`, 30 s). At 40 frames a second, stalls like these alone reach "
-        "the p99 of a run.",
-        "",
-    ]
-    return "\n".join(lines)
+    return lines
 
 
 def main() -> None:

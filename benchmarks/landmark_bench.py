@@ -171,6 +171,13 @@ def report(rows: list[dict], fields: list[dict]) -> str:
         "false / duplicate (thesis) | goal: asv-slam <= thesis / 2 |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    return "\n".join(
+        [*lines, *_map_rows(rows), *_trajectory_section(rows), *_field_section(fields)]
+    )
+
+
+def _map_rows(rows: list[dict]) -> list[str]:
+    lines = []
     for row in rows:
         m, f, d = row["map"], row["false"], row["duplicates"]
         goal = "met" if m["ours"] <= 0.5 * m["thesis"] else "NOT met"
@@ -179,7 +186,11 @@ def report(rows: list[dict], fields: list[dict]) -> str:
             f"{m['batch']:.3f} | {f['ours']} / {d['ours']} | {f['thesis']} / {d['thesis']} | "
             f"{goal} |"
         )
-    lines += [
+    return lines
+
+
+def _trajectory_section(rows: list[dict]) -> list[str]:
+    lines = [
         "",
         "## Trajectory RMSE (horizontal, m) and association",
         "",
@@ -193,7 +204,11 @@ def report(rows: list[dict], fields: list[dict]) -> str:
             f"| {row['name']} | {t['ours']:.3f} | {t['thesis']:.3f} | {t['batch']:.3f} | "
             f"{100 * row['accuracy']:.2f}% | {row['associated']} | {row['speed']:.0f} |"
         )
-    lines += [
+    return lines
+
+
+def _field_section(fields: list[dict]) -> list[str]:
+    lines = [
         "",
         "## Update time with many landmarks (buoy fields, lawn-mower survey)",
         "",
@@ -220,7 +235,7 @@ def report(rows: list[dict], fields: list[dict]) -> str:
         "graph) is open work.",
         "",
     ]
-    return "\n".join(lines)
+    return lines
 
 
 def main() -> None:

@@ -176,28 +176,22 @@ def _buoy_cloud(run, stamp, rng):
     return (np.vstack([buoy, wall]) - position) @ rotation
 
 
-@pytest.mark.parametrize("source", ["files", "zenoh"])
-def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path, source):
+def _buoy_camera_frames(tmp_path, run, stamps) -> str:
+    """Grey images with the buoy's cloud 50 ms before each, and a detector whose one box is the
+    buoy seen from the middle of the sequence (in letterbox pixels). Returns the model path."""
     import cv2
 
     from frontends.vessels import CameraCalibration
     from tests.onnx_models import constant_yolo
 
-    run, recording, split = _mission(tmp_path, BUOY)
     calibration = CameraCalibration()
     extrinsics = calibration.extrinsics()
     rng = np.random.default_rng(2)
-    stamps = run.scenario.start_time + SPLIT - 0.8 + 0.1 * np.arange(6)
+    (tmp_path / "images").mkdir(exist_ok=True)
     for stamp in stamps:
-        cv2.imwrite(
-            str(
-                (tmp_path / "images").mkdir(exist_ok=True)
-                or tmp_path / "images" / f"{stamp:.6f}.png"
-            ),
-            np.full((1080, 1440, 3), 90, np.uint8),
-        )
+        image = np.full((1080, 1440, 3), 90, np.uint8)
+        cv2.imwrite(str(tmp_path / "images" / f"{stamp:.6f}.png"), image)
         write_pcd(tmp_path / "clouds", float(stamp) - 0.05, _buoy_cloud(run, stamp - 0.05, rng))
-    # The model's box: the buoy seen from the middle of the sequence, in letterbox pixels.
     middle = _buoy_cloud(run, float(stamps[3]), rng)[:120]
     camera = middle @ extrinsics[:3, :3].T + extrinsics[:3, 3]
     u = calibration.fx * camera[:, 0] / camera[:, 2] + calibration.cx
@@ -212,8 +206,16 @@ def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path, source):
         0.05,
         0.95,
     ]
-    model = constant_yolo(tmp_path, np.array([row], dtype=np.float32))
+    return constant_yolo(tmp_path, np.array([row], dtype=np.float32))
 
+
+@pytest.mark.parametrize("source", ["files", "zenoh"])
+def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path, source):
+    import cv2
+
+    run, recording, split = _mission(tmp_path, BUOY)
+    stamps = run.scenario.start_time + SPLIT - 0.8 + 0.1 * np.arange(6)
+    model = _buoy_camera_frames(tmp_path, run, stamps)
     frontend = ["frontend", "vessels", "--model", model]
     if source == "files":
         frontend += ["--images", str(tmp_path / "images"), "--clouds", str(tmp_path / "clouds")]

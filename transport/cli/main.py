@@ -153,7 +153,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--log-format", choices=("text", "json"), default="text", help="json: one object a line"
     )
     verbs = parser.add_subparsers(dest="verb", required=True)
+    _add_offline_parsers(verbs)
+    add_frontend_parsers(verbs, _add_client_options)
+    _add_service_parsers(verbs)
+    return parser
 
+
+def _add_offline_parsers(verbs) -> None:
     config = verbs.add_parser("config", help="print a vessel's effective config as TOML")
     which = config.add_mutually_exclusive_group(required=True)
     which.add_argument("--default", action="store_true", help="the built-in defaults")
@@ -183,8 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--truth", help="ground_truth_map.json to overlay (and its .tum beside)")
     render.set_defaults(run=_render_command)
 
-    add_frontend_parsers(verbs, _add_client_options)
 
+def _add_service_parsers(verbs) -> None:
     run = verbs.add_parser("run", help="the daemon: Zenoh in, estimator, Zenoh out")
     run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")
     run.add_argument("--data-dir", help="recording and recovery folder (default from config)")
@@ -209,7 +215,6 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", help="results folder (default: runs/<timestamp>-<scenario>)")
     demo.add_argument("--speed", type=float, default=20.0, help="x real time")
     demo.set_defaults(run=_demo_command)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -103,8 +103,16 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         title=f"asv-slam: {scenario.name}",
         truth_objects=truth_objects,
     )
+    metrics = _metrics(scenario, snapshot, status, errors, poses, elapsed, pictures)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    Console().print(_table(scenario, metrics))
+    return metrics
+
+
+def _metrics(scenario, snapshot, status, errors, poses, elapsed, pictures) -> dict:
     daemon = status["daemon"]
-    metrics = {
+    landmarks = snapshot["landmarks"]
+    return {
         "scenario": scenario.name,
         "inputs": status["estimator"]["mode"],
         "keyframes": snapshot["keyframes"],
@@ -113,8 +121,8 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         "max_heading_error_deg": errors.max_yaw_deg,
         "refusals": status["estimator"]["refusals"],
         "landmarks": {
-            "static": sum(1 for lm in snapshot["landmarks"] if lm["state"] == "static"),
-            "moving": sum(1 for lm in snapshot["landmarks"] if lm["state"] == "moving"),
+            "static": sum(1 for lm in landmarks if lm["state"] == "static"),
+            "moving": sum(1 for lm in landmarks if lm["state"] == "moving"),
             "true_static": sum(1 for o in scenario.objects if not any(o.velocity)),
         },
         "update_ms": daemon["update_ms"],
@@ -124,7 +132,11 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         "speed_vs_real_time": scenario.duration / elapsed,
         "pictures": [str(p) for p in pictures],
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+
+
+def _table(scenario, metrics: dict) -> Table:
+    update = metrics["update_ms"]
+    landmarks = metrics["landmarks"]
     table = Table(
         title=f"asv-slam demo: {scenario.name}, {scenario.duration:.0f} s "
         f"at {metrics['speed_vs_real_time']:.0f}x real time"
@@ -139,20 +151,15 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         ("max heading error", f"{metrics['max_heading_error_deg']:.2f} deg"),
         (
             "landmarks found",
-            f"{metrics['landmarks']['static']} static "
-            f"(world: {metrics['landmarks']['true_static']}), {metrics['landmarks']['moving']} "
-            "moving",
+            f"{landmarks['static']} static (world: {landmarks['true_static']}), "
+            f"{landmarks['moving']} moving",
         ),
         ("refused measurements", json.dumps(metrics["refusals"])),
-        (
-            "iSAM2 update p50 / p99",
-            f"{daemon['update_ms']['p50']:.2f} / {daemon['update_ms']['p99']:.2f} ms",
-        ),
+        ("iSAM2 update p50 / p99", f"{update['p50']:.2f} / {update['p99']:.2f} ms"),
         ("queue max depth / drops", f"{metrics['queue_max_depth']} / {metrics['dropped'] or 0}"),
         ("pose messages received", str(metrics["poses_received"])),
         ("map picture", ", ".join(metrics["pictures"])),
     ]
     for row in rows:
         table.add_row(*row)
-    Console().print(table)
-    return metrics
+    return table

@@ -47,21 +47,7 @@ def render_map(
     if truth_xy is not None:
         axes.plot(truth_xy[:, 0], truth_xy[:, 1], color="0.6", lw=1, ls="--", label="ground truth")
     if len(trajectory):
-        x, y = trajectory[:, 1], trajectory[:, 2]
-        axes.plot(x, y, color=EDGE_YELLOW, lw=1.2, label="odometry-odometry edges")
-        step = max(1, len(trajectory) // 60)
-        qx, qy, qz, qw = trajectory[::step, 4:8].T
-        yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
-        axes.quiver(
-            x[::step],
-            y[::step],
-            np.cos(yaw),
-            np.sin(yaw),
-            color=ODOMETRY_GREEN,
-            scale=40,
-            width=0.004,
-            label="odometry nodes",
-        )
+        _draw_trajectory(axes, trajectory)
     _draw_landmarks(axes, snapshot, trajectory)
     for number, obj in enumerate(truth_objects or []):
         axes.plot(
@@ -72,23 +58,48 @@ def render_map(
             ls="none",
             label="true object" if number == 0 else None,
         )
-    pose = snapshot.get("pose")
-    if pose:
-        center = np.array(pose["position"][:2])
-        covariance = np.array(pose["covariance"])[:2, :2]
-        axes.add_patch(
-            covariance_ellipse(
-                center, covariance, fill=False, ec="k", lw=1.0, label="3-sigma, latest pose"
-            )
+    if snapshot.get("pose"):
+        _draw_latest_pose(axes, snapshot["pose"])
+    return _finish(figure, axes, title, out)
+
+
+def _draw_trajectory(axes, trajectory: np.ndarray) -> None:
+    x, y = trajectory[:, 1], trajectory[:, 2]
+    axes.plot(x, y, color=EDGE_YELLOW, lw=1.2, label="odometry-odometry edges")
+    step = max(1, len(trajectory) // 60)
+    qx, qy, qz, qw = trajectory[::step, 4:8].T
+    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
+    axes.quiver(
+        x[::step],
+        y[::step],
+        np.cos(yaw),
+        np.sin(yaw),
+        color=ODOMETRY_GREEN,
+        scale=40,
+        width=0.004,
+        label="odometry nodes",
+    )
+
+
+def _draw_latest_pose(axes, pose: dict) -> None:
+    center = np.array(pose["position"][:2])
+    covariance = np.array(pose["covariance"])[:2, :2]
+    axes.add_patch(
+        covariance_ellipse(
+            center, covariance, fill=False, ec="k", lw=1.0, label="3-sigma, latest pose"
         )
-        sigma = np.sqrt(np.diag(covariance))
-        axes.annotate(
-            f"kf {pose['keyframe']}\nσ {sigma[0]:.2f}/{sigma[1]:.2f} m",
-            center,
-            textcoords="offset points",
-            xytext=(8, 8),
-            fontsize=8,
-        )
+    )
+    sigma = np.sqrt(np.diag(covariance))
+    axes.annotate(
+        f"kf {pose['keyframe']}\nσ {sigma[0]:.2f}/{sigma[1]:.2f} m",
+        center,
+        textcoords="offset points",
+        xytext=(8, 8),
+        fontsize=8,
+    )
+
+
+def _finish(figure, axes, title: str, out: Path) -> list[Path]:
     handles, labels = axes.get_legend_handles_labels()
     unique = dict(zip(labels, handles, strict=True))
     axes.legend(unique.values(), unique.keys(), loc="best", fontsize=8)
