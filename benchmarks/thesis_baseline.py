@@ -40,7 +40,7 @@ def thesis_map(
             continue
         positions, rotations = interpolate_poses(stamps, poses, np.array([array.stamp]))
         rotation = rotations[0].as_matrix()
-        mount = navigation.frame(array.frame_id)
+        mount = navigation.frames[array.frame_id]
         for feature in array.features:
             body = mount.transformFrom(np.asarray(feature.position))
             world = positions[0] + rotation @ body

@@ -20,6 +20,20 @@ Vector3 = tuple[float, float, float]
 Quaternion = tuple[float, float, float, float]
 
 
+class SigmaBounds(StrictModel):
+    """The standard deviations (square roots of a covariance's eigenvalues) a sensor can honestly
+    report: below `low` it claims a precision no such sensor has, above `high` it says nothing."""
+
+    low: float = Field(gt=0)
+    high: float = Field(gt=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SigmaBounds:
+        if self.low >= self.high:
+            raise ValueError(f"low {self.low} must be below high {self.high}")
+        return self
+
+
 class FrameTransform(StrictModel):
     """A static transform sensor -> base_link, like a ROS static_transform_publisher.
 
@@ -52,6 +66,9 @@ class ImuConfig(StrictModel):
     noise: ImuNoise = ImuNoise()
     # Largest gap between two samples that is still integrated; a longer one is a dropout.
     max_sample_gap: float = Field(0.1, gt=0)  # s
+    # Physical bounds: a MEMS IMU's full scale (16 g, 2000 deg/s); beyond them it is a fault.
+    max_specific_force: float = Field(157.0, gt=0)  # m/s^2
+    max_angular_rate: float = Field(35.0, gt=0)  # rad/s
 
 
 class AttitudeConfig(StrictModel):
@@ -66,6 +83,7 @@ class AttitudeConfig(StrictModel):
     # AHRS errors are correlated in time; keyframe factors are inflated by this factor.
     correlation_inflation: float = Field(3.0, ge=1.0)
     max_time_offset: float = Field(0.05, gt=0)  # s, attitude to keyframe
+    sigma_bounds: SigmaBounds = SigmaBounds(low=1e-5, high=3.5)  # rad
 
 
 class GpsConfig(StrictModel):
@@ -78,6 +96,10 @@ class GpsConfig(StrictModel):
     # A fix whose reported sigma lies outside these bounds is refused as absurd.
     min_sigma: float = Field(0.002, gt=0)  # m
     max_sigma: float = Field(50.0, gt=0)  # m
+    # Physical bounds: no fix further than this from the map datum (a harbor, a survey area),
+    # none implying a speed over ground above `max_speed` since the last accepted one.
+    max_datum_distance: float = Field(100e3, gt=0)  # m
+    max_speed: float = Field(30.0, gt=0)  # m/s
     # Fixes of lower quality than this are refused (0 none, 1 single, 2 DGPS, 4 RTK fixed, 5 float).
     min_fix_type: int = Field(1, ge=0)
     # After this long refusing every fix the gate re-opens (robust kernel still on): the estimate,
@@ -104,6 +126,11 @@ class OdometryConfig(StrictModel):
     min_translation_sigma: float = Field(0.01, gt=0)  # m/sqrt(s)
     min_rotation_sigma: float = Field(0.002, gt=0)  # rad/sqrt(s)
     max_interpolation_gap: float = Field(0.5, gt=0)  # s between two odometry messages
+    # Physical bounds of what odometry reports (pose: m and rad alike; twist: m/s and rad/s).
+    pose_sigma_bounds: SigmaBounds = SigmaBounds(low=1e-6, high=1e5)
+    twist_sigma_bounds: SigmaBounds = SigmaBounds(low=1e-6, high=1e3)
+    max_speed: float = Field(30.0, gt=0)  # m/s, linear velocity magnitude
+    max_angular_rate: float = Field(35.0, gt=0)  # rad/s
 
 
 class DatumConfig(StrictModel):
@@ -164,6 +191,11 @@ class EstimatorConfig(StrictModel):
     lag: float = Field(1.0, gt=0)  # s
     # Capture times further ahead of the receive time than this are refused.
     max_future: float = Field(0.5, gt=0)  # s
+    # A capture time this far ahead of the newest accepted one is a clock glitch (a GPS week
+    # rollover, a receiver reset) and refused, unless this many measurements in a row agree on
+    # the new time base: then the clock has really changed and the estimator follows it.
+    max_stamp_jump: float = Field(10.0, gt=0)  # s
+    jump_confirmations: int = Field(20, ge=1)
     keyframes: KeyframePolicy = KeyframePolicy()
     initialization: InitializationConfig = InitializationConfig()
     # Not GTSAM's 0.1: there iSAM2 stayed about 26% above the batch optimum's graph cost (0.1% at
@@ -192,6 +224,11 @@ class DetectorConfig(StrictModel):
     movable_classes: list[str] = Field(default_factory=lambda: ["vessel", "unknown"])
     # Sigma on the unseen axis of a planar sensor (effectively unconstrained).
     planar_height_sigma: float = Field(100.0, gt=0)
+    # Physical bounds of a detection, in the sensor frame: range, position sigmas, size, speed.
+    max_range: float = Field(500.0, gt=0)  # m
+    sigma_bounds: SigmaBounds = SigmaBounds(low=1e-4, high=1e3)  # m
+    max_extent: float = Field(500.0, gt=0)  # m per axis
+    max_object_speed: float = Field(50.0, gt=0)  # m/s
 
 
 class LandmarkConfig(StrictModel):

@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter
-from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -24,7 +23,7 @@ from slam.geodesy import LocalFrame
 from slam.graph import Graph
 from slam.initialization import InitialState, initial_state, prior_factors
 from slam.intake import Ledger, admit, decision_for
-from slam.keyframes import KeyframeSchedule, constant_velocity
+from slam.keyframes import KeyframeSchedule, KeyframeTiming, constant_velocity
 from slam.landmarks import LandmarkBook
 from slam.measurements import Decision, FeatureArray, ImuSample, Measurement
 from slam.placement import LiveDetection, MotionState, PoseEstimate, Propagation
@@ -33,17 +32,9 @@ from slam.sensors import KINDS, kind_of
 from slam.sensors.base import Georeference, Interval, Keyframe, Sensor, Startup
 from slam.sensors.features import FeatureSensor
 from slam.sensors.imu import ImuSensor
-from slam.validation import OPTIMIZER_FAILURE, Refusal
+from slam.validation import OPTIMIZER_FAILURE, POISON, Refusal
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class KeyframeTiming:
-    keyframe: int
-    stamp: float
-    update_seconds: float
-    factors: int
 
 
 class Estimator:
@@ -53,14 +44,7 @@ class Estimator:
         self.config = config
         self.frames = vessel_frames(config)
         self.graph = Graph(config.estimator)
-        self.ledger = Ledger()
-        # The ledger's own (mutated, never replaced): decisions taken, counts, refusal reasons.
-        ledger = self.ledger
-        self.decisions, self.counts, self.refusals = (
-            ledger.decisions,
-            ledger.counts,
-            ledger.refusals,
-        )
+        self.ledger = Ledger()  # decisions taken, counts, refusal reasons
         self.startup = Startup()
         self.georeference = Georeference.from_config(config)
         self.sensors: dict[type, Sensor] = {
@@ -68,7 +52,7 @@ class Estimator:
         }
         self.imu: ImuSensor = self.sensors[ImuSample]
         self._features: FeatureSensor = self.sensors[FeatureArray]
-        self._buffer = ReorderBuffer(config.estimator.lag)
+        self._buffer = ReorderBuffer.from_config(config.estimator)
         self._policy = KeyframeSchedule(config.estimator.keyframes)
         self.now = float("-inf")
         self.keyframe_stamps: list[float] = []
@@ -94,6 +78,8 @@ class Estimator:
         refusal = admit(self.config, measurement, received_at, self._buffer)
         if refusal is not None:
             return self.ledger.refuse(measurement, refusal)
+        if len(self._buffer.jumps) > self.ledger.counts["clock_jumps"]:
+            self.ledger.clock_jump(*self._buffer.jumps[-1])
         self._buffer.push(measurement)
         self.sensors[type(measurement)].queued(measurement)
         self.ledger.counts[f"{kind_of(measurement).name}_queued"] += 1
@@ -121,6 +107,13 @@ class Estimator:
 
     def _process(self, measurement: Measurement) -> None:
         self.now = measurement.stamp
+        keyframes = self.num_keyframes
+        try:
+            self._apply(measurement)
+        except Exception as error:  # whatever one input breaks is its fault
+            self._poisoned(measurement, error, keyframes)
+
+    def _apply(self, measurement: Measurement) -> None:
         sensor = self.sensors[type(measurement)]
         try:
             sensor.process(measurement, self)
@@ -248,7 +241,7 @@ class Estimator:
                 sensor.factors_placed(result, offset)
             self._after_update(keyframe, time.perf_counter() - started)
         except RuntimeError as error:
-            self._recover(error, new_keyframe)
+            self._recover(error, keyframe.index if new_keyframe else keyframe.index + 1)
 
     def _after_update(self, keyframe: Keyframe, seconds: float) -> None:
         j, isam = keyframe.index, self.graph.isam
@@ -258,6 +251,8 @@ class Estimator:
         self.velocity_covariance = isam.marginalCovariance(V(j))
         velocity = isam.calculateEstimateVector(V(j))
         self.bias = isam.calculateEstimateConstantBias(B(j))
+        if not all(np.isfinite(a).all() for a in (pose.matrix(), covariance, velocity)):
+            raise RuntimeError(f"the estimate at keyframe {j} is not finite")
         # Only now, with marginals computed, is this update known to be good.
         self.graph.commit(keyframe.factors, keyframe.values)
         if self.filtered and self.filtered[-1].keyframe == j:
@@ -267,17 +262,26 @@ class Estimator:
         for sensor in self.sensors.values():
             sensor.keyframe_done(keyframe.stamp, self.bias)
 
-    def _recover(self, error: RuntimeError, new_keyframe: bool) -> None:
-        """iSAM2 threw: rebuild it from the factors accepted so far and drop this update's."""
-        lines = str(error).strip().splitlines()[0:2]
-        log.error("iSAM2 update failed at keyframe %d: %s", self.keyframe, lines)
+    def _recover(self, error: RuntimeError, keyframes: int) -> None:
+        """iSAM2 threw (or its estimate is not finite): drop this update's factors."""
+        log.error("iSAM2 update failed at keyframe %d: %s", self.keyframe, str(error)[:300])
         self.ledger.failure(self.keyframe_stamps[-1], OPTIMIZER_FAILURE, str(error))
         self.ledger.counts["optimizer_failures"] += 1
+        self._roll_back(keyframes)
+
+    def _poisoned(self, measurement: Measurement, error: Exception, keyframes: int) -> None:
+        """Processing `measurement` raised: refuse it as poison and roll back."""
+        log.error("poison %s at %.3f", kind_of(measurement).name, measurement.stamp, exc_info=error)
+        self.ledger.refuse(measurement, Refusal(POISON, f"{type(error).__name__}: {error}"))
+        self._roll_back(keyframes)
+
+    def _roll_back(self, keyframes: int) -> None:
+        """Back to the first `keyframes` keyframes and the factors accepted with them."""
+        del self.keyframe_stamps[keyframes:]
+        self.filtered = [p for p in self.filtered if p.keyframe < keyframes]
         self.graph.rebuild()
         for sensor in self.sensors.values():
             sensor.update_failed()
-        if new_keyframe:
-            self.keyframe_stamps.pop()
 
     # ------------------------------------------------------------------ results
 
@@ -290,7 +294,7 @@ class Estimator:
     def map_version(self) -> tuple[int, int]:
         """Changes whenever the map may have: an iSAM2 update moves landmarks, a processed frame
         adds observations, tentatives and tracks (none of which needs an update)."""
-        return self.graph.updates, self.counts["features_used"]
+        return self.graph.updates, self.ledger.counts["features_used"]
 
     @property
     def local_frame(self) -> LocalFrame | None:
@@ -382,7 +386,6 @@ class Estimator:
         return self._features.live_detections(self.now, self.predict)
 
     def status(self) -> dict:
-        used = sorted(k for k, v in self.ledger.inputs_used.items() if v)
         return {
             "initialized": self.initialized,
             "georeferenced": self.georeferenced,
@@ -391,9 +394,6 @@ class Estimator:
             "caught_up": not self._buffer.has_ready(),  # everything released is processed
             "watermark": self._buffer.watermark,
             "processed_until": self.now,
-            "inputs_used": used,
-            "mode": "+".join(used) or "none",
-            "counts": dict(self.counts),
-            "refusals": dict(self.refusals),
+            **self.ledger.summary(),
             "landmarks": dict(Counter(lm.state for lm in self.landmarks.live())),
         }

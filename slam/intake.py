@@ -17,7 +17,13 @@ from slam.config import SlamConfig
 from slam.measurements import Decision, FeatureArray, Measurement
 from slam.reorder import Watermark
 from slam.sensors import kind_of
-from slam.validation import Refusal, check_finite, check_time
+from slam.validation import (
+    CLOCK_JUMP,
+    Refusal,
+    check_field_bounds,
+    check_finite,
+    check_time,
+)
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +35,7 @@ def admit(
     enables the future-stamp check; `clock` knows what is too old to be put in order."""
     try:
         check_finite("stamp", np.array([measurement.stamp]))
+        check_field_bounds(measurement)
         kind_of(measurement).validate(config, measurement)
         check_time(config, measurement, received_at, clock)
     except Refusal as refusal:
@@ -57,6 +64,8 @@ class Ledger:
         self.inputs_used: Counter = Counter()
 
     def refuse(self, measurement: Measurement, refusal: Refusal, **extra) -> Decision:
+        if refusal.field is not None:
+            extra.setdefault("field", refusal.field)
         decision = decision_for(measurement, False, refusal.reason, refusal.detail, **extra)
         self.decisions.append(decision)
         self.refusals[refusal.reason] += 1
@@ -74,6 +83,23 @@ class Ledger:
         """An input contributed to the estimate (a measurement, or a part of one)."""
         self.counts[f"{input_name}_used"] += 1
         self.inputs_used[input_name] += 1
+
+    def summary(self) -> dict:
+        """The inputs used so far (and the mode they make), counts and refusal reasons."""
+        used = sorted(k for k, v in self.inputs_used.items() if v)
+        return {
+            "inputs_used": used,
+            "mode": "+".join(used) or "none",
+            "counts": dict(self.counts),
+            "refusals": dict(self.refusals),
+        }
+
+    def clock_jump(self, old: float, new: float) -> None:
+        """The measurements' clock moved ahead for good (`slam.reorder.Watermark`)."""
+        self.counts["clock_jumps"] += 1
+        detail = f"capture times jumped {new - old:.3f} s ahead (from {old:.3f} to {new:.3f})"
+        log.warning("clock jump: %s", detail)
+        self.failure(new, CLOCK_JUMP, detail)
 
     def failure(self, stamp: float, reason: str, detail: str) -> None:
         """Something that was no one measurement's fault (an update that could not be solved)."""

@@ -5,6 +5,7 @@ measurements or when forced."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
@@ -13,6 +14,16 @@ from gtsam.symbol_shorthand import X
 from slam.config import EstimatorConfig, KeyframePolicy
 from slam.placement import PoseEstimate
 from slam.sensors.base import Interval
+
+
+@dataclass
+class KeyframeTiming:
+    """One keyframe's iSAM2 update: how long it took and how many factors it added."""
+
+    keyframe: int
+    stamp: float
+    update_seconds: float
+    factors: int
 
 
 class KeyframeSchedule:

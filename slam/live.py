@@ -95,7 +95,7 @@ class LiveMap:
         self.config = config
         self._frames = vessel_frames(config)
         self._imu_params = imu_params(config, self._frames)
-        self._clock = Watermark(config.estimator.lag)
+        self._clock = Watermark.from_config(config.estimator)
         self._snapshot: EstimatorSnapshot | None = None
         self._propagation: Propagation | None = None
         self._imu: deque[ImuSample] = deque()

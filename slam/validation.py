@@ -6,7 +6,10 @@ Each failure has its own machine-readable reason so diagnostics can be counted a
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import operator
+from functools import cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,12 +22,14 @@ if TYPE_CHECKING:
 
 
 class Refusal(Exception):
-    """A measurement the estimator will not use, with a reason code and a human detail."""
+    """A measurement the estimator will not use, with a reason code, a human detail and, where
+    one field is at fault, its name."""
 
-    def __init__(self, reason: str, detail: str) -> None:
+    def __init__(self, reason: str, detail: str, field: str | None = None) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
         self.detail = detail
+        self.field = field
 
 
 NOT_A_NUMBER = "not_a_number"
@@ -46,22 +51,56 @@ NOT_INITIALIZED = "not_initialized"
 IMU_GAP = "imu_gap"
 UNKNOWN_DETECTOR = "unknown_detector"
 UNKNOWN_CLASS = "unknown_class"
+OUT_OF_BOUNDS = "out_of_bounds"
+POISON = "poison"
+DUPLICATE = "duplicate"
+CLOCK_JUMP = "clock_jump"
 
 
 def check_finite(name: str, array: np.ndarray) -> None:
-    # NaN and infinity both survive a sum, so one reduction clears the common (good) case.
-    if math.isfinite(array.sum()):
-        return
+    # NaN and infinity both survive a sum, so one reduction clears the common (good) case; a
+    # sum that overflows is checked element by element.
+    with np.errstate(over="ignore", invalid="ignore"):
+        if math.isfinite(array.sum()):
+            return
     if np.any(np.isnan(array)):
-        raise Refusal(NOT_A_NUMBER, f"{name} contains NaN: {array.tolist()}")
+        raise Refusal(NOT_A_NUMBER, f"{name} contains NaN: {array.tolist()}", name)
     if np.any(np.isinf(array)):
-        raise Refusal(INFINITE, f"{name} contains an infinite value: {array.tolist()}")
+        raise Refusal(INFINITE, f"{name} contains an infinite value: {array.tolist()}", name)
+
+
+_COMPARISONS = {"ge": operator.ge, "le": operator.le, "gt": operator.gt, "lt": operator.lt}
+
+
+@cache
+def _scalar_bounds(cls: type) -> tuple[tuple[str, tuple[tuple[str, float], ...]], ...]:
+    """The bounded scalar fields of a measurement dataclass (`slam.measurements.spec`)."""
+    bounded = []
+    for field in dataclasses.fields(cls):
+        spec = field.metadata.get("spec", {})
+        limits = tuple((op, spec[op]) for op in _COMPARISONS if op in spec)
+        if limits and spec.get("shape") is None:
+            bounded.append((field.name, limits))
+    return tuple(bounded)
+
+
+def check_field_bounds(measurement: Measurement) -> None:
+    """The bounds the wire schema enforces on each scalar field, for measurements that never
+    crossed the wire (a replay, an in-process front-end)."""
+    for name, limits in _scalar_bounds(type(measurement)):
+        value = getattr(measurement, name)
+        if value is None:
+            continue
+        check_finite(name, np.array([value], dtype=float))
+        for op, limit in limits:
+            if not _COMPARISONS[op](value, limit):
+                raise Refusal(OUT_OF_BOUNDS, f"{name} {value} is not {op} {limit}", name)
 
 
 def check_vector(name: str, value: np.ndarray | None, size: int) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
-        raise Refusal(BAD_SHAPE, f"{name} has shape {array.shape}, expected ({size},)")
+        raise Refusal(BAD_SHAPE, f"{name} has shape {array.shape}, expected ({size},)", name)
     check_finite(name, array)
     return array
 
@@ -70,26 +109,52 @@ def check_covariance(name: str, value: np.ndarray, size: int) -> np.ndarray:
     """A finite, symmetric, positive-definite `size` x `size` matrix, or a Refusal."""
     matrix = np.asarray(value, dtype=float)
     if matrix.shape != (size, size):
-        raise Refusal(BAD_SHAPE, f"{name} has shape {matrix.shape}, expected ({size}, {size})")
+        raise Refusal(
+            BAD_SHAPE, f"{name} has shape {matrix.shape}, expected ({size}, {size})", name
+        )
     check_finite(name, matrix)
     scale = max(float(np.max(np.abs(matrix))), 1e-300)
     if not np.allclose(matrix, matrix.T, rtol=1e-6, atol=1e-9 * scale):
-        raise Refusal(COVARIANCE_NOT_PD, f"{name} is not symmetric")
+        raise Refusal(COVARIANCE_NOT_PD, f"{name} is not symmetric", name)
     try:
         np.linalg.cholesky(matrix)
     except np.linalg.LinAlgError:
         eig = np.linalg.eigvalsh(matrix)
         raise Refusal(
-            COVARIANCE_NOT_PD, f"{name} is not positive definite (eigenvalues {eig.tolist()})"
+            COVARIANCE_NOT_PD, f"{name} is not positive definite (eigenvalues {eig.tolist()})", name
         ) from None
     return matrix
 
 
+def check_sigmas(name: str, covariance: np.ndarray, bounds, unit: str) -> None:
+    """A covariance (already positive definite) whose sigmas lie within `bounds` (SigmaBounds)."""
+    sigmas = np.sqrt(np.linalg.eigvalsh(covariance))
+    if sigmas.min() < bounds.low or sigmas.max() > bounds.high:
+        raise Refusal(
+            COVARIANCE_ABSURD,
+            f"{name} sigmas {np.format_float_scientific(sigmas.min(), 3)} to "
+            f"{np.format_float_scientific(sigmas.max(), 3)} {unit} outside "
+            f"[{bounds.low}, {bounds.high}]",
+            name,
+        )
+
+
+def check_magnitude(name: str, vector: np.ndarray, limit: float, unit: str) -> None:
+    """A vector no longer than a physical `limit`."""
+    with np.errstate(over="ignore"):  # an overflowing norm is inf, over any limit
+        magnitude = float(np.linalg.norm(vector))
+    if magnitude > limit:
+        raise Refusal(
+            OUT_OF_BOUNDS, f"{name} magnitude {magnitude:.6g} {unit} exceeds {limit} {unit}", name
+        )
+
+
 def check_quaternion(name: str, value: np.ndarray | None) -> np.ndarray:
     q = check_vector(name, value, 4)
-    norm = float(np.linalg.norm(q))
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > 1e-3:
-        raise Refusal(BAD_QUATERNION, f"{name} has norm {norm:.6f}, expected 1")
+        raise Refusal(BAD_QUATERNION, f"{name} has norm {norm:.6f}, expected 1", name)
     return q / norm
 
 
@@ -116,6 +181,16 @@ def check_time(
             FUTURE_TIMESTAMP,
             f"stamp {measurement.stamp:.3f} is {measurement.stamp - received_at:.3f} s "
             "ahead of the receive time",
+            "stamp",
+        )
+    ahead = buffer.jump_ahead(measurement.stamp)
+    if ahead and not buffer.confirm_jump(measurement.stamp):
+        raise Refusal(
+            FUTURE_TIMESTAMP,
+            f"stamp {measurement.stamp:.3f} is {ahead:.3f} s ahead of the newest capture time "
+            f"(more than {config.estimator.max_stamp_jump} s: a clock jump needs "
+            f"{config.estimator.jump_confirmations} measurements in a row to agree)",
+            "stamp",
         )
     if buffer.is_too_old(measurement.stamp):
         behind = buffer.watermark - measurement.stamp
@@ -123,4 +198,5 @@ def check_time(
             TOO_OLD,
             f"stamp {measurement.stamp:.3f} is {behind:.3f} s behind the newest measurement "
             f"(lag {config.estimator.lag} s)",
+            "stamp",
         )

@@ -65,7 +65,8 @@ def test_soundings_lie_on_the_bottom_below_the_smoothed_track(tmp_path):
     write_measurements(path, "nautilus", merged)  # through the wire schema and back
     estimator = run_recording(path, vessel()).estimator
     layer = map_snapshot(estimator, include_trajectory=True)["soundings"]
-    assert estimator.counts["depth_used"] == len(layer) >= len(soundings) - 4  # before the start
+    used = estimator.ledger.counts["depth_used"]
+    assert used == len(layer) >= len(soundings) - 4  # some before the start
     keyframes = estimator.keyframe_stamps
     for entry in layer:
         assert keyframes[entry["keyframe"]] <= entry["stamp"] + 1e-6

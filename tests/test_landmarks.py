@@ -130,7 +130,7 @@ def test_late_detection_lands_at_capture_time_and_changes_nothing(runs):
         if isinstance(m, FeatureArray) and m.stamp == stamp
     )
     assert any(m.stamp > stamp for m in run.measurements[:index])
-    refused = [d for d in estimator.decisions if d.stamp == stamp and not d.accepted]
+    refused = [d for d in estimator.ledger.decisions if d.stamp == stamp and not d.accepted]
     assert not refused
     assert any(s == stamp and lid >= 0 for s, _, lid in estimator.associations)
     on_time = run.scenario.model_copy(update={"late_detections": []})
@@ -154,7 +154,7 @@ def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
     )
     scenario = scenario.model_copy(update={"objects": [*scenario.objects, leaving]})
     run, estimator = _run(scenario)
-    assert estimator.counts["landmark_factors_removed"] > 0
+    assert estimator.ledger.counts["landmark_factors_removed"] > 0
     tracks = [
         lm
         for lm in [*estimator.landmarks.live(), *estimator.landmarks.dropped_tracks]

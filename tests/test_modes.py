@@ -70,7 +70,7 @@ def test_gtsam_failure_is_refused_and_estimator_goes_on():
     for measurement in run.measurements:
         estimator.add(measurement)
     estimator.flush()
-    failures = [d for d in estimator.decisions if d.reason == OPTIMIZER_FAILURE]
+    failures = [d for d in estimator.ledger.decisions if d.reason == OPTIMIZER_FAILURE]
     assert faulty.injected
     assert len(failures) == 1 and "Indeterminate" in failures[0].detail
     assert failures[0].key is None  # no one input's fault: reported as the estimator's

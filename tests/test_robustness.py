@@ -44,7 +44,7 @@ def test_outliers_each_refused_with_reason(clean_and_multipath):
         )
     ]
     assert len(outlier_stamps) == 11
-    refused = {d.stamp: d for d in estimator.decisions if not d.accepted and d.kind == "gps"}
+    refused = {d.stamp: d for d in estimator.ledger.decisions if not d.accepted and d.kind == "gps"}
     for stamp in outlier_stamps:
         assert refused[stamp].reason == GPS_OUTLIER
         assert "NIS" in refused[stamp].detail
@@ -98,4 +98,4 @@ def test_shuffled_within_lag_gives_same_trajectory():
         for (_, p), (_, q) in zip(a, b, strict=True)
     ]
     assert max(gaps) < 0.01
-    assert not [d for d in out_of_order.decisions if not d.accepted]
+    assert not [d for d in out_of_order.ledger.decisions if not d.accepted]

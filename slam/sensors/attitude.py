@@ -10,7 +10,13 @@ from gtsam.symbol_shorthand import X
 from slam.config import SlamConfig
 from slam.measurements import Attitude
 from slam.sensors.base import Context, Keyframe, Sensor
-from slam.validation import check_covariance, check_enabled, check_frame, check_quaternion
+from slam.validation import (
+    check_covariance,
+    check_enabled,
+    check_frame,
+    check_quaternion,
+    check_sigmas,
+)
 
 
 def validate(config: SlamConfig, attitude: Attitude) -> None:
@@ -18,7 +24,8 @@ def validate(config: SlamConfig, attitude: Attitude) -> None:
     check_frame(config, attitude.frame_id, config.attitude.frame_id)
     check_quaternion("quaternion_xyzw", attitude.quaternion_xyzw)
     if attitude.covariance is not None:
-        check_covariance("covariance", attitude.covariance, 3)
+        covariance = check_covariance("covariance", attitude.covariance, 3)
+        check_sigmas("covariance", covariance, config.attitude.sigma_bounds, "rad")
 
 
 def attitude_to_base(attitude: Attitude, frames: dict[str, gtsam.Pose3]) -> gtsam.Rot3:

@@ -46,13 +46,15 @@ class Georeference:
 
     local_frame: LocalFrame | None = None
     by_gps: bool = False  # tied by GPS fixes, not only by a configured datum
+    configured: bool = False  # the datum is the config's (else the first fix's)
 
     @classmethod
     def from_config(cls, config: SlamConfig) -> Georeference:
         datum = config.datum
         if datum.latitude_deg is None:
             return cls()
-        return cls(LocalFrame(Datum(datum.latitude_deg, datum.longitude_deg, datum.altitude_m)))
+        frame = LocalFrame(Datum(datum.latitude_deg, datum.longitude_deg, datum.altitude_m))
+        return cls(frame, configured=True)
 
 
 @dataclass

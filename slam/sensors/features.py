@@ -9,20 +9,23 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
 
-from slam.config import SlamConfig
+from slam.config import DetectorConfig, SlamConfig
 from slam.landmarks import AMBIGUOUS, MOVING, STATIC, Landmark, LandmarkBook, Observation
-from slam.measurements import FeatureArray
+from slam.measurements import Feature, FeatureArray
 from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
 from slam.sensors.base import Context, Keyframe, Sensor
 from slam.validation import (
     BAD_SHAPE,
     NOT_INITIALIZED,
+    OUT_OF_BOUNDS,
     UNKNOWN_CLASS,
     UNKNOWN_DETECTOR,
     Refusal,
     check_covariance,
     check_frame,
+    check_magnitude,
     check_quaternion,
+    check_sigmas,
     check_vector,
 )
 
@@ -37,21 +40,37 @@ def validate(config: SlamConfig, array: FeatureArray) -> None:
         )
     check_frame(config, array.frame_id, detector.frame_id)
     for i, feature in enumerate(array.features):
-        if feature.object_class not in detector.classes:
+        _validate_feature(detector, f"features[{i}]", feature)
+
+
+def _validate_feature(detector: DetectorConfig, name: str, feature: Feature) -> None:
+    if feature.object_class not in detector.classes:
+        raise Refusal(
+            UNKNOWN_CLASS,
+            f"{name}.class {feature.object_class!r} is not among {detector.classes}",
+            f"{name}.class",
+        )
+    position = check_vector(f"{name}.position", feature.position, 3)
+    check_magnitude(f"{name}.position", position, detector.max_range, "m")
+    covariance = check_covariance(f"{name}.covariance", feature.covariance, 3)
+    check_sigmas(f"{name}.covariance", covariance, detector.sigma_bounds, "m")
+    if not 0.0 <= feature.confidence <= 1.0:
+        raise Refusal(
+            BAD_SHAPE, f"{name}.confidence {feature.confidence} not in [0, 1]", f"{name}.confidence"
+        )
+    if feature.velocity is not None:
+        velocity = check_vector(f"{name}.velocity", feature.velocity, 3)
+        check_magnitude(f"{name}.velocity", velocity, detector.max_object_speed, "m/s")
+    if feature.extent is not None:
+        extent = check_vector(f"{name}.extent", feature.extent, 3)
+        if np.any(extent < 0) or np.any(extent > detector.max_extent):
             raise Refusal(
-                UNKNOWN_CLASS,
-                f"features[{i}].class {feature.object_class!r} is not among {detector.classes}",
+                OUT_OF_BOUNDS,
+                f"{name}.extent {extent.tolist()} m outside [0, {detector.max_extent}] per axis",
+                f"{name}.extent",
             )
-        check_vector(f"features[{i}].position", feature.position, 3)
-        check_covariance(f"features[{i}].covariance", feature.covariance, 3)
-        if not 0.0 <= feature.confidence <= 1.0:
-            raise Refusal(BAD_SHAPE, f"features[{i}].confidence {feature.confidence} not in [0, 1]")
-        for name in ("velocity", "extent"):
-            value = getattr(feature, name)
-            if value is not None:
-                check_vector(f"features[{i}].{name}", value, 3)
-        if feature.orientation_xyzw is not None:
-            check_quaternion(f"features[{i}].orientation_xyzw", feature.orientation_xyzw)
+    if feature.orientation_xyzw is not None:
+        check_quaternion(f"{name}.orientation_xyzw", feature.orientation_xyzw)
 
 
 class FeatureSensor(Sensor):

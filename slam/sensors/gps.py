@@ -23,6 +23,7 @@ from slam.validation import (
     FIX_QUALITY,
     GPS_OUTLIER,
     NOT_GEOREFERENCED,
+    OUT_OF_BOUNDS,
     Refusal,
     check_covariance,
     check_enabled,
@@ -117,14 +118,22 @@ class GpsSensor(Sensor):
         self._heading: GnssMotion | None = None
         self._velocity: GnssMotion | None = None
         self._last_used = float("-inf")
+        self._last_fix: tuple[float, np.ndarray, float] | None = None  # stamp, antenna, sigma
         self._rejecting_since: float | None = None
 
     # ---------------------------------------------------------------- measurements
 
     def process(self, fix: GpsFix, context: Context) -> None:
         antenna = self._antenna_in_map(fix, context)
+        try:
+            self._check_plausible(fix, antenna)
+        except Refusal:
+            if context.initialized:
+                raise
+            antenna = self._restart_startup(fix, context)
         if not context.initialized:
             context.startup.fixes.append((fix, antenna))
+            self._remember(fix, antenna)
             return
         context.bring_to(fix.stamp)
         # Heading and Doppler velocity do not share the position's multipath: kept either way.
@@ -144,13 +153,56 @@ class GpsSensor(Sensor):
         self._rejecting_since = None
         self._pending.append(PendingFix(fix.stamp, antenna, covariance, predicted))
         self._last_used = fix.stamp
+        self._remember(fix, antenna)
         context.ledger.accept(fix, nis=nis)
 
     def seed(self, fix: GpsFix, antenna: np.ndarray, context: Context) -> None:
         """The fix the first keyframe sits on is a measurement too."""
         self._pending.append(PendingFix(fix.stamp, antenna, np.asarray(fix.covariance), antenna))
         self._last_used = fix.stamp
+        self._remember(fix, antenna)
         context.ledger.accept(fix)
+
+    def _check_plausible(self, fix: GpsFix, antenna: np.ndarray) -> None:
+        """Refuse what no boat's receiver can see: far from the datum, or faster than a boat."""
+        gps = self.config.gps
+        distance = float(np.linalg.norm(antenna[:2]))
+        if distance > gps.max_datum_distance:
+            raise Refusal(
+                OUT_OF_BOUNDS,
+                f"fix {distance:.0f} m from the map datum (at most {gps.max_datum_distance:.0f} m)",
+                "position",
+            )
+        if self._last_fix is None:
+            return
+        stamp, position, sigma = self._last_fix
+        elapsed = max(fix.stamp - stamp, 0.0)
+        jump = float(np.linalg.norm(antenna[:2] - position[:2]))
+        own_sigma = float(np.sqrt(np.linalg.eigvalsh(fix.covariance).max()))
+        # Over a second at least: a jump of a few metres between fixes is the gate's to judge.
+        if jump > gps.max_speed * max(elapsed, 1.0) + 5.0 * (sigma + own_sigma):
+            raise Refusal(
+                OUT_OF_BOUNDS,
+                f"fix {jump:.1f} m from the last accepted one {elapsed:.2f} s earlier: faster "
+                f"than {gps.max_speed} m/s",
+                "position",
+            )
+
+    def _restart_startup(self, fix: GpsFix, context: Context) -> np.ndarray:
+        """Before the start, fixes that disagree beyond physics leave no way to tell the wild one:
+        the newest wins (a wild one is outvoted by the next good fix), and so does its datum."""
+        log.warning("start-up fixes disagree at %.3f: starting over from this fix", fix.stamp)
+        context.startup.fixes.clear()
+        self._last_fix = None
+        if not context.georeference.configured:
+            context.georeference.local_frame = None
+        antenna = self._antenna_in_map(fix, context)
+        self._check_plausible(fix, antenna)  # still too far from a configured datum: refused
+        return antenna
+
+    def _remember(self, fix: GpsFix, antenna: np.ndarray) -> None:
+        sigma = float(np.sqrt(np.linalg.eigvalsh(fix.covariance).max()))
+        self._last_fix = (fix.stamp, antenna, sigma)
 
     def _antenna_in_map(self, fix: GpsFix, context: Context) -> np.ndarray:
         georeference = context.georeference

@@ -10,7 +10,14 @@ from gtsam.symbol_shorthand import B, V, X
 from slam.config import SlamConfig
 from slam.measurements import ImuSample
 from slam.sensors.base import Context, Interval, Sensor, Startup
-from slam.validation import IMU_GAP, Refusal, check_enabled, check_frame, check_vector
+from slam.validation import (
+    IMU_GAP,
+    Refusal,
+    check_enabled,
+    check_frame,
+    check_magnitude,
+    check_vector,
+)
 
 
 def validate(config: SlamConfig, sample: ImuSample) -> None:
@@ -18,6 +25,8 @@ def validate(config: SlamConfig, sample: ImuSample) -> None:
     check_frame(config, sample.frame_id, config.imu.frame_id)
     check_vector("accel", sample.accel, 3)
     check_vector("gyro", sample.gyro, 3)
+    check_magnitude("accel", sample.accel, config.imu.max_specific_force, "m/s^2")
+    check_magnitude("gyro", sample.gyro, config.imu.max_angular_rate, "rad/s")
 
 
 def imu_params(config: SlamConfig, frames: dict[str, gtsam.Pose3]):

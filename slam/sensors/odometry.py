@@ -18,7 +18,9 @@ from slam.validation import (
     Refusal,
     check_covariance,
     check_enabled,
+    check_magnitude,
     check_quaternion,
+    check_sigmas,
     check_vector,
 )
 
@@ -45,13 +47,18 @@ def validate(config: SlamConfig, odom: Odometry) -> None:
         check_quaternion("quaternion_xyzw", odom.quaternion_xyzw)
         if odom.pose_covariance is None:
             raise Refusal(COVARIANCE_MISSING, "odometry pose needs its 6x6 covariance")
-        check_covariance("pose_covariance", odom.pose_covariance, 6)
+        covariance = check_covariance("pose_covariance", odom.pose_covariance, 6)
+        check_sigmas("pose_covariance", covariance, config.odometry.pose_sigma_bounds, "m|rad")
     if has_twist:
         check_vector("linear_velocity", odom.linear_velocity, 3)
         check_vector("angular_velocity", odom.angular_velocity, 3)
         if odom.twist_covariance is None:
             raise Refusal(COVARIANCE_MISSING, "odometry twist needs its 6x6 covariance")
-        check_covariance("twist_covariance", odom.twist_covariance, 6)
+        covariance = check_covariance("twist_covariance", odom.twist_covariance, 6)
+        check_sigmas("twist_covariance", covariance, config.odometry.twist_sigma_bounds, "m|rad/s")
+        check_magnitude("linear_velocity", odom.linear_velocity, config.odometry.max_speed, "m/s")
+        limit = config.odometry.max_angular_rate
+        check_magnitude("angular_velocity", odom.angular_velocity, limit, "rad/s")
 
 
 class OdometrySensor(Sensor):

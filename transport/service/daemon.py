@@ -28,7 +28,9 @@ from slam.errors import DaemonError
 from slam.live import LiveMap
 from slam.measurements import Decision
 from slam.sensors import KINDS
+from slam.validation import DUPLICATE
 from transport.service.config import ServiceConfig
+from transport.service.duplicates import RecentMessages, capture_stamp
 from transport.service.estimator_process import EstimatorProcess, percentiles, segment_paths
 from transport.service.messages import (
     Failed,
@@ -93,6 +95,8 @@ class Daemon:
         self.queries: queue.Queue[tuple[str, zenoh.Query, float]] = queue.Queue(
             maxsize=config.daemon.queues.queries
         )
+        # Twice the reorder lag: a duplicate any older is refused as too old.
+        self._recent = RecentMessages(2 * config.estimator.lag)
         self.dropped: Counter = Counter()
         self.counts: Counter = Counter()
         self.max_depth = 0
@@ -281,6 +285,7 @@ class Daemon:
                         time.time(),
                         decision.reason,
                         decision.detail,
+                        decision.extra.get("field"),
                         capture_stamp=decision.stamp,
                     )
             case Reply(request, payload):
@@ -315,6 +320,11 @@ class Daemon:
             message = self._decode(item)
         except SchemaError as error:
             self._diagnose(item.key, item.received, "invalid_message", str(error), error.field)
+            return
+        if self._recent.seen_before(item.key, message):
+            stamp = capture_stamp(message)
+            detail = f"the same {message.schema_} message at {stamp:.6f} came before"
+            self._diagnose(item.key, item.received, DUPLICATE, detail, capture_stamp=stamp)
             return
         self._record(message, item.received)
         measurements = to_measurements(message)
@@ -395,8 +405,15 @@ class Daemon:
 
     def _publish_pose(self) -> None:
         estimate = self.live.predict(self.live.newest_stamp)
-        if estimate is not None:
-            self._pose_pub.put(encode(pose_message(self.live, estimate)))
+        if estimate is None:
+            return
+        try:
+            message = pose_message(self.live, estimate)
+        except ValueError as error:  # pydantic's: a non-finite pose is never published
+            key = f"{self.prefix}/slam/estimator"
+            self._diagnose(key, time.time(), "non_finite_estimate", str(error).splitlines()[0])
+            return
+        self._pose_pub.put(encode(message))
 
     def _publish_live(self, message: FeatureArrayMsg) -> None:
         """A new detection frame, placed on arrival: pushed at once, for an autopilot that

@@ -95,7 +95,7 @@ class _Worker:
 
     def start(self, data_dir: Path) -> None:
         recovered = recover(self.estimator, data_dir)
-        self.reported = len(self.estimator.decisions)
+        self.reported = len(self.estimator.ledger.decisions)
         log.info("recovered %d messages, %d keyframes", recovered, self.estimator.num_keyframes)
         snapshot = snapshot_of(self.estimator)
         self.map_sent = self.estimator.map_version
@@ -148,7 +148,7 @@ class _Worker:
         return (self.estimator.map_version, self.estimator.processed_until, self.consumed)
 
     def _report(self) -> None:
-        decisions = self.estimator.decisions
+        decisions = self.estimator.ledger.decisions
         if len(decisions) > self.reported:
             refused = [d for d in decisions[self.reported :] if not d.accepted]
             self.reported = len(decisions)

@@ -53,7 +53,7 @@ def summarize(estimator: Estimator, messages: int, span: float, wall: float) -> 
     updates = np.array([t.update_seconds for t in estimator.timings]) * 1e3
     refusals = [
         {"stamp": d.stamp, "kind": d.kind, "reason": d.reason, "detail": d.detail}
-        for d in estimator.decisions
+        for d in estimator.ledger.decisions
         if not d.accepted
     ]
     frame = estimator.local_frame

@@ -17,7 +17,7 @@ from slam.measurements import ImuSample, Measurement
 from transport.wire.schema import (
     Message,
     SchemaError,
-    decode_input,
+    decode_recorded,
     encode,
     from_measurement,
     from_measurements,
@@ -125,8 +125,7 @@ def read_messages(path: Path) -> Iterator[tuple[float, Message]]:
             if not line.endswith("\n"):
                 return  # the process died while writing this line: it was never acknowledged
             try:
-                entry = json.loads(line)
-                message = decode_input(entry["message"])
-            except (json.JSONDecodeError, KeyError, SchemaError) as error:
+                received, message = decode_recorded(line)
+            except SchemaError as error:
                 raise RecordingError(f"{path}:{number}: {error}") from None
-            yield float(entry["received"]), message
+            yield received, message

@@ -65,6 +65,14 @@ class Message(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class StrictMessage(Message):
+    """An input message: strict types on decode, so a bool or a numeric string is refused where
+    a number belongs and a number or string where a bool does (JSON arrays still read as
+    tuples). Built from the project's own dataclasses, it is validated laxly (numpy's lists)."""
+
+    model_config = ConfigDict(strict=True)
+
+
 # ---------------------------------------------------------------- generated from the dataclasses
 
 
@@ -115,7 +123,7 @@ def _fields(cls: type, skip: tuple[str, ...] = ()) -> dict[str, tuple[Any, Any]]
 @cache
 def item_model(cls: type) -> type[Message]:
     """The wire model of a nested dataclass (a feature in a feature array)."""
-    return create_model(f"{cls.__name__}Msg", __base__=Message, **_fields(cls))
+    return create_model(f"{cls.__name__}Msg", __base__=StrictMessage, **_fields(cls))
 
 
 def _schema_field(schema: str) -> tuple[Any, Any]:
@@ -130,11 +138,13 @@ def message_model(kind: SensorKind) -> type[Message]:
         fields = _fields(cls)
     else:
         shared = {name: spec for name, spec in _fields(cls).items() if name in BATCH_SHARED}
-        item = create_model(f"{cls.__name__}Item", __base__=Message, **_fields(cls, BATCH_SHARED))
+        item_fields = _fields(cls, BATCH_SHARED)
+        item = create_model(f"{cls.__name__}Item", __base__=StrictMessage, **item_fields)
         batch = (list[item], Field(min_length=1, max_length=MAX_BATCH))
         fields = {**shared, kind.batch: batch}
     name = f"{cls.__name__}{'Batch' if kind.batch else ''}Msg"
-    model = create_model(name, __base__=Message, schema_=_schema_field(kind.schema), **fields)
+    schema = _schema_field(kind.schema)
+    model = create_model(name, __base__=StrictMessage, schema_=schema, **fields)
     model.__doc__ = cls.__doc__
     return model
 
@@ -144,6 +154,16 @@ _MODELS = tuple(message_model(kind) for kind in KINDS)
 InputMessage = Annotated[typing.Union[_MODELS], Field(discriminator="schema_")]  # noqa: UP007
 _INPUT = TypeAdapter(InputMessage)
 INPUT_SCHEMAS = tuple(_BY_SCHEMA)
+
+
+class _RecordedLine(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+    key: str | None = None  # the key it came in on, under the vessel's prefix
+    received: Finite  # s since epoch
+    message: InputMessage
+
+
+_RECORDED = TypeAdapter(_RecordedLine)
 FeatureArrayMsg = message_model(kind_named("features"))
 ImuBatchMsg = message_model(kind_named("imu"))
 
@@ -156,19 +176,32 @@ class SchemaError(ValueError):
         self.field = field
 
 
-def decode_input(payload: bytes | str | dict) -> Message:
-    """Validate a JSON payload (or an already parsed object) as one of the input messages."""
+def decode_input(payload: bytes | str) -> Message:
+    """Validate a JSON payload as one of the input messages, strictly typed."""
     try:
-        if isinstance(payload, dict):
-            return _INPUT.validate_python(payload)
         return _INPUT.validate_json(payload)
     except ValidationError as error:
-        first = error.errors()[0]
-        location = ".".join(str(p) for p in first["loc"] if p not in INPUT_SCHEMAS) or "message"
-        if first["type"] in ("union_tag_invalid", "union_tag_not_found"):
-            location = "schema"
-        message = first["msg"].replace("'schema_' | ", "")
-        raise SchemaError(location.replace("schema_", "schema"), message) from None
+        raise _schema_error(error) from None
+
+
+def decode_recorded(line: bytes | str) -> tuple[float, Message]:
+    """One recording line (`{"received": s since epoch, "message": {...}}`) -> both, validated
+    as strictly as on the wire in one pass."""
+    try:
+        entry = _RECORDED.validate_json(line)
+    except ValidationError as error:
+        raise _schema_error(error) from None
+    return entry.received, entry.message
+
+
+def _schema_error(error: ValidationError) -> SchemaError:
+    """The first offending field, named as on the wire (the union's tags left out)."""
+    first = error.errors()[0]
+    location = ".".join(str(p) for p in first["loc"] if p not in INPUT_SCHEMAS) or "message"
+    if first["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        location = "schema"
+    message = first["msg"].replace("'schema_' | ", "")
+    return SchemaError(location.replace("schema_", "schema"), message)
 
 
 def encode(message: Message) -> str:
@@ -251,11 +284,11 @@ def from_measurements(measurements: list[Measurement]) -> Message:
     if kind.batch is None:
         if len(measurements) != 1:
             raise ValueError(f"{kind.name} measurements travel one per message")
-        return model.model_validate(_wire_dict(measurements[0]))
+        return model.model_validate(_wire_dict(measurements[0]), strict=False)
     items = [_wire_dict(m) for m in measurements]
     shared = {name: items[0][name] for name in BATCH_SHARED}
     batch = [{k: v for k, v in item.items() if k not in BATCH_SHARED} for item in items]
-    return model.model_validate({**shared, kind.batch: batch})
+    return model.model_validate({**shared, kind.batch: batch}, strict=False)
 
 
 def key_for(message: Message) -> str:
