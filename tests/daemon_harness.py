@@ -175,5 +175,23 @@ class DaemonProcess:
         self.stop()
 
 
+PROBE = f"{PREFIX}/sensors/probe"
+
+
+def listen_diagnostics(daemon: DaemonProcess, publisher: SlamClient):
+    """(diagnostics list, subscription): subscribed, and known to the daemon, since a probe's
+    diagnostic came back (the probes themselves cleared)."""
+    diagnostics: list[dict] = []
+    subscription = daemon.client.subscribe_diagnostics(diagnostics.append)
+
+    def answered() -> bool:
+        publisher.session.put(PROBE, b"probe")
+        return any(d["key"] == PROBE for d in diagnostics)
+
+    wait_until(answered, 20, "diagnostics subscription")
+    diagnostics.clear()
+    return diagnostics, subscription
+
+
 class _ExitedEarly(RuntimeError):
     """The daemon process ended before it came up (e.g. its port was taken)."""

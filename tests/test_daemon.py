@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
+from tests.daemon_harness import PREFIX, PROBE, DaemonProcess, listen_diagnostics, wait_until
 from tests.factories import scenario, vessel
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
@@ -135,19 +135,9 @@ def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):
         pub.publish_recording(path, speed=40.0, stop=count // 2)
         daemon.wait_received(count // 2)
         before = daemon.client.map(trajectory=True)
-        diagnostics = []
-        subscription = daemon.client.subscribe_diagnostics(diagnostics.append)
+        diagnostics, subscription = listen_diagnostics(daemon, pub)
         gps = f"{PREFIX}/sensors/gps"
-
-        probe = f"{PREFIX}/sensors/probe"
-
-        def answered() -> bool:
-            # Readiness: the daemon knows of our subscriber once a probe's diagnostic comes back.
-            pub.session.put(probe, b"probe")
-            return any(d["key"] == probe for d in diagnostics)
-
-        wait_until(answered, 20, "diagnostics subscription")
-        diagnostics.clear()
+        probe = PROBE
         good = json.loads(
             next(m for _, m in read_messages(path) if m.schema_ == "asv.gps_fix/1").model_dump_json(
                 by_alias=True

@@ -23,7 +23,7 @@ from transport.service.client import SlamClient
 from transport.service.config import ServiceConfig
 from transport.service.configfile import dump_toml, load_vessel
 from transport.service.daemon import Daemon
-from transport.service.logs import configure_logging
+from transport.service.logs import configure_logging, json_stderr
 from transport.tools.demo import run_demo
 from transport.tools.replay import replay
 from transport.tools.simulate import load_scenario, scenario_names, simulate
@@ -221,13 +221,33 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if getattr(args, "connect", "absent") is None:
         args.connect = ["tcp/127.0.0.1:7447"]
-    configure_logging(logging.DEBUG if args.verbose else logging.WARNING, args.log_format == "json")
+    json_lines = args.log_format == "json"
+    if json_lines:
+        json_stderr()
+    configure_logging(logging.DEBUG if args.verbose else logging.WARNING, json_lines)
     try:
         args.run(args)
     except SlamError as error:
-        print(f"slam: error: {error}", file=sys.stderr)
+        _fail(f"slam: error: {error}", json_lines)
         return 2
+    except KeyboardInterrupt:
+        return 130
+    except Exception as error:  # a bug: one line for the user, the traceback in the log
+        log.debug("internal error", exc_info=error)
+        _fail(
+            f"slam: internal error: {type(error).__name__}: {error} (-v for the traceback)",
+            json_lines,
+        )
+        return 3
     return 0
+
+
+def _fail(line: str, json_lines: bool) -> None:
+    """The one line an error becomes (a JSON record with --log-format json)."""
+    if json_lines:
+        log.error(line)
+    else:
+        print(line, file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from slam.measurements import Decision
 from slam.sensors import KINDS
 from slam.validation import DUPLICATE
 from transport.service.config import ServiceConfig
-from transport.service.duplicates import RecentMessages, capture_stamp
+from transport.service.duplicates import RecentMessages
 from transport.service.estimator_process import EstimatorProcess, percentiles, segment_paths
 from transport.service.messages import (
     Failed,
@@ -55,6 +55,7 @@ from transport.wire.schema import (
     FeatureArrayMsg,
     Message,
     SchemaError,
+    capture_stamp,
     decode_input,
     encode,
     key_for,

@@ -6,15 +6,7 @@ from __future__ import annotations
 import hashlib
 from collections import deque
 
-from transport.wire.schema import Message, encode
-
-
-def capture_stamp(message: Message) -> float:
-    """A message's capture time (s since epoch); a batch's is its newest sample's."""
-    stamp = getattr(message, "stamp", None)
-    if stamp is not None:
-        return float(stamp)
-    return max(float(item.stamp) for item in message.samples)
+from transport.wire.schema import Message, capture_stamp, encode
 
 
 class RecentMessages:

@@ -27,6 +27,7 @@ import numpy as np
 
 from slam.estimator import Estimator
 from slam.live import snapshot_of
+from slam.validation import POISON
 from transport.service.config import ServiceConfig
 from transport.service.logs import JsonFormatter, configure_logging
 from transport.service.messages import (
@@ -41,9 +42,9 @@ from transport.service.messages import (
     Stop,
     Stopped,
 )
+from transport.service.quarantine import Quarantine
 from transport.service.views import graph, map_snapshot
 from transport.wire.recording import read_messages
-from transport.wire.schema import to_measurements
 
 log = logging.getLogger(__name__)
 
@@ -54,14 +55,17 @@ def segment_paths(data_dir: Path) -> list[Path]:
     return sorted(data_dir.glob(SEGMENT_GLOB))
 
 
-def recover(estimator: Estimator, data_dir: Path) -> int:
-    """Replay every recorded segment, in order, into `estimator`; returns the messages."""
+def recover(
+    estimator: Estimator, data_dir: Path, quarantine: Quarantine, limit: int | None = None
+) -> int:
+    """Replay the recorded segments in order into `estimator` (the first `limit` messages, or
+    all), skipping what is quarantined; returns the messages replayed."""
     recovered = 0
     for segment in segment_paths(data_dir):
         for received, message in read_messages(segment):
-            for measurement in to_measurements(message):
-                estimator.queue(measurement, received_at=received)
-            estimator.process_ready()
+            if limit is not None and recovered >= limit:
+                return recovered
+            quarantine.feed(estimator, received, message)
             recovered += 1
     return recovered
 
@@ -94,12 +98,19 @@ class _Worker:
         self.map_sent: tuple = ()  # map_version of the last snapshot with the map
 
     def start(self, data_dir: Path) -> None:
-        recovered = recover(self.estimator, data_dir)
+        self.data_dir = data_dir
+        self.quarantine = Quarantine(data_dir)
+        self.recovered = recover(self.estimator, data_dir, self.quarantine)
         self.reported = len(self.estimator.ledger.decisions)
-        log.info("recovered %d messages, %d keyframes", recovered, self.estimator.num_keyframes)
+        log.info(
+            "recovered %d messages (%d quarantined measurements skipped), %d keyframes",
+            self.recovered,
+            len(self.quarantine),
+            self.estimator.num_keyframes,
+        )
         snapshot = snapshot_of(self.estimator)
         self.map_sent = self.estimator.map_version
-        self.outbox.put(Recovered(recovered, snapshot, self.estimator.pending()))
+        self.outbox.put(Recovered(self.recovered, snapshot, self.estimator.pending()))
         self._mark_sent()
 
     def loop(self) -> None:
@@ -154,8 +165,22 @@ class _Worker:
             self.reported = len(decisions)
             if refused:
                 self.outbox.put(Refusals(refused))
+            poison = [d for d in refused if d.reason == POISON]
+            if poison:
+                self._quarantine(poison)
         if self._changed() and time.monotonic() >= self.sent_at + self.period:
             self._send_snapshot()
+
+    def _quarantine(self, poison: list) -> None:
+        """Quarantine what broke the estimator and roll back for real: a new estimator from
+        the recording without it, in the state every restart and replay will reach."""
+        for decision in poison:
+            self.quarantine.add(decision)
+        self.estimator = Estimator(self.config)
+        taken = self.recovered + self.consumed
+        recover(self.estimator, self.data_dir, self.quarantine, limit=taken)
+        self.reported = len(self.estimator.ledger.decisions)
+        self.map_sent = ()
 
     def _send_snapshot(self) -> None:
         version = self.estimator.map_version

@@ -14,9 +14,10 @@ import numpy as np
 from slam.config import SlamConfig
 from slam.estimator import Estimator
 from transport.service.configfile import dump_toml
+from transport.service.quarantine import Quarantine
 from transport.service.views import georeference, map_snapshot
 from transport.wire.recording import read_messages
-from transport.wire.schema import to_measurements
+from transport.wire.schema import capture_stamp
 from transport.wire.tum import write_tum
 
 log = logging.getLogger(__name__)
@@ -32,20 +33,20 @@ def run_recording(recording: Path, config: SlamConfig, flush: bool = True) -> Re
     """Replay `recording`. `flush=False` stops where a live daemon would be: the last `lag`
     seconds still buffered, as a daemon holds them until newer data arrives."""
     estimator = Estimator(config)
+    quarantine = Quarantine(recording.parent)  # a daemon's data folder may hold one
     started = time.perf_counter()
-    first = last = None
+    first, last = float("inf"), float("-inf")
     messages = 0
     for received, message in read_messages(recording):
-        for measurement in to_measurements(message):
-            estimator.queue(measurement, received_at=received)
-        estimator.process_ready()
+        quarantine.feed(estimator, received, message)
+        stamp = capture_stamp(message)
+        first, last = min(first, stamp), max(last, stamp)
         messages += 1
-        first = received if first is None else first
-        last = received
     if flush:
         estimator.flush()
     wall = time.perf_counter() - started
-    span = (last - first) if first is not None else 0.0
+    # Capture time, not receive time: a recording converted from a log has no real arrivals.
+    span = max(last - first, 0.0) if messages else 0.0
     return ReplayResult(estimator, summarize(estimator, messages, span, wall))
 
 

@@ -291,6 +291,14 @@ def from_measurements(measurements: list[Measurement]) -> Message:
     return model.model_validate({**shared, kind.batch: batch}, strict=False)
 
 
+def capture_stamp(message: Message) -> float:
+    """A message's capture time (s since epoch); a batch's is its newest item's."""
+    stamp = getattr(message, "stamp", None)
+    if stamp is not None:
+        return float(stamp)
+    return max(float(item.stamp) for item in getattr(message, kind_of_message(message).batch))
+
+
 def key_for(message: Message) -> str:
     """Key suffix under the vessel prefix, e.g. 'sensors/gps' or 'features/lidar_docks'."""
     return kind_of_message(message).key_of(message)
