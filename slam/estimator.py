@@ -349,9 +349,8 @@ class Estimator:
         """Every factor accepted so far and the current estimate (for a batch re-solve)."""
         return self.graph.accepted_factors(), self.graph.smoothed()
 
-    def map_layers(self) -> dict[str, list]:
-        """What the sensors serve beside the trajectory (e.g. depth soundings)."""
-        trajectory = self.trajectory()
+    def map_layers(self, trajectory: list[tuple[float, gtsam.Pose3]]) -> dict[str, list]:
+        """What the sensors serve beside `trajectory` (e.g. depth soundings placed on it)."""
         layers: dict[str, list] = {}
         for sensor in self.sensors.values():
             layers.update(sensor.map_layers(trajectory))

@@ -49,11 +49,11 @@ def map_snapshot(
     if include_graph:
         snapshot["graph"] = graph(estimator)
     if include_trajectory:
+        trajectory = estimator.trajectory()
         snapshot["trajectory"] = [
-            [stamp, *pose.translation().tolist(), *_xyzw(pose)]
-            for stamp, pose in estimator.trajectory()
+            [stamp, *pose.translation().tolist(), *_xyzw(pose)] for stamp, pose in trajectory
         ]
-        snapshot.update(estimator.map_layers())
+        snapshot.update(estimator.map_layers(trajectory))
     return snapshot
 
 
