@@ -106,24 +106,48 @@ def _running(pid: int) -> bool:
     return state != "Z"
 
 
-def test_estimator_process_failure_stops_the_daemon_and_a_restart_recovers(tmp_path, recording):
-    """The estimator process killed mid-mission: the daemon says why and exits with an error
-    (a supervisor restarts it), and the restarted daemon has every message it had accepted."""
+@pytest.mark.parametrize("fault", ["killed", "hung"])
+def test_the_watchdog_restarts_a_dead_or_hung_estimator_and_nothing_is_lost(
+    tmp_path, recording, fault
+):
+    """The estimator process killed, or stopped (SIGSTOP: alive, silent) mid-mission: the daemon
+    stays up, says so (status `degraded` and `stale`, an `estimator_restarted` diagnostic),
+    restarts it from the recording, and ends where an uninterrupted run ends."""
     path, count = recording
     half = count // 2
-    daemon = _half_published(tmp_path, path, half)
-    subprocess.run(["kill", "-9", str(daemon.estimator_pid())], check=True)
-    assert daemon.process.wait(timeout=30) == 2
-    daemon.client.close()
-    daemon.log.close()
-    log = daemon.log_path.read_text()
-    assert "slam: error: the estimator process ended; restart the daemon to recover" in log
-    daemon = DaemonProcess(tmp_path / "data", port=daemon.port).start()
+    config = vessel()
+    config = config.model_copy(
+        update={"daemon": config.daemon.model_copy(update={"watchdog_timeout": 3.0})}
+    )
+    config_path = tmp_path / "watchdog.toml"
+    config_path.write_text(dump_toml(config))
+    daemon = DaemonProcess(tmp_path / "data", config=str(config_path)).start()
     try:
-        assert daemon.client.status()["daemon"]["recovered_messages"] == half
-        daemon.wait_received(0)
+        with SlamClient([daemon.endpoint], PREFIX) as pub:
+            diagnostics, subscription = listen_diagnostics(daemon, pub)
+            probes = daemon.received()
+            pub.publish_recording(path, speed=40.0, stop=half)
+            daemon.wait_received(probes + half)
+            signum = signal.SIGKILL if fault == "killed" else signal.SIGSTOP
+            subprocess.run(["kill", f"-{signum.value}", str(daemon.estimator_pid())], check=True)
+            pub.publish_recording(path, speed=40.0, start=half)
+            restarted = lambda: daemon.client.status()["daemon"]["counts"].get(  # noqa: E731
+                "estimator_restarts", 0
+            )
+            wait_until(lambda: restarted() >= 1, 30, "the estimator restarted")
+            daemon.wait_received(probes + count)
+            snapshot = daemon.client.map(trajectory=True)
+            status = daemon.client.status()
+            subscription.undeclare()
+        assert daemon.process.poll() is None
     finally:
         daemon.kill(signal.SIGTERM)
+    assert [d["reason"] for d in diagnostics].count("estimator_restarted") == 1
+    assert status["daemon"]["degraded"] is None and not status["estimator"]["stale"]
+    live = _trajectory(snapshot)[:, :4]
+    offline = _offline(path)
+    assert live.shape == offline.shape
+    assert np.abs(live - offline).max() < 1e-6
 
 
 def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):

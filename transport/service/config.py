@@ -55,6 +55,9 @@ class DaemonConfig(StrictModel):
     fsync: bool = False  # fsync each line; flush alone already survives a process kill
     rotate_bytes: int = Field(256 * 1024 * 1024, ge=1024)  # start a new segment past this size
     max_payload_bytes: int = Field(262144, ge=1024)
+    # The estimator process is restarted from the recording when it has made no progress this
+    # long with inputs waiting (hung, or its results no longer reach the daemon).
+    watchdog_timeout: float = Field(30.0, gt=0)  # s
 
 
 class ServiceConfig(SlamConfig):

@@ -113,6 +113,8 @@ class Daemon:
         self._waiting: dict[int, tuple[zenoh.Query, str, float, float]] = {}
         self._reported_drops: Counter = Counter()
         self._writer: RecordingWriter | None = None
+        self._progress_at = time.monotonic()  # the estimator process's last word
+        self._degraded: str | None = None  # why the estimator is being restarted
         self._session: zenoh.Session | None = None
 
     # ---------------------------------------------------------------- recovery and recording
@@ -126,6 +128,7 @@ class Daemon:
             for event in self.estimator.events(timeout=0.5):
                 if isinstance(event, Recovered):
                     self.recovered = event.messages
+                    self._progress_at = time.monotonic()
                     self.live.resume(event.snapshot, event.pending)
                     log.info(
                         "recovered %d messages, %d keyframes from %s",
@@ -257,8 +260,32 @@ class Daemon:
                 next_changes = now + changes_period
 
     def _check_estimator(self) -> None:
+        """The watchdog: an estimator process that ended, or that has made no progress for
+        `watchdog_timeout` with inputs waiting, is restarted from the recording."""
         if not self.estimator.alive():
-            raise DaemonError("the estimator process ended; restart the daemon to recover")
+            self._restart_estimator("the estimator process ended")
+            return
+        backlog = self.estimator.forwarded - self._consumed
+        silent = time.monotonic() - self._progress_at
+        if backlog > 0 and silent > self.config.daemon.watchdog_timeout:
+            self._restart_estimator(f"no progress for {silent:.1f} s, {backlog} inputs waiting")
+
+    def _restart_estimator(self, reason: str) -> None:
+        """Meanwhile queries answer from the last results (`stale` in status), inputs are
+        recorded and queued for the new process, which first recovers all recorded before."""
+        log.error("estimator restarted: %s", reason)
+        self.counts["estimator_restarts"] += 1
+        self._degraded = reason
+        self._diagnose(f"{self.prefix}/slam/estimator", time.time(), "estimator_restarted", reason)
+        self.estimator.abandon()
+        for query, *_ in self._waiting.values():
+            query.reply_err("the estimator restarted; ask again")
+            query.drop()
+        self._waiting.clear()
+        recorded = self.recovered + self.counts["accepted"]
+        self.estimator = EstimatorProcess(self.config, self.data_dir, limit=recorded)
+        self.estimator.start()
+        self._consumed, self._progress_at = 0, time.monotonic()
 
     def _take_input(self) -> bool:
         try:
@@ -275,7 +302,12 @@ class Daemon:
         return bool(events)
 
     def _on_estimator_event(self, event: FromEstimator) -> None:
+        self._progress_at = time.monotonic()
         match event:
+            case Recovered(messages, snapshot, _):  # a restarted estimator process
+                log.warning("estimator process back: %d messages recovered", messages)
+                self._degraded = None
+                self.live.update(snapshot)
             case Results(snapshot, consumed, update_ms):
                 self._consumed, self._update_ms = consumed, update_ms
                 self.live.update(snapshot)
@@ -297,7 +329,7 @@ class Daemon:
             case Stopped(consumed):
                 self._consumed = consumed
             case Failed(error):
-                raise DaemonError(f"the estimator failed: {error}")
+                self._restart_estimator(f"the estimator failed: {error}")
 
     def _drain(self) -> None:
         """Shutdown: everything already queued is still recorded and applied."""
@@ -465,11 +497,18 @@ class Daemon:
         estimator = self.live.status()
         # Caught up: the estimator has taken in everything forwarded and processed all it can.
         estimator["caught_up"] = bool(estimator.get("caught_up")) and backlog == 0
+        # Stale: the results served are older than the watchdog allows, or being rebuilt.
+        age = time.monotonic() - self._progress_at
+        estimator["stale"] = self._degraded is not None or (
+            backlog > 0 and age > self.config.daemon.watchdog_timeout
+        )
+        estimator["results_age_s"] = age
         return {
             "schema": "asv.status/1",
             "stamp": time.time(),
             "estimator": estimator,
             "daemon": {
+                "degraded": self._degraded,
                 "queue_depth": self.inputs.qsize(),
                 "queue_capacity": self.inputs.maxsize,
                 "queue_max_depth": self.max_depth,

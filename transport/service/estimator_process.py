@@ -49,6 +49,7 @@ from transport.wire.recording import read_messages
 log = logging.getLogger(__name__)
 
 SEGMENT_GLOB = "recording-*.jsonl"
+TAKE_BATCH = 200  # inputs moved into the estimator between two chances to report
 
 
 def segment_paths(data_dir: Path) -> list[Path]:
@@ -97,10 +98,10 @@ class _Worker:
         self.update_ms, self.timed_at = _update_ms(self.estimator), float("-inf")
         self.map_sent: tuple = ()  # map_version of the last snapshot with the map
 
-    def start(self, data_dir: Path) -> None:
+    def start(self, data_dir: Path, limit: int | None) -> None:
         self.data_dir = data_dir
         self.quarantine = Quarantine(data_dir)
-        self.recovered = recover(self.estimator, data_dir, self.quarantine)
+        self.recovered = recover(self.estimator, data_dir, self.quarantine, limit)
         self.reported = len(self.estimator.ledger.decisions)
         log.info(
             "recovered %d messages (%d quarantined measurements skipped), %d keyframes",
@@ -125,10 +126,11 @@ class _Worker:
         log.warning("daemon process gone; estimator stops")
 
     def _take(self, block: bool) -> bool | None:
-        """Move what the inbox holds into the estimator (or wait a little for it, when idle).
-        Returns whether anything came, or None on stop."""
+        """Move what the inbox holds into the estimator, a bounded batch at a time (results go
+        out between batches, so a burst of inputs is no silence), or wait a little for it when
+        idle. Returns whether anything came, or None on stop."""
         came = False
-        while True:
+        for _ in range(TAKE_BATCH):
             try:
                 item = self.inbox.get(timeout=self._wait()) if block else self.inbox.get_nowait()
             except queue.Empty:
@@ -145,6 +147,7 @@ class _Worker:
                     self._stop()
                     return None
             came = True
+        return came
 
     def _wait(self) -> float:
         # Idle: wake for the snapshot still owed, else now and then to notice a dead parent.
@@ -213,7 +216,14 @@ class _Worker:
 
 
 def _main(
-    config: ServiceConfig, data_dir: Path, inbox, outbox, parent: int, level: int, json_lines: bool
+    config: ServiceConfig,
+    data_dir: Path,
+    limit: int | None,
+    inbox,
+    outbox,
+    parent: int,
+    level: int,
+    json_lines: bool,
 ) -> None:
     # Ctrl-C and `systemctl stop` signal the whole group: the daemon stops this process itself,
     # once everything it received is forwarded.
@@ -223,7 +233,7 @@ def _main(
     configure_logging(level, json_lines)
     try:
         worker = _Worker(config, inbox, outbox, parent)
-        worker.start(data_dir)
+        worker.start(data_dir, limit)
         worker.loop()
     except Exception as error:  # the daemon reports it and stops; a restart recovers
         log.exception("estimator failed")
@@ -236,9 +246,10 @@ def _logs_json() -> bool:
 
 
 class EstimatorProcess:
-    """The daemon's handle on its estimator process."""
+    """The daemon's handle on its estimator process, which recovers the first `limit` recorded
+    messages (all, by default) before it takes new ones."""
 
-    def __init__(self, config: ServiceConfig, data_dir: Path) -> None:
+    def __init__(self, config: ServiceConfig, data_dir: Path, limit: int | None = None) -> None:
         # spawn, not fork: the daemon has Zenoh's threads running when it starts this.
         context = multiprocessing.get_context("spawn")
         self.inbox = context.Queue()
@@ -248,6 +259,7 @@ class EstimatorProcess:
             args=(
                 config,
                 data_dir,
+                limit,
                 self.inbox,
                 self.outbox,
                 os.getpid(),
@@ -308,6 +320,14 @@ class EstimatorProcess:
 
     def alive(self) -> bool:
         return self.process.is_alive()
+
+    def abandon(self) -> None:
+        """Kill the process and let go of what was still queued for it (the recording has it):
+        a queue's feeder thread would otherwise wait at exit for a reader that is gone."""
+        self.process.kill()
+        self.inbox.cancel_join_thread()
+        self.join(timeout=5.0)
+        self.inbox.close()
 
     def join(self, timeout: float) -> None:
         self.process.join(timeout)
