@@ -86,6 +86,7 @@ def test_false_dock_from_ship_stern_never_enters_the_graph(runs):
     assert landmarks
 
 
+@pytest.mark.slow  # 14 s: the 40-buoy field
 def test_cluttered_buoys_association_above_99_percent(runs):
     run, estimator = runs("cluttered-buoys")
     accuracy, count = association_accuracy(estimator, run)
