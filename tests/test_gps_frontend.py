@@ -7,9 +7,10 @@ static near Dunedin NZ, 29 epochs at 1 Hz; from the GPSD regression logs
 
 import datetime as dt
 import socketserver
+import subprocess
+import sys
 import threading
 from functools import reduce
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +19,9 @@ from frontends.gps import run_gps
 from frontends.nmea import NmeaAssembler
 from frontends.sources import open_source
 from tests.daemon_harness import DaemonProcess, run_cli, wait_until
+from tests.shared_data import shared_file
 
-LOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "nmea" / "ublox-zed-f9p-nmea.log"
+LOG = "nmea/ublox-zed-f9p-nmea.log"
 
 
 def _fixes(lines):
@@ -34,9 +36,7 @@ def _checksum(body: str) -> str:
 
 @pytest.fixture(scope="module")
 def lines():
-    if not LOG.exists():
-        pytest.fail(f"test data missing: {LOG}")
-    return LOG.read_text().splitlines()
+    return shared_file(LOG).read_text().splitlines()
 
 
 def test_real_receiver_log(lines):
@@ -134,7 +134,8 @@ def test_tcp_source(lines):
 @pytest.mark.slow
 def test_frontend_process_feeds_a_live_daemon(tmp_path, lines):
     with DaemonProcess(tmp_path / "data") as daemon:
-        out = run_cli("frontend", "gps", "--source", f"file:{LOG}", "--connect", daemon.endpoint)
+        source = f"file:{shared_file(LOG)}"
+        out = run_cli("frontend", "gps", "--source", source, "--connect", daemon.endpoint)
         assert '"fixes": 29' in out
         wait_until(
             lambda: daemon.client.status()["estimator"]["counts"].get("gps_queued") == 29,
@@ -143,3 +144,105 @@ def test_frontend_process_feeds_a_live_daemon(tmp_path, lines):
         )
         refused = daemon.client.status()["daemon"]["counts"].get("refused_invalid_message", 0)
     assert refused == 0
+
+
+def _epoch(lines) -> tuple[str, str, str]:
+    rmc, gga, gst = [
+        line for line in lines[:60] if line.startswith(("$GNRMC", "$GNGGA", "$GNGST"))
+    ][:3]
+    return rmc, gga, gst
+
+
+def _gga_with(gga: str, **fields: str) -> str:
+    """The GGA with fields replaced by index name: altitude (9), hdop (8), quality (6)."""
+    index = {"quality": 6, "hdop": 8, "altitude": 9}
+    parts = gga.split("*")[0][1:].split(",")
+    for name, value in fields.items():
+        parts[index[name]] = value
+    return _sentence(",".join(parts))
+
+
+def test_proprietary_and_unknown_sentences_are_counted_and_skipped(lines):
+    """They used to crash the front-end (`AttributeError: sentence_type`) and leave the recording
+    with its header only."""
+    noise = [
+        _sentence("PFEC,GPatt,123.4,1.2,-0.5"),
+        _sentence("PGRME,2.3,M,3.1,M,3.9,M"),
+        _sentence("GPGLC,1,2,3"),
+        _sentence("PASHR,003956.00,090.00,T,+01.00,-02.00,+00.00,0.100,0.100,0.200,2,1"),
+    ]
+    mixed = []
+    for line in lines:
+        mixed.append(line)
+        if line.startswith("$GNGGA"):
+            mixed.extend(noise[:3])
+    clean, _ = _fixes(lines)
+    fixes, assembler = _fixes(mixed)
+    assert [f.stamp for f in fixes] == [f.stamp for f in clean]
+    assert assembler.counts["PFEC"] == 29 and assembler.counts["PGRME"] == 29
+    assert assembler.counts["unknown:GPGLC"] == 29
+    _, pashr = _fixes([*_epoch(lines)[:2], noise[3], _epoch(lines)[2]])
+    assert pashr.counts["PASHR"] == 1
+
+
+def test_pashr_and_magnetic_heading(lines):
+    rmc, gga, gst = _epoch(lines)
+    pashr = _sentence("PASHR,003956.00,090.00,T,+01.00,-02.00,+00.00,0.100,0.100,0.200,2,1")
+    (fix,), _ = _fixes([rmc, gga, pashr, gst])
+    assert fix.heading_deg == pytest.approx(90.0) and fix.heading_sigma_deg == pytest.approx(0.2)
+    # A compass: 101.1 deg magnetic, deviation 0, variation 7.1 W -> 94.0 deg true.
+    (fix,), _ = _fixes([rmc, gga, _sentence("HCHDG,101.1,,,7.1,W"), gst])
+    assert fix.heading_deg == pytest.approx(94.0)
+    # No variation: the configured declination, else the World Magnetic Model's at the fix
+    # (Dunedin, NZ, April 2019: about 25.5 deg east, NOAA's calculator says 25.6).
+    no_variation = _sentence("HCHDG,101.1,,,,")
+    assembler = NmeaAssembler(declination_deg=-3.0)
+    fixes = [f for line in (rmc, gga, no_variation, gst) for f in assembler.feed(line)]
+    assert (fixes + assembler.flush())[0].heading_deg == pytest.approx(98.1)
+    (fix,), assembler = _fixes([rmc, gga, no_variation, gst])
+    assert fix.heading_deg == pytest.approx(101.1 + 25.5, abs=0.5)
+    assert assembler.counts["variation_from_wmm"] == 1
+
+
+def test_missing_altitude_and_hdop(lines):
+    """An empty altitude was 0 m with the horizontal's confidence; an empty HDOP a sigma of
+    297 m, refused as absurd by the estimator."""
+    rmc, gga, _ = _epoch(lines)
+    (fix,), _ = _fixes([rmc, _gga_with(gga, altitude="")])
+    assert fix.altitude_m == pytest.approx(1.8)  # mean sea level + the geoid separation
+    assert np.sqrt(fix.covariance[2, 2]) == pytest.approx(10.0)
+    (fix,), assembler = _fixes([rmc, _gga_with(gga, hdop="", quality="2")])
+    assert assembler.sources == {"fix_type": 1}
+    assert np.sqrt(fix.covariance[0, 0]) == pytest.approx(1.0)  # DGPS
+
+
+def test_gga_without_a_date_is_dated_not_dropped(lines):
+    """A survey receiver sending GGA and VTG only: every fix was counted `no_date`."""
+    undated = [line for line in lines if line.startswith(("$GNGGA", "$GNVTG", "$GNGST"))]
+    fixes, assembler = _fixes(undated)
+    assert len(fixes) == 29 and assembler.counts["date_from_host"] == 1
+    today = dt.datetime.now(dt.UTC).date()
+    assert dt.datetime.fromtimestamp(fixes[0].stamp, dt.UTC).date() in (
+        today,
+        today - dt.timedelta(1),
+    )
+    assembler = NmeaAssembler(date=dt.date(2019, 4, 12))
+    dated = [f for line in undated for f in assembler.feed(line)] + assembler.flush()
+    assert [f.stamp for f in dated] == [f.stamp for f in _fixes(lines)[0]]
+
+
+def test_a_source_without_any_fix_is_an_error(tmp_path):
+    path = tmp_path / "empty.nmea"
+    path.write_text(
+        _sentence("GPGLC,1,2,3") + "\n" + _sentence("GPTXT,01,01,02,ANTSTATUS=OK") + "\n"
+    )
+    command = ["frontend", "gps", "--source", f"file:{path}", "--record", str(tmp_path / "r")]
+    done = subprocess.run(
+        [sys.executable, "-m", "transport.cli", *command],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "gave no GPS fix" in done.stderr and "unknown:GPGLC" in done.stderr
+    assert "Traceback" not in done.stderr

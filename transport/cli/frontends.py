@@ -4,6 +4,7 @@ call of its job in `transport.tools.frontend_jobs`; the job's counts printed as 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -36,7 +37,8 @@ def _stream(args: argparse.Namespace, key: str) -> RawStream:
 
 
 def gps_command(args: argparse.Namespace) -> None:
-    counts = gps_frontend(load_vessel(args.config), _lines(args), _output(args), args.uere)
+    config, lines, output = load_vessel(args.config), _lines(args), _output(args)
+    counts = gps_frontend(config, lines, output, args.uere, args.date, args.declination)
     print(json.dumps(counts))
 
 
@@ -112,6 +114,16 @@ def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
     kinds = frontend.add_subparsers(dest="frontend", required=True)
     gps = _line_source_parser(kinds, "gps", "NMEA 0183 receiver -> GPS fixes", add_client_options)
     gps.add_argument("--uere", type=float, default=3.0, help="m, for the HDOP fallback")
+    gps.add_argument(
+        "--date",
+        type=dt.date.fromisoformat,
+        help="YYYY-MM-DD (UTC) of a log without RMC or ZDA (default: the host's)",
+    )
+    gps.add_argument(
+        "--declination",
+        type=float,
+        help="deg east, for a compass (HDG) without variation (default: WMM2025)",
+    )
     gps.set_defaults(run=gps_command)
 
     imu = _line_source_parser(

@@ -5,6 +5,8 @@ verbs only parse their arguments into these calls; each job returns its counts."
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
+import json
 import logging
 import signal
 import threading
@@ -69,14 +71,27 @@ class LineInput:
     pace: float = 0.0
 
 
-def gps_frontend(config: ServiceConfig, lines: LineInput, output: Output, uere: float) -> dict:
-    """NMEA 0183 -> GPS fixes (and heading)."""
-    assembler = NmeaAssembler(frame_id=config.gps.frame_id, uere=uere)
+def gps_frontend(
+    config: ServiceConfig,
+    lines: LineInput,
+    output: Output,
+    uere: float,
+    date: dt.date | None = None,
+    declination_deg: float | None = None,
+) -> dict:
+    """NMEA 0183 -> GPS fixes (and heading). A source that gave no fix at all is an error, with
+    what it did give."""
+    assembler = NmeaAssembler(
+        frame_id=config.gps.frame_id, uere=uere, date=date, declination_deg=declination_deg
+    )
     source = open_source(lines.source, timeout=lines.idle_timeout)
     pacer = Pacer(lines.pace)
     with _output(output, config) as (emit, _):
         run_gps(source, _paced(pacer, emit), assembler)
-    return {"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}
+    counts = {"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}
+    if not assembler.counts["fixes"]:
+        raise SlamError(f"{lines.source} gave no GPS fix: {json.dumps(counts)}")
+    return counts
 
 
 def imu_frontend(
