@@ -203,9 +203,11 @@ class EstimatorConfig(StrictModel):
     relinearize_threshold: float = Field(0.01, gt=0)
     # Relinearizing on every update costs O(graph) per keyframe; every 10th is the GTSAM default.
     relinearize_skip: int = Field(10, ge=1)
-    # Fallback motion model between keyframes that no IMU or odometry covers.
-    fallback_velocity_sigma: float = Field(2.0, gt=0)  # m/s per sqrt(s)
-    fallback_rotation_sigma: float = Field(0.5, gt=0)  # rad per sqrt(s)
+    # Fallback motion model between keyframes that no IMU or odometry covers: constant velocity
+    # with white acceleration and rotation rate noise (a boat turns and speeds up slowly).
+    fallback_velocity_sigma: float = Field(2.0, gt=0)  # m/s per sqrt(s), velocity random walk
+    fallback_acceleration_sigma: float = Field(0.5, gt=0)  # m/s^2 per sqrt(Hz)
+    fallback_rotation_sigma: float = Field(0.5, gt=0)  # rad/s per sqrt(Hz)
 
 
 OBJECT_CLASSES = ("dock_t", "dock_u", "dock_straight", "buoy", "vessel", "unknown")

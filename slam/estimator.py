@@ -387,6 +387,7 @@ class Estimator:
     def status(self) -> dict:
         return {
             "initialized": self.initialized,
+            "waiting_for": None if self.initialized else self.startup.waiting,
             "georeferenced": self.georeferenced,
             "keyframes": self.num_keyframes,
             "buffered": len(self._buffer),

@@ -19,6 +19,11 @@ def vessel_frames(config: SlamConfig) -> dict[str, gtsam.Pose3]:
         name: pose_from(t.translation, t.rotation_xyzw) for name, t in config.vessel.frames.items()
     }
     frames[config.vessel.base_frame] = gtsam.Pose3()
+    # A disabled sensor need not have a frame (a radar-only boat has no IMU): it is never used,
+    # and its modules may still be built.
+    for section in (config.imu, config.attitude, config.gps):
+        if not section.enabled:
+            frames.setdefault(section.frame_id, gtsam.Pose3())
     return frames
 
 

@@ -5,6 +5,12 @@ With fixes: on a fix, once fixes span `min_fix_span`; yaw from the AHRS, else a 
 heading, else the course between the first and the latest fix once they are
 `min_course_baseline` apart. Without GPS (disabled, or no fix for `gps_wait`): at the map
 origin (or near a configured datum), yaw from the AHRS or 0.
+
+No start waits for ever, nor without saying why (`Startup.waiting`): without an IMU (disabled,
+or no sample for `gps_wait`) the vessel starts level, as a boat is to first order; without an
+IMU yaw matters to nothing but the lever arm, so a GPS-only vessel starts at its first fix;
+with an IMU but no heading source, a start that has waited `gps_wait` for the course baseline
+takes the yaw it has with the uncertainty it has (`course_yaw_sigma_max`, or unknown at rest).
 """
 
 from __future__ import annotations
@@ -21,6 +27,8 @@ from slam.sensors.attitude import attitude_to_base
 from slam.sensors.base import Startup
 from slam.sensors.gps import antenna_ground_velocity, heading_to_yaw
 from slam.sensors.imu import gravity_roll_pitch
+
+UNKNOWN_YAW_SIGMA = np.pi  # rad: a yaw that nothing has measured yet
 
 
 @dataclass(frozen=True)
@@ -47,14 +55,20 @@ def initial_state(
     """The state to start from now that `measurement` is processed, or None to wait."""
     if startup.first_stamp is None:
         startup.first_stamp = measurement.stamp
-    roll_pitch = _roll_pitch(config, frames, startup)
+    init = config.estimator.initialization
+    waited = measurement.stamp - startup.first_stamp
+    roll_pitch = _roll_pitch(config, frames, startup, waited > init.gps_wait)
     if roll_pitch is None:
+        needed = init.gravity_alignment_samples
+        startup.waiting = f"waiting for gravity: {len(startup.imu)} of {needed} IMU samples"
         return None
     if startup.fixes:
-        return _on_gps(config, frames, startup, measurement, roll_pitch)
-    waited = measurement.stamp - startup.first_stamp
-    if not config.gps.enabled or waited > config.estimator.initialization.gps_wait:
+        return _on_gps(config, frames, startup, measurement, roll_pitch, waited > init.gps_wait)
+    if not config.gps.enabled or waited > init.gps_wait:
         return _without_gps(config, frames, startup, measurement.stamp, roll_pitch, has_datum)
+    startup.waiting = (
+        f"waiting for a GPS fix: {waited:.1f} of {init.gps_wait} s, then starting without"
+    )
     return None
 
 
@@ -80,16 +94,22 @@ def prior_factors(
     return factors, values
 
 
-def _roll_pitch(config, frames, startup: Startup) -> tuple[float, float] | None:
+def _roll_pitch(config, frames, startup: Startup, waited: bool) -> tuple[float, float] | None:
     if startup.attitude is not None:
         rotation = attitude_to_base(startup.attitude, frames)
         return float(rotation.roll()), float(rotation.pitch())
-    if not config.imu.enabled:
+    if not config.imu.enabled or (waited and not startup.imu):
         return 0.0, 0.0
     return gravity_roll_pitch(config, frames, startup)
 
 
-def _start_yaw(config, frames, startup: Startup, baseline: np.ndarray, last: GpsFix):
+def _dead_reckons(config, startup: Startup) -> bool:
+    """Whether motion will be measured in the vessel's frame (IMU samples, odometry), which a
+    wrong start yaw would turn the wrong way; without, yaw is only the lever arm's."""
+    return bool(config.imu.enabled and startup.imu) or config.odometry.enabled
+
+
+def _start_yaw(config, frames, startup: Startup, baseline: np.ndarray, last: GpsFix, waited):
     """Yaw (rad ENU) and its sigma at a start on GPS, or None while nothing gives it."""
     init = config.estimator.initialization
     if startup.attitude is not None and config.attitude.use_yaw:
@@ -100,8 +120,17 @@ def _start_yaw(config, frames, startup: Startup, baseline: np.ndarray, last: Gps
         yaw_sigma = float(np.radians(sigma_deg)) * init.heading_sigma_inflation
         return heading_to_yaw(config, last.heading_deg), yaw_sigma
     distance = float(np.linalg.norm(baseline[:2]))
-    if distance < init.min_course_baseline:
+    if distance < init.min_course_baseline and _dead_reckons(config, startup) and not waited:
+        startup.waiting = (
+            f"waiting for heading: {distance:.1f} of {init.min_course_baseline} m travelled, "
+            "or a heading source"
+        )
         return None
+    if distance < init.min_course_baseline:  # yaw as well as it is known, which may be not at all
+        cross_track = np.sqrt(np.trace(np.asarray(last.covariance)[:2, :2]))
+        if distance < 3.0 * cross_track:
+            return 0.0, UNKNOWN_YAW_SIGMA
+        return float(np.arctan2(baseline[1], baseline[0])), init.course_yaw_sigma_max
     # Cross-track noise of the two fixes over the baseline, doubled for unmodelled sway.
     cross_track = np.sqrt(np.trace(np.asarray(last.covariance)[:2, :2]))
     yaw_sigma = np.clip(
@@ -115,6 +144,8 @@ def _start_velocity(config, first, last) -> tuple[np.ndarray, float]:
     (first_fix, first_pos), (last_fix, last_pos) = first, last
     dt = last_fix.stamp - first_fix.stamp
     init = config.estimator.initialization
+    if dt <= 0 and (last_fix.speed_mps is None or not config.gps.use_velocity):
+        return np.zeros(3), init.initial_velocity_sigma  # one fix: no velocity yet
     if last_fix.speed_mps is not None and config.gps.use_velocity:
         # Doppler beats differencing two fixes (the lever arm's share is left to the first
         # keyframes' velocity factors, hence the doubled sigma).
@@ -124,13 +155,15 @@ def _start_velocity(config, first, last) -> tuple[np.ndarray, float]:
     return (last_pos - first_pos) / dt, max(init.initial_velocity_sigma, float(sigma))
 
 
-def _on_gps(config, frames, startup: Startup, measurement, roll_pitch) -> InitialState | None:
+def _on_gps(config, frames, startup: Startup, measurement, roll_pitch, waited: bool):
     (first, first_pos), (last, last_pos) = startup.fixes[0], startup.fixes[-1]
-    if measurement is not last or last.stamp - first.stamp < (
-        config.estimator.initialization.min_fix_span
-    ):
-        return None  # initialize exactly at a fix, once fixes span long enough
-    yaw = _start_yaw(config, frames, startup, last_pos - first_pos, last)
+    if measurement is not last:
+        return None  # initialize exactly at a fix
+    span, needed = last.stamp - first.stamp, config.estimator.initialization.min_fix_span
+    if span < needed and _dead_reckons(config, startup):  # else nothing needs a second fix
+        startup.waiting = f"waiting for fixes to span {needed} s ({span:.1f} s so far)"
+        return None
+    yaw = _start_yaw(config, frames, startup, last_pos - first_pos, last, waited)
     if yaw is None:
         return None
     velocity, velocity_sigma = _start_velocity(config, startup.fixes[0], startup.fixes[-1])

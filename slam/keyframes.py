@@ -9,11 +9,13 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import X
+from gtsam.symbol_shorthand import B, V, X
 
 from slam.config import EstimatorConfig, KeyframePolicy
 from slam.placement import PoseEstimate
 from slam.sensors.base import Interval
+
+VIRTUAL_IMU_STEP = 0.1  # s, integration step of the constant-velocity model
 
 
 @dataclass
@@ -55,11 +57,22 @@ class KeyframeSchedule:
 
 
 def constant_velocity(config: EstimatorConfig, latest: PoseEstimate, interval: Interval) -> None:
-    """Nothing measured the motion: a weak constant-velocity prior keeps X(j) determined."""
+    """Nothing measured the motion: the vessel keeps its velocity, up to white accelerations
+    (`fallback_acceleration_sigma`) and rotation rates (`fallback_rotation_sigma`). Written as
+    GTSAM's IMU factor on a still, level virtual IMU, so that position, velocity and rotation
+    are one kinematic model (X(j) = X(k) + V(k) dt, V(j) = V(k)) with its exact covariance:
+    fixes then inform the velocity, and a wrong yaw cannot turn the predicted motion."""
     dt = interval.end_stamp - interval.start_stamp
-    guess = gtsam.Pose3(gtsam.Rot3(), latest.pose.rotation().unrotate(latest.velocity * dt))
-    sigma_r = config.fallback_rotation_sigma * np.sqrt(dt)
-    sigma_t = config.fallback_velocity_sigma * dt
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma_r] * 3 + [sigma_t] * 3))
-    keys = X(interval.start), X(interval.end)
-    interval.factors.add(gtsam.BetweenFactorPose3(*keys, guess, noise))
+    gravity = 9.81
+    params = gtsam.PreintegrationParams.MakeSharedU(gravity)
+    params.setAccelerometerCovariance(np.eye(3) * config.fallback_acceleration_sigma**2)
+    params.setGyroscopeCovariance(np.eye(3) * config.fallback_rotation_sigma**2)
+    params.setIntegrationCovariance(np.eye(3) * 1e-8)
+    motion = gtsam.PreintegratedImuMeasurements(params, gtsam.imuBias.ConstantBias())
+    # Specific force of a vessel at constant velocity: gravity's reaction, in its own axes.
+    force = latest.pose.rotation().unrotate(np.array([0.0, 0.0, gravity]))
+    steps = max(1, int(np.ceil(dt / VIRTUAL_IMU_STEP)))
+    for _ in range(steps):
+        motion.integrateMeasurement(force, np.zeros(3), dt / steps)
+    k, j = interval.start, interval.end
+    interval.factors.add(gtsam.ImuFactor(X(k), V(k), X(j), V(j), B(k), motion))

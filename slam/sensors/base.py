@@ -34,6 +34,8 @@ class Startup:
     attitude: Attitude | None = None
     fixes: list[tuple[GpsFix, np.ndarray]] = field(default_factory=list)  # fix, antenna in map
     first_stamp: float | None = None
+    # What the start waits for, for status ("waiting for heading: 7.5 of 12 m travelled, ...").
+    waiting: str = "waiting for a measurement that places the vessel (GPS, IMU, AHRS, odometry)"
 
     def keep_imu(self, sample: ImuSample, most: int) -> None:
         self.imu.append(sample)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from slam.config import SlamConfig
+from slam.errors import SlamError
 from slam.estimator import Estimator
 from transport.service.configfile import dump_toml
 from transport.service.quarantine import Quarantine
@@ -44,6 +45,8 @@ def run_recording(recording: Path, config: SlamConfig, flush: bool = True) -> Re
         messages += 1
     if flush:
         estimator.flush()
+    if not estimator.initialized:
+        raise SlamError(f"{recording}: the estimator never started ({estimator.startup.waiting})")
     wall = time.perf_counter() - started
     # Capture time, not receive time: a recording converted from a log has no real arrivals.
     span = max(last - first, 0.0) if messages else 0.0
