@@ -102,9 +102,11 @@ class GpsConfig(StrictModel):
     max_speed: float = Field(30.0, gt=0)  # m/s
     # Fixes of lower quality than this are refused (0 none, 1 single, 2 DGPS, 4 RTK fixed, 5 float).
     min_fix_type: int = Field(1, ge=0)
-    # After this long refusing every fix the gate re-opens (robust kernel still on): the estimate,
-    # not the receiver, is then the likely culprit (e.g. after a long outage with a biased IMU).
-    gate_reset_after: float = Field(10.0, gt=0)  # s
+    # After this long refusing every fix the estimate, not the receiver, is the likely culprit
+    # (a biased IMU after an outage, a second of bad IMU data): it is reset to the next fix
+    # (gps_reset). On the KITTI IMU + GPS log (1 Hz), 10 s gave 7.8 m smoothed RMSE against the
+    # fixes, 3 s 1.85 m, 1.5 s 0.70 m; a 1 s multipath burst at 10 Hz still stays refused.
+    gate_reset_after: float = Field(1.5, gt=0)  # s
     # True heading (HDT/THS) as a yaw factor; the antenna baseline's yaw in base_link.
     use_heading: bool = True
     heading_offset_deg: float = Field(0.0, ge=-180, le=180)

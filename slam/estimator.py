@@ -146,10 +146,10 @@ class Estimator:
         """The newest keyframe's estimate with its marginal covariance."""
         return self.filtered[-1] if self.filtered else None
 
-    def predicted(self) -> gtsam.NavState:
-        """The latest estimate carried to `now` by the first sensor that measured the motion,
-        else at constant velocity."""
-        latest = self.latest()
+    def predicted(self, latest: PoseEstimate | None = None) -> gtsam.NavState:
+        """The latest estimate (or `latest`) carried to `now` by the first sensor that measured
+        the motion, else at constant velocity."""
+        latest = latest or self.latest()
         for sensor in self.sensors.values():
             nav = sensor.predict(latest, self.now, self.bias)
             if nav is not None:

@@ -62,6 +62,8 @@ class Ledger:
         self.counts: Counter = Counter()
         self.refusals: Counter = Counter()  # reason -> count, kept as refusals happen
         self.inputs_used: Counter = Counter()
+        # The estimator's own health, as its sensors see it (gps_rejected_for_s, ...).
+        self.health: dict[str, float] = {}
 
     def refuse(self, measurement: Measurement, refusal: Refusal, **extra) -> Decision:
         if refusal.field is not None:
@@ -92,6 +94,7 @@ class Ledger:
             "mode": "+".join(used) or "none",
             "counts": dict(self.counts),
             "refusals": dict(self.refusals),
+            "health": dict(self.health),
         }
 
     def clock_jump(self, old: float, new: float) -> None:

@@ -55,6 +55,7 @@ OUT_OF_BOUNDS = "out_of_bounds"
 POISON = "poison"
 DUPLICATE = "duplicate"
 CLOCK_JUMP = "clock_jump"
+GPS_RESET = "gps_reset"
 
 
 def check_finite(name: str, array: np.ndarray) -> None:

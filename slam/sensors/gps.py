@@ -4,6 +4,7 @@ horizontal velocity prior; the first fix ties the map frame to WGS84."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -15,13 +16,14 @@ from scipy.stats import chi2
 from slam.config import SlamConfig
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import GpsFix
-from slam.sensors.base import Context, Keyframe, Sensor
+from slam.sensors.base import Context, Interval, Keyframe, Sensor
 from slam.validation import (
     BAD_SHAPE,
     COVARIANCE_ABSURD,
     COVARIANCE_MISSING,
     FIX_QUALITY,
     GPS_OUTLIER,
+    GPS_RESET,
     NOT_GEOREFERENCED,
     OUT_OF_BOUNDS,
     Refusal,
@@ -38,6 +40,8 @@ log = logging.getLogger(__name__)
 GPS_LIVE_WINDOW = 1.0  # s
 # Variance (rad^2, (m/s)^2) on an axis a factor does not observe: effectively unconstrained.
 UNOBSERVED_VARIANCE = 1e4
+RESET_POSITION_SIGMA = 1e3  # m: a reset's motion into the keyframe, unconstrained
+JACOBIAN_STEP = 1e-4  # rad, m/s: numerical derivative of the antenna prediction
 _OPTIONAL_RANGES = (
     ("heading_deg", 0.0, 360.0),
     ("heading_sigma_deg", 1e-6, 180.0),
@@ -120,6 +124,7 @@ class GpsSensor(Sensor):
         self._last_used = float("-inf")
         self._last_fix: tuple[float, np.ndarray, float] | None = None  # stamp, antenna, sigma
         self._rejecting_since: float | None = None
+        self._resetting = False
 
     # ---------------------------------------------------------------- measurements
 
@@ -142,19 +147,55 @@ class GpsSensor(Sensor):
         innovation = antenna - predicted
         covariance = np.asarray(fix.covariance, dtype=float)
         nis = float(innovation @ np.linalg.solve(predicted_cov + covariance, innovation))
+        health = context.ledger.health
         if nis > self._gate and not self._gate_reset_due(fix.stamp):
             if self._rejecting_since is None:
                 self._rejecting_since = fix.stamp
+            health["gps_rejected_for_s"] = fix.stamp - self._rejecting_since
             raise Refusal(
                 GPS_OUTLIER,
                 f"innovation {np.linalg.norm(innovation):.2f} m, NIS {nis:.1f} > gate "
                 f"{self._gate:.1f}",
             )
+        if nis > self._gate:
+            self._reset(fix, context, innovation)
         self._rejecting_since = None
+        health["gps_rejected_for_s"] = 0.0
         self._pending.append(PendingFix(fix.stamp, antenna, covariance, predicted))
         self._last_used = fix.stamp
         self._remember(fix, antenna)
         context.ledger.accept(fix, nis=nis)
+
+    def _reset(self, fix: GpsFix, context: Context, innovation: np.ndarray) -> None:
+        """PX4 EKF2's GPS reset, as a graph does it: refused for longer than `gate_reset_after`,
+        the estimate (not the receiver) has diverged, so the motion since the last keyframe is
+        freed (the IMU chain broken there) and the fix enters without a robust kernel: the
+        estimate moves to the GPS instead of one fix a while fighting a diverged state."""
+        refused = fix.stamp - self._rejecting_since
+        detail = (
+            f"GPS refused for {refused:.1f} s: reset to the fix at {fix.stamp:.3f} "
+            f"(innovation {np.linalg.norm(innovation):.2f} m)"
+        )
+        log.warning("gps reset: %s", detail)
+        context.imu.break_chain()
+        self._pending.clear()  # predicted with the diverged state
+        self._resetting = True
+        context.ledger.failure(fix.stamp, GPS_RESET, detail)
+        context.ledger.counts["gps_resets"] += 1
+        context.ledger.health["last_gps_reset"] = fix.stamp
+
+    def motion_factors(self, interval: Interval) -> bool:
+        """At a reset, the motion into the keyframe is free in position (the rotation carried
+        loosely, as the fallback model does); else nothing of GPS's."""
+        if not self._resetting:
+            return False
+        dt = interval.end_stamp - interval.start_stamp
+        rotation = self.config.estimator.fallback_rotation_sigma * np.sqrt(dt)
+        sigmas = np.array([rotation] * 3 + [RESET_POSITION_SIGMA] * 3)
+        noise = gtsam.noiseModel.Diagonal.Sigmas(sigmas)
+        keys = X(interval.start), X(interval.end)
+        interval.factors.add(gtsam.BetweenFactorPose3(*keys, gtsam.Pose3(), noise))
+        return True
 
     def seed(self, fix: GpsFix, antenna: np.ndarray, context: Context) -> None:
         """The fix the first keyframe sits on is a measurement too."""
@@ -246,7 +287,7 @@ class GpsSensor(Sensor):
         covariance."""
         latest = context.latest()
         dt = context.now - latest.stamp
-        covariance = latest.covariance[:3, :3] + context.velocity_covariance * dt * dt
+        covariance = latest.covariance[:3, :3] + self._carried_uncertainty(context, latest)
         integrated = context.imu.position_covariance(latest.pose.rotation().matrix())
         if integrated is not None:
             covariance = covariance + integrated
@@ -255,6 +296,29 @@ class GpsSensor(Sensor):
             covariance = covariance + np.eye(3) * (sigma**2 * dt)
         antenna = context.predicted().pose().transformFrom(self.lever_arm)
         return antenna, covariance
+
+    def _carried_uncertainty(self, context: Context, latest) -> np.ndarray:
+        """What the latest keyframe's rotation and velocity uncertainty become in the antenna
+        predicted at `now`, through the prediction's own Jacobian (taken numerically: the
+        prediction is the IMU's preintegration, or constant velocity). A heading a few degrees
+        off turns a second of IMU motion by as much, and a gate blind to it refuses good fixes."""
+
+        def antenna(pose: gtsam.Pose3, velocity: np.ndarray) -> np.ndarray:
+            moved = dataclasses.replace(latest, pose=pose, velocity=velocity)
+            return context.predicted(moved).pose().transformFrom(self.lever_arm)
+
+        base = antenna(latest.pose, latest.velocity)
+        jacobian = np.zeros((3, 6))
+        for axis in range(3):
+            turn = gtsam.Rot3.Expmap(np.eye(3)[axis] * JACOBIAN_STEP)  # about a map axis
+            turned = gtsam.Pose3(turn.compose(latest.pose.rotation()), latest.position)
+            jacobian[:, axis] = (antenna(turned, latest.velocity) - base) / JACOBIAN_STEP
+            faster = latest.velocity + np.eye(3)[axis] * JACOBIAN_STEP
+            jacobian[:, 3 + axis] = (antenna(latest.pose, faster) - base) / JACOBIAN_STEP
+        state = np.zeros((6, 6))
+        state[:3, :3] = latest.covariance[3:, 3:]
+        state[3:, 3:] = context.velocity_covariance
+        return jacobian @ state @ jacobian.T
 
     def paces_keyframes(self, stamp: float) -> bool:
         # Key on fixes while they flow, so the freshest fix needs no time shift.
@@ -286,9 +350,11 @@ class GpsSensor(Sensor):
         span = keyframe.stamp - self._pending[0].stamp
         # The shift is only as good as the velocity it was predicted with.
         covariance = np.linalg.inv(information) + context.velocity_covariance * span * span
-        keyframe.factors.add(
-            gtsam.GPSFactorArm(X(keyframe.index), measured, self.lever_arm, self._noise(covariance))
-        )
+        noise = self._noise(covariance)
+        if self._resetting:  # all of it: a reset's fix is the truth the estimate moves to
+            noise = gtsam.noiseModel.Gaussian.Covariance(covariance)
+            self._resetting = False
+        keyframe.factors.add(gtsam.GPSFactorArm(X(keyframe.index), measured, self.lever_arm, noise))
         self._pending = []
 
     def _motion_factors(self, keyframe: Keyframe, context: Context) -> None:

@@ -99,6 +99,10 @@ class ImuSensor(Sensor):
             self._pim.integrateMeasurement(self.last.accel, self.last.gyro, dt)
         self._integrated_until = stamp
 
+    def break_chain(self) -> None:
+        """Leave the motion to the next keyframe unmeasured (a GPS reset frees it)."""
+        self._broken = True
+
     def _measured(self) -> bool:
         return self._pim is not None and self._pim.deltaTij() > 0 and not self._broken
 
