@@ -189,39 +189,39 @@ def _map_rows(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _section(title: str, header: str, rows: list[str]) -> list[str]:
+    columns = header.count("|") - 1
+    return ["", f"## {title}", "", header, "|" + "---|" * columns, *rows]
+
+
 def _trajectory_section(rows: list[dict]) -> list[str]:
-    lines = [
-        "",
-        "## Trajectory RMSE (horizontal, m) and association",
-        "",
+    header = (
         "| scenario | asv-slam (smoothed) | thesis (navigation only) | batch | association "
-        "accuracy | detections associated | speed (x real time) |",
-        "|---|---|---|---|---|---|---|",
+        "accuracy | detections associated | speed (x real time) |"
+    )
+    cells = [
+        f"| {row['name']} | {row['trajectory']['ours']:.3f} | {row['trajectory']['thesis']:.3f} | "
+        f"{row['trajectory']['batch']:.3f} | {100 * row['accuracy']:.2f}% | {row['associated']} | "
+        f"{row['speed']:.0f} |"
+        for row in rows
     ]
-    for row in rows:
-        t = row["trajectory"]
-        lines.append(
-            f"| {row['name']} | {t['ours']:.3f} | {t['thesis']:.3f} | {t['batch']:.3f} | "
-            f"{100 * row['accuracy']:.2f}% | {row['associated']} | {row['speed']:.0f} |"
-        )
-    return lines
+    return _section("Trajectory RMSE (horizontal, m) and association", header, cells)
 
 
 def _field_section(fields: list[dict]) -> list[str]:
-    lines = [
-        "",
-        "## Update time with many landmarks (buoy fields, lawn-mower survey)",
-        "",
+    header = (
         "| buoys | mapped | keyframes | iSAM2 update p50 / p99 ms | feature frame "
-        "(association + factors) p50 / p99 ms | daemon result snapshot ms |",
-        "|---|---|---|---|---|---|",
+        "(association + factors) p50 / p99 ms | daemon result snapshot ms |"
+    )
+    cells = [
+        f"| {f['count']} | {f['mapped']} | {f['keyframes']} | "
+        f"{f['update_p50']:.2f} / {f['update_p99']:.2f} | "
+        f"{f['frame_p50']:.2f} / {f['frame_p99']:.2f} | {f['snapshot_ms']:.2f} |"
+        for f in fields
     ]
-    for field in fields:
-        lines.append(
-            f"| {field['count']} | {field['mapped']} | {field['keyframes']} | "
-            f"{field['update_p50']:.2f} / {field['update_p99']:.2f} | "
-            f"{field['frame_p50']:.2f} / {field['frame_p99']:.2f} | {field['snapshot_ms']:.2f} |"
-        )
+    lines = _section(
+        "Update time with many landmarks (buoy fields, lawn-mower survey)", header, cells
+    )
     lines += [
         "",
         "Daemon result snapshot: what the estimator process sends the Zenoh-facing one when "
@@ -229,7 +229,7 @@ def _field_section(fields: list[dict]) -> list[str]:
         "",
         "Not measured: a 1,000-buoy field (`buoy_field(1000)`). On this machine it had not "
         "finished after 35 CPU-minutes (about 1,600 s of survey): py-spy shows the time in "
-        "landmark marginal refreshes for association (`Estimator._static_estimate`) and in "
+        "landmark marginal refreshes for association (`FeatureSensor._static_estimate`) and in "
         "iSAM2 updates on a landmark-dense Bayes tree. The 100-buoy p99 update points the same "
         "way. Making this scale (marginals from a cheaper bound, or a fixed-lag/partitioned "
         "graph) is open work.",
