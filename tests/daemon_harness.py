@@ -150,7 +150,7 @@ class DaemonProcess:
         raise LookupError("no estimator process")
 
     def received(self) -> int:
-        return self.client.status()["daemon"]["counts"].get("received", 0)
+        return self.client.received()
 
     def wait_received(self, count: int, timeout: float = 60.0) -> None:
         """`count` inputs received and everything the reorder lag released processed."""

@@ -131,8 +131,13 @@ def _summary_table(what: str, result: dict) -> Table:
 def _publish_command(args: argparse.Namespace) -> None:
     with SlamClient(args.connect, args.prefix) as client:
         client.wait_alive(args.timeout)
+        before = client.received()
         sent = client.publish_recording(Path(args.recording), speed=args.speed)
-    print(f"published {sent} messages")
+        # Before the session closes: what is still in flight would be lost with it.
+        delivered = client.wait_received(before + sent, args.timeout) - before
+    print(f"published {sent} messages, {min(delivered, sent)} received by the daemon")
+    if delivered < sent:
+        raise SlamError(f"{sent - delivered} of {sent} messages not received by the daemon")
 
 
 def _add_client_options(parser: argparse.ArgumentParser) -> None:

@@ -47,6 +47,20 @@ class SlamClient:
                 return
         raise DaemonUnavailable(f"nothing alive at {key} after {timeout} s")
 
+    def received(self) -> int:
+        """Inputs the daemon has received (from every publisher, this one among them)."""
+        return self.status()["daemon"]["counts"].get("received", 0)
+
+    def wait_received(self, received: int, timeout: float) -> int:
+        """Wait up to `timeout` s for the daemon to have received `received` inputs; returns
+        how many it has."""
+        deadline = time.monotonic() + timeout
+        count = self.received()
+        while count < received and time.monotonic() < deadline:
+            time.sleep(0.02)  # polling a remote process: there is no event to wait on
+            count = self.received()
+        return count
+
     def wait_caught_up(self, received: int, timeout: float = 60.0) -> dict:
         """Block until the daemon has received `received` inputs and processed every one the
         reorder lag releases; returns that status."""
