@@ -32,6 +32,7 @@ class QueueConfig(StrictModel):
     """
 
     inputs: int = Field(20000, ge=10)
+    input_bytes: int = Field(64 * 2**20, ge=2**20)  # payload bytes the input queue may hold
     queries: int = Field(256, ge=1)
 
 

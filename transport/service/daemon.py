@@ -18,7 +18,6 @@ import queue
 import threading
 import time
 from collections import Counter, deque
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +31,7 @@ from slam.validation import DUPLICATE
 from transport.service.config import ServiceConfig
 from transport.service.duplicates import RecentMessages
 from transport.service.estimator_process import EstimatorProcess, percentiles, segment_paths
+from transport.service.inputs import Input, InputQueue
 from transport.service.messages import (
     Failed,
     FromEstimator,
@@ -67,14 +67,6 @@ log = logging.getLogger(__name__)
 ACCEPTED_ENCODINGS = ("application/json", "text/json", "zenoh/bytes", "zenoh/string", "text/plain")
 
 
-@dataclass(frozen=True)
-class _Input:
-    key: str
-    payload: bytes
-    encoding: str
-    received: float
-
-
 def _landmark_changed(before: dict | None, after: dict) -> bool:
     if before is None or (before["state"], before["class"]) != (after["state"], after["class"]):
         return True
@@ -92,7 +84,8 @@ class Daemon:
         self.data_dir = Path(data_dir or config.daemon.data_dir)
         self.live = LiveMap(config)
         self.estimator = EstimatorProcess(config, self.data_dir)
-        self.inputs: queue.Queue[_Input] = queue.Queue(maxsize=config.daemon.queues.inputs)
+        queues = config.daemon.queues
+        self.inputs = InputQueue(queues.inputs, queues.input_bytes)
         self.queries: queue.Queue[tuple[str, zenoh.Query, float]] = queue.Queue(
             maxsize=config.daemon.queues.queries
         )
@@ -160,7 +153,7 @@ class Daemon:
     # ---------------------------------------------------------------- callbacks: enqueue only
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        item = _Input(
+        item = Input(
             str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), time.time()
         )
         try:
@@ -346,7 +339,7 @@ class Daemon:
                 stopped |= isinstance(event, Stopped)
         self.estimator.join(timeout=5.0)
 
-    def _handle(self, item: _Input) -> None:
+    def _handle(self, item: Input) -> None:
         self.max_depth = max(self.max_depth, self.inputs.qsize() + 1)
         self.counts["received"] += 1
         try:
@@ -368,7 +361,7 @@ class Daemon:
         self.latencies["intake"].append((time.time() - item.received) * 1e3)
         self.counts["accepted"] += 1
 
-    def _decode(self, item: _Input) -> Message:
+    def _decode(self, item: Input) -> Message:
         if len(item.payload) > self.config.daemon.max_payload_bytes:
             raise SchemaError(
                 "payload",
@@ -432,7 +425,8 @@ class Daemon:
                     time.time(),
                     "queue_full",
                     f"{new} messages refused, input queue full "
-                    f"({self.inputs.maxsize}); {count} in all",
+                    f"({self.inputs.maxsize} messages, {self.inputs.max_bytes} bytes); "
+                    f"{count} in all",
                 )
                 self._reported_drops[key] = count
 
@@ -511,6 +505,7 @@ class Daemon:
                 "degraded": self._degraded,
                 "queue_depth": self.inputs.qsize(),
                 "queue_capacity": self.inputs.maxsize,
+                "queue_bytes": self.inputs.bytes,
                 "queue_max_depth": self.max_depth,
                 "estimator_backlog": backlog,
                 "dropped": dict(self.dropped),
