@@ -195,3 +195,12 @@ def listen_diagnostics(daemon: DaemonProcess, publisher: SlamClient):
 
 class _ExitedEarly(RuntimeError):
     """The daemon process ended before it came up (e.g. its port was taken)."""
+
+
+def process_running(pid: int) -> bool:
+    """Whether process `pid` is alive (a zombie is not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"

@@ -12,10 +12,13 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+from gtsam.symbol_shorthand import B, V, X
 
 from slam.config import FrameTransform, SlamConfig
+from slam.frames import vessel_frames
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import GpsFix, ImuSample
+from slam.sensors.imu import imu_params
 from transport.service.configfile import load_vessel
 
 EPOCH = 1.7e9  # s: KITTI stamps are seconds of a day, placed on a plausible epoch
@@ -84,3 +87,75 @@ class Kitti:
         source = LocalFrame(DATUM)
         positions = np.array([frame.to_map(*source.to_wgs84(row[1:4])) for row in self.gps])
         return EPOCH + self.gps[:, 0], positions
+
+
+def plain_isam2(
+    kitti: Kitti, config: SlamConfig, first_update: int = 20
+) -> tuple[np.ndarray, np.ndarray]:
+    """GTSAM's own recipe (IMUKittiExampleGPS): a CombinedImuFactor between consecutive fixes, a
+    GPSFactor on each, iSAM2, no gate; the first update once `first_update` fixes are in (the
+    example's 2 x gps_skip: before it, yaw is not observable). The positions at the fixes, in
+    the log's local frame: smoothed at the end, and online (each as first estimated)."""
+    params = imu_params(config, vessel_frames(config))  # the very IMU model asv-slam uses
+    isam = gtsam.ISAM2(gtsam.ISAM2Params())
+    gps_noise = gtsam.noiseModel.Isotropic.Sigma(3, np.sqrt(GPS_VARIANCE))
+    bias = gtsam.imuBias.ConstantBias()
+    state = gtsam.NavState(gtsam.Pose3(gtsam.Rot3(), kitti.gps[0, 1:4]), np.zeros(3))
+    graph, values = _plain_priors(config, state, bias, kitti.gps[0, 1:4], gps_noise)
+    samples, cursor = kitti.imu[1:], 0
+    online = [state.pose().translation()]
+    for k in range(1, len(kitti.gps)):
+        start, end = kitti.gps[k - 1, 0], kitti.gps[k, 0]
+        pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+        while cursor < len(samples) and samples[cursor, 0] <= end:
+            if samples[cursor, 0] > start:
+                pim.integrateMeasurement(
+                    samples[cursor, 2:5], samples[cursor, 5:8], samples[cursor, 1]
+                )
+            cursor += 1
+        graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
+        graph.add(gtsam.GPSFactor(X(k), kitti.gps[k, 1:4], gps_noise))
+        state = pim.predict(state, bias)
+        values.insert(X(k), state.pose())
+        values.insert(V(k), state.velocity())
+        values.insert(B(k), bias)
+        if k < first_update:
+            online.append(state.pose().translation())
+            continue
+        isam.update(graph, values)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        state = gtsam.NavState(
+            isam.calculateEstimatePose3(X(k)), isam.calculateEstimateVector(V(k))
+        )
+        bias = isam.calculateEstimateConstantBias(B(k))
+        online.append(state.pose().translation())
+    estimate = isam.calculateEstimate()
+    smoothed = [estimate.atPose3(X(k)).translation() for k in range(len(kitti.gps))]
+    return np.array(smoothed), np.array(online)
+
+
+def _plain_priors(config, state, bias, first_fix, gps_noise):
+    noise = config.imu.noise
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    # As the example: level, its rotation all but unknown, at the first fix.
+    pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e2] * 3 + [1.0] * 3))
+    graph.add(gtsam.PriorFactorPose3(X(0), state.pose(), pose_noise))
+    graph.add(gtsam.PriorFactorVector(V(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1e2)))
+    sigmas = np.array([noise.initial_accel_bias_sigma] * 3 + [noise.initial_gyro_bias_sigma] * 3)
+    graph.add(gtsam.PriorFactorConstantBias(B(0), bias, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+    graph.add(gtsam.GPSFactor(X(0), first_fix, gps_noise))
+    values.insert(X(0), state.pose())
+    values.insert(V(0), state.velocity())
+    values.insert(B(0), bias)
+    return graph, values
+
+
+def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum((estimate - truth) ** 2, axis=1))))
+
+
+def positions_at(stamps: np.ndarray, trajectory: list) -> np.ndarray:
+    """A (stamp, Pose3) trajectory's positions interpolated at `stamps`."""
+    keyframes = np.array([s for s, _ in trajectory])
+    positions = np.array([p.translation() for _, p in trajectory])
+    return np.column_stack([np.interp(stamps, keyframes, positions[:, a]) for a in range(3)])

@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.daemon_harness import PREFIX, PROBE, DaemonProcess, listen_diagnostics, wait_until
+from tests.daemon_harness import (
+    PREFIX,
+    PROBE,
+    DaemonProcess,
+    listen_diagnostics,
+    process_running,
+    wait_until,
+)
 from tests.factories import scenario, vessel
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
@@ -82,7 +89,7 @@ def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
     estimator = daemon.estimator_pid()
     assert daemon.kill(signal.SIGKILL) == -signal.SIGKILL
     # The estimator process goes with it: a restart must not find one still running.
-    wait_until(lambda: not _running(estimator), 10, "the orphaned estimator to stop")
+    wait_until(lambda: not process_running(estimator), 10, "the orphaned estimator to stop")
     daemon = DaemonProcess(tmp_path / "data", port=daemon.port).start()
     try:
         assert daemon.client.status()["daemon"]["recovered_messages"] == half
@@ -96,14 +103,6 @@ def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
     offline = _offline(path)
     assert live.shape == offline.shape
     assert np.abs(live[:, 1:] - offline[:, 1:]).max() < 1e-3
-
-
-def _running(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return False
-    return state != "Z"
 
 
 @pytest.mark.parametrize("fault", ["killed", "hung"])

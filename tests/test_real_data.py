@@ -1,11 +1,10 @@
 """Real data: the KITTI car log shipped inside the gtsam wheel (IMU 100 Hz, GPS 1 Hz)."""
 
-import numpy as np
 import pytest
 
 from slam.estimator import Estimator
 from slam.validation import GPS_OUTLIER, GPS_RESET
-from tests.real_data import Kitti
+from tests.real_data import Kitti, plain_isam2, positions_at, rmse
 
 
 @pytest.fixture(scope="module")
@@ -19,27 +18,19 @@ def kitti_run():
     return kitti, config, estimator
 
 
-def test_real_imu_gps_log_fits_its_fixes(kitti_run):
+def test_real_imu_gps_log_as_good_as_plain_gtsam(kitti_run):
     """It diverged: 244 of 469 fixes refused in blocks of about 10 s, real-time error 289 m,
-    smoothed 33 m (plain GTSAM iSAM2 on the same factors, without a gate: 0.645 m, as the
-    real-data issue measured it). A second of interpolated IMU data at 39 s is what starts it."""
-    kitti, _, estimator = kitti_run
+    smoothed 33 m. A second of interpolated IMU data at 39 s is what starts it. Plain GTSAM
+    iSAM2 on the same IMU model and fixes, without a gate, is the baseline (same process)."""
+    kitti, config, estimator = kitti_run
     stamps, fixes = kitti.fixes_in(estimator.local_frame)
-    trajectory = estimator.trajectory()
-    keyframes = np.array([s for s, _ in trajectory])
-    positions = np.array([p.translation() for _, p in trajectory])
-    inside = (stamps >= keyframes[0]) & (stamps <= keyframes[-1])
-    at_fixes = np.column_stack(
-        [np.interp(stamps[inside], keyframes, positions[:, axis]) for axis in range(3)]
-    )
-    rmse = float(np.sqrt(np.mean(np.sum((at_fixes - fixes[inside]) ** 2, axis=1))))
-    assert rmse < 0.75  # 0.70 m measured
-    filtered = estimator.filtered_trajectory()
-    online = np.array([p.translation() for _, p in filtered])
-    online_at = np.column_stack(
-        [np.interp(stamps[inside], [s for s, _ in filtered], online[:, a]) for a in range(3)]
-    )
-    assert float(np.sqrt(np.mean(np.sum((online_at - fixes[inside]) ** 2, axis=1)))) < 1.5
+    inside = (stamps >= estimator.keyframe_time(0)) & (stamps <= estimator.keyframe_time(-1))
+    smoothed = rmse(positions_at(stamps[inside], estimator.trajectory()), fixes[inside])
+    online = rmse(positions_at(stamps[inside], estimator.filtered_trajectory()), fixes[inside])
+    plain_smoothed, plain_online = plain_isam2(kitti, config)
+    local = kitti.gps[:, 1:4]
+    assert smoothed <= 1.1 * rmse(plain_smoothed[inside], local[inside])  # 0.70 vs 0.78 m
+    assert online <= rmse(plain_online[inside], local[inside])
 
 
 def test_no_block_of_refusals_outlasts_the_reset_time(kitti_run):
