@@ -45,6 +45,7 @@ class ImuCsvParser:
     attitude_rate: float = 50.0  # Hz: an AHRS orientation at the IMU rate is mostly redundant
     counts: Counter = field(default_factory=Counter)
     _columns: dict[str, int] | None = None
+    _seen_data: bool = False  # a header may come only before the first sample
     _last_attitude: float = -math.inf
 
     def feed(self, line: str) -> list[ImuSample | Attitude]:
@@ -52,9 +53,10 @@ class ImuCsvParser:
         if not line or line.startswith("#"):
             return []
         fields = [f.strip() for f in line.split(",")]
-        if self._columns is None and not _is_number(fields[0]):
+        if self._columns is None and not self._seen_data and not _is_number(fields[0]):
             self._columns = self._header(fields)
             return []
+        self._seen_data = True
         try:
             values = self._values(fields)
         except ValueError as error:
@@ -81,6 +83,9 @@ class ImuCsvParser:
         elif len(fields) != len(columns):
             raise ValueError(f"{len(fields)} fields, the header has {len(columns)}")
         values = {name: float(fields[i]) for name, i in columns.items() if fields[i] != ""}
+        missing = [name for name in REQUIRED if name not in values]
+        if missing or not {"stamp", "stamp_ns"} & values.keys():
+            raise ValueError(f"empty {missing or ['stamp']}")
         if not all(math.isfinite(v) for v in values.values()):
             raise ValueError("non-finite value")
         if "stamp_ns" in values:
@@ -95,7 +100,9 @@ class ImuCsvParser:
         self.counts["samples"] += 1
         if all(name in values for name in QUATERNION):
             quaternion = np.array([values[name] for name in QUATERNION])
-            if abs(np.linalg.norm(quaternion) - 1.0) > 1e-3:
+            with np.errstate(over="ignore"):  # an overflowing norm is inf: not a unit
+                norm = float(np.linalg.norm(quaternion))
+            if abs(norm - 1.0) > 1e-3:
                 self.counts["bad_quaternion"] += 1
             elif stamp - self._last_attitude >= 1.0 / self.attitude_rate - 1e-6:
                 out.append(Attitude(stamp, self.frame_id, quaternion))

@@ -105,9 +105,12 @@ class NmeaAssembler:
             return []
 
     def flush(self) -> list[GpsFix]:
-        fixes = self._emit(self._epoch)
-        self._epoch = None
-        return fixes
+        epoch, self._epoch = self._epoch, None
+        try:
+            return self._emit(epoch)
+        except (ValueError, TypeError, AttributeError):  # a field that is not what it claims
+            self.counts["unparsable"] += 1
+            return []
 
     def _take(self, sentence) -> list[GpsFix]:
         if isinstance(sentence, pynmea2.ZDA) and sentence.year:
@@ -118,6 +121,9 @@ class NmeaAssembler:
             return []
         stamp = getattr(sentence, "timestamp", None)
         if not isinstance(sentence, (pynmea2.GGA, pynmea2.GST, pynmea2.RMC)) or stamp is None:
+            return []
+        if not isinstance(stamp, dt.time):  # pynmea2 hands back a time it cannot read as text
+            self.counts["bad_time"] += 1
             return []
         fixes = []
         if self._epoch is not None and self._epoch.time != stamp:

@@ -11,7 +11,7 @@ import logging
 import signal
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,7 +87,7 @@ def gps_frontend(
     source = open_source(lines.source, timeout=lines.idle_timeout)
     pacer = Pacer(lines.pace)
     with _output(output, config) as (emit, _):
-        run_gps(source, _paced(pacer, emit), assembler)
+        run_gps(source, _paced(pacer, emit, assembler.counts), assembler)
     counts = {"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}
     if not assembler.counts["fixes"]:
         raise SlamError(f"{lines.source} gave no GPS fix: {json.dumps(counts)}")
@@ -105,9 +105,13 @@ def imu_frontend(
 
         def send_samples(samples) -> None:
             pacer.wait(samples[-1].stamp)  # a batch leaves once its newest sample is due
-            emit(from_measurements(samples))
+            try:
+                emit(from_measurements(samples))
+            except ValueError:  # one sample the schema refuses: the others still go
+                for sample in samples:
+                    _send(emit, parser.counts, from_measurement, sample)
 
-        run_imu(source, send_samples, _paced(pacer, emit), parser, batch=batch)
+        run_imu(source, send_samples, _paced(pacer, emit, parser.counts), parser, batch=batch)
     return {"counts": dict(parser.counts)}
 
 
@@ -291,11 +295,23 @@ def _raw_frames(client: SlamClient | None, stream: RawStream, name: str) -> Iter
             )
 
 
-def _paced(pacer: Pacer, emit: Callable[[Message], None]) -> Callable:
+def _paced(pacer: Pacer, emit: Callable[[Message], None], counts: Counter) -> Callable:
     """A sink that sends each measurement once its stamp is due."""
 
     def send(measurement) -> None:
         pacer.wait(measurement.stamp)
-        emit(from_measurement(measurement))
+        _send(emit, counts, from_measurement, measurement)
 
     return send
+
+
+def _send(emit: Callable[[Message], None], counts: Counter, convert: Callable, value) -> None:
+    """What the wire schema refuses (a parsed value out of its range) is counted, not sent: a
+    front-end never stops on one bad reading."""
+    try:
+        message = convert(value)
+    except ValueError as error:
+        counts["refused_by_schema"] += 1
+        log.warning("not sent, the schema refuses it: %s", str(error).splitlines()[:3])
+        return
+    emit(message)

@@ -70,7 +70,10 @@ def decode(payload: bytes, attachment: bytes | None) -> RawFrame:
         points = np.frombuffer(payload, dtype="<f4").reshape(-1, 3).astype(float)
         return RawFrame(stamp, frame_id, points[np.all(np.isfinite(points), axis=1)])
     if schema == IMAGE_SCHEMA:
-        image = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), cv2.IMREAD_COLOR)
+        try:
+            image = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error:  # an empty buffer, among others
+            image = None
         if image is None:
             raise RawDataError("payload is not a PNG/JPEG image")
         return RawFrame(stamp, frame_id, image)
