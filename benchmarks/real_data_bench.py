@@ -13,8 +13,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from slam.estimator import Estimator
-from tests.real_data import Kitti, plain_isam2, positions_at, rmse
+from slam.geodesy import LocalFrame
+from tests.real_data import DATUM, EPOCH, GazeboAsv, Kitti, plain_isam2, positions_at, rmse
 
 RESULTS = Path(__file__).parent / "results" / "real_data.md"
 
@@ -30,7 +33,7 @@ def kitti_row() -> dict:
     estimator.flush()
     ours_seconds = time.perf_counter() - started
     started = time.perf_counter()
-    plain_smoothed, plain_online = plain_isam2(kitti, config)
+    plain_smoothed, plain_online = plain_isam2(*kitti.plain_inputs(), config)
     plain_seconds = time.perf_counter() - started
     stamps, fixes = kitti.fixes_in(estimator.local_frame)
     inside = (stamps >= estimator.keyframe_time(0)) & (stamps <= estimator.keyframe_time(-1))
@@ -52,7 +55,42 @@ def kitti_row() -> dict:
     }
 
 
-def report(kitti: dict) -> str:
+def gazebo_row() -> dict:
+    gazebo = GazeboAsv.load()
+    config = gazebo.config()
+    started = time.perf_counter()
+    estimator = Estimator(config)
+    for measurement in gazebo.measurements():
+        estimator.add(measurement)
+    estimator.flush()
+    ours_seconds = time.perf_counter() - started
+    imu, gps, sigma = gazebo.plain_inputs()
+    course = gps[5, 1:3] - gps[0, 1:3]  # the yaw asv-slam starts on
+    started = time.perf_counter()
+    plain, plain_online = plain_isam2(imu, gps, sigma, config, 5, np.arctan2(course[1], course[0]))
+    plain_seconds = time.perf_counter() - started
+    frame = LocalFrame(DATUM)
+    truth = np.array([estimator.local_frame.to_map(*frame.to_wgs84(p)) for p in gazebo.truth])
+    stamps = EPOCH + gps[:, 0]
+    inside = (stamps >= estimator.keyframe_time(0)) & (stamps <= estimator.keyframe_time(-1))
+    at = np.searchsorted(gazebo.rows[:, 0], gps[inside, 0])
+    yaw = estimator.trajectory()[-1][1].rotation().yaw()
+    error = (yaw - gazebo.true_yaw(len(gazebo.rows) - 1) + np.pi) % (2 * np.pi) - np.pi
+    return {
+        "ours_smoothed": rmse(positions_at(stamps[inside], estimator.trajectory()), truth[at]),
+        "ours_online": rmse(
+            positions_at(stamps[inside], estimator.filtered_trajectory()), truth[at]
+        ),
+        "plain_smoothed": rmse(plain[inside], gazebo.truth[at]),
+        "plain_online": rmse(plain_online[inside], gazebo.truth[at]),
+        "start_s": estimator.keyframe_time(0) - stamps[0],
+        "yaw_deg": float(np.degrees(error)),
+        "ours_seconds": ours_seconds,
+        "plain_seconds": plain_seconds,
+    }
+
+
+def report(kitti: dict, gazebo: dict) -> str:
     return "\n".join(
         [
             "# Real data beside plain GTSAM",
@@ -70,14 +108,32 @@ def report(kitti: dict) -> str:
             f"{kitti['refused']} / {kitti['resets']} | {kitti['start_s']:.1f} s | "
             f"{kitti['ours_seconds']:.2f} / {kitti['plain_seconds']:.2f} s |",
             "",
+            "Gazebo ASV (`gazebo_ASV.csv`, gtsam's example data): a simulated boat's IMU at 100 Hz "
+            "and its true track, 10 s west at 2-2.6 m/s; GPS synthesized from the truth at 5 Hz, "
+            "sigma 0.3 m (seeded), no heading source. ATE against the truth at the fixes; plain "
+            "iSAM2 is given the course of the first second as its start yaw (a straight run "
+            "observes none) and a keyframe per fix, as asv-slam's config here has.",
+            "",
+            "| dataset | asv-slam smoothed / online ATE m | plain iSAM2 smoothed / online m | "
+            "start after the first fix | final yaw error | loop time asv-slam / plain |",
+            "|---|---|---|---|---|---|",
+            f"| Gazebo ASV + GPS 5 Hz | {gazebo['ours_smoothed']:.3f} / "
+            f"{gazebo['ours_online']:.3f} | {gazebo['plain_smoothed']:.3f} / "
+            f"{gazebo['plain_online']:.3f} | {gazebo['start_s']:.1f} s | "
+            f"{gazebo['yaw_deg']:.2f} deg | {gazebo['ours_seconds']:.2f} / "
+            f"{gazebo['plain_seconds']:.2f} s |",
+            "",
+            "Before: the Gazebo run started at 5.2 s (waiting for 12 m of course); started at 1 s "
+            "it ended 52.7 deg off in yaw. The hull's sideslip factor (`vessel.sideslip_sigma`) "
+            "holds the yaw to the course; the GPS Huber width is now 3 sigma on the 3-D norm.",
+            "",
             "Plain iSAM2's online figure includes its first 20 fixes, dead-reckoned before its "
             "first update (GTSAM's example waits so for yaw to be observable); asv-slam starts "
             "on the course between its first two fixes. ",
             "",
             "Before the GPS reset and the gate's carried attitude uncertainty, asv-slam refused "
             "378 of the 470 fixes here and ended 22.2 m (smoothed) and 132 m (online) from them. "
-            "Not measured yet: the Gazebo ASV log and the 2-D range/bearing landmark logs of the "
-            "real-data issue.",
+            "Not measured yet: the 2-D range/bearing landmark logs of the real-data issue.",
             "",
         ]
     )
@@ -85,7 +141,7 @@ def report(kitti: dict) -> str:
 
 def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(kitti_row()))
+    RESULTS.write_text(report(kitti_row(), gazebo_row()))
     print(RESULTS.read_text())
 
 

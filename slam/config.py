@@ -92,7 +92,9 @@ class GpsConfig(StrictModel):
     # Chi-square gate on the 3-D innovation (probability of wrongly refusing a good fix).
     gate_probability: float = Field(0.9999, gt=0.5, lt=1.0)
     robust_kernel: Literal["huber", "cauchy", "none"] = "huber"
-    robust_kernel_width: float = Field(1.345, gt=0)
+    # On the whitened 3-D error's norm, whose mean is about 1.6 for a good fix: 1.345 (the
+    # scalar Huber's) downweighted most of them (Gazebo ASV: 0.156 m against 0.134 m at 3.0).
+    robust_kernel_width: float = Field(3.0, gt=0)
     # A fix whose reported sigma lies outside these bounds is refused as absurd.
     min_sigma: float = Field(0.002, gt=0)  # m
     max_sigma: float = Field(50.0, gt=0)  # m
@@ -162,8 +164,10 @@ class KeyframePolicy(StrictModel):
 class InitializationConfig(StrictModel):
     """How the first keyframe is placed (slam/initialization.py)."""
 
-    # Without an AHRS, heading comes from GPS course once the vessel has moved this far.
-    min_course_baseline: float = Field(12.0, gt=0)  # m between the two fixes
+    # Without an AHRS, heading comes from GPS course once the vessel has moved this far (its
+    # sigma from the fixes' noise over the baseline); the hull's sideslip factor then refines it.
+    # 2 m: the Gazebo ASV log starts at 1 s and ends 0.5 deg off (12 m: at 5 s, 3.0 deg).
+    min_course_baseline: float = Field(2.0, gt=0)  # m between the two fixes
     initial_velocity_sigma: float = Field(1.0, gt=0)  # m/s
     initial_position_sigma: float = Field(0.1, gt=0)  # m, odometry-only start at the map origin
     gravity_alignment_samples: int = Field(20, ge=1)
@@ -271,6 +275,11 @@ class VesselConfig(StrictModel):
     description: str = "Nautilus ASV (thesis 3.1): Ouster OS1-128, Xsens MTi-630, Holybro F9P"
     base_frame: str = "base_link"
     map_frame: str = "map"
+    # A hull moves along its bow: its velocity in base_link has little sway (y) or heave (z).
+    # A factor per keyframe (Huber, this sigma) ties yaw to the course, as land vehicles' INS do
+    # with their non-holonomic constraint; a cross-current makes a boat crab, hence the margin.
+    # None: no such factor (a vessel that moves sideways: a thruster-driven one).
+    sideslip_sigma: float | None = Field(0.5, gt=0)  # m/s
     # Sensor frames -> base_link. base_link itself is implicit.
     frames: dict[str, FrameTransform] = Field(
         default_factory=lambda: {

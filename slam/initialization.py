@@ -120,19 +120,17 @@ def _start_yaw(config, frames, startup: Startup, baseline: np.ndarray, last: Gps
         yaw_sigma = float(np.radians(sigma_deg)) * init.heading_sigma_inflation
         return heading_to_yaw(config, last.heading_deg), yaw_sigma
     distance = float(np.linalg.norm(baseline[:2]))
-    if distance < init.min_course_baseline and _dead_reckons(config, startup) and not waited:
+    # Cross-track noise of the two fixes; a baseline within 3 of it is noise, not a course.
+    cross_track = float(np.sqrt(np.trace(np.asarray(last.covariance)[:2, :2])))
+    needed = max(init.min_course_baseline, 3.0 * cross_track)
+    if distance < needed and _dead_reckons(config, startup) and not waited:
         startup.waiting = (
-            f"waiting for heading: {distance:.1f} of {init.min_course_baseline} m travelled, "
-            "or a heading source"
+            f"waiting for heading: {distance:.1f} of {needed:.1f} m travelled, or a heading source"
         )
         return None
-    if distance < init.min_course_baseline:  # yaw as well as it is known, which may be not at all
-        cross_track = np.sqrt(np.trace(np.asarray(last.covariance)[:2, :2]))
-        if distance < 3.0 * cross_track:
-            return 0.0, UNKNOWN_YAW_SIGMA
-        return float(np.arctan2(baseline[1], baseline[0])), init.course_yaw_sigma_max
-    # Cross-track noise of the two fixes over the baseline, doubled for unmodelled sway.
-    cross_track = np.sqrt(np.trace(np.asarray(last.covariance)[:2, :2]))
+    if distance < needed:  # waited: yaw as well as it is known, which may be not at all
+        return 0.0, UNKNOWN_YAW_SIGMA
+    # The course's sigma over the baseline, doubled for unmodelled sway.
     yaw_sigma = np.clip(
         2.0 * cross_track / distance, init.course_yaw_sigma_min, init.course_yaw_sigma_max
     )

@@ -82,6 +82,10 @@ class Kitti:
         ]
         return sorted([*samples, *fixes], key=lambda m: m.stamp)
 
+    def plain_inputs(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(imu rows, gps rows, gps sigma) for `plain_isam2`."""
+        return self.imu[1:, [0, 2, 3, 4, 5, 6, 7]], self.gps, float(np.sqrt(GPS_VARIANCE))
+
     def fixes_in(self, frame: LocalFrame) -> tuple[np.ndarray, np.ndarray]:
         """The fixes' stamps and positions in another map frame (the estimator's)."""
         source = LocalFrame(DATUM)
@@ -90,31 +94,39 @@ class Kitti:
 
 
 def plain_isam2(
-    kitti: Kitti, config: SlamConfig, first_update: int = 20
+    imu: np.ndarray,
+    gps: np.ndarray,
+    gps_sigma: float,
+    config: SlamConfig,
+    first_update: int = 20,
+    start_yaw: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """GTSAM's own recipe (IMUKittiExampleGPS): a CombinedImuFactor between consecutive fixes, a
     GPSFactor on each, iSAM2, no gate; the first update once `first_update` fixes are in (the
-    example's 2 x gps_skip: before it, yaw is not observable). The positions at the fixes, in
-    the log's local frame: smoothed at the end, and online (each as first estimated)."""
+    example's 2 x gps_skip: before it, yaw is not observable). `imu` rows: time, accel xyz,
+    gyro xyz (each sample integrated over the time since the one before); `gps` rows: time, x,
+    y, z in a local frame, each with `gps_sigma` (m). The positions at the fixes in that frame:
+    smoothed at the end, and online (each as first estimated). `start_yaw` (rad, ENU), when
+    given, is the first pose's yaw within 0.3 rad (a straight run observes none)."""
     params = imu_params(config, vessel_frames(config))  # the very IMU model asv-slam uses
     isam = gtsam.ISAM2(gtsam.ISAM2Params())
-    gps_noise = gtsam.noiseModel.Isotropic.Sigma(3, np.sqrt(GPS_VARIANCE))
+    gps_noise = gtsam.noiseModel.Isotropic.Sigma(3, gps_sigma)
     bias = gtsam.imuBias.ConstantBias()
-    state = gtsam.NavState(gtsam.Pose3(gtsam.Rot3(), kitti.gps[0, 1:4]), np.zeros(3))
-    graph, values = _plain_priors(config, state, bias, kitti.gps[0, 1:4], gps_noise)
-    samples, cursor = kitti.imu[1:], 0
+    rotation = gtsam.Rot3() if start_yaw is None else gtsam.Rot3.Yaw(start_yaw)
+    state = gtsam.NavState(gtsam.Pose3(rotation, gps[0, 1:4]), np.zeros(3))
+    graph, values = _plain_priors(config, state, bias, gps[0, 1:4], gps_noise, start_yaw)
+    steps = np.diff(imu[:, 0], prepend=imu[0, 0])
+    cursor = 0
     online = [state.pose().translation()]
-    for k in range(1, len(kitti.gps)):
-        start, end = kitti.gps[k - 1, 0], kitti.gps[k, 0]
+    for k in range(1, len(gps)):
+        start, end = gps[k - 1, 0], gps[k, 0]
         pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
-        while cursor < len(samples) and samples[cursor, 0] <= end:
-            if samples[cursor, 0] > start:
-                pim.integrateMeasurement(
-                    samples[cursor, 2:5], samples[cursor, 5:8], samples[cursor, 1]
-                )
+        while cursor < len(imu) and imu[cursor, 0] <= end:
+            if imu[cursor, 0] > start and steps[cursor] > 0:
+                pim.integrateMeasurement(imu[cursor, 1:4], imu[cursor, 4:7], steps[cursor])
             cursor += 1
         graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
-        graph.add(gtsam.GPSFactor(X(k), kitti.gps[k, 1:4], gps_noise))
+        graph.add(gtsam.GPSFactor(X(k), gps[k, 1:4], gps_noise))
         state = pim.predict(state, bias)
         values.insert(X(k), state.pose())
         values.insert(V(k), state.velocity())
@@ -130,15 +142,16 @@ def plain_isam2(
         bias = isam.calculateEstimateConstantBias(B(k))
         online.append(state.pose().translation())
     estimate = isam.calculateEstimate()
-    smoothed = [estimate.atPose3(X(k)).translation() for k in range(len(kitti.gps))]
+    smoothed = [estimate.atPose3(X(k)).translation() for k in range(len(gps))]
     return np.array(smoothed), np.array(online)
 
 
-def _plain_priors(config, state, bias, first_fix, gps_noise):
+def _plain_priors(config, state, bias, first_fix, gps_noise, start_yaw):
     noise = config.imu.noise
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     # As the example: level, its rotation all but unknown, at the first fix.
-    pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e2] * 3 + [1.0] * 3))
+    rotation = [1e2] * 3 if start_yaw is None else [0.05, 0.05, 0.3]
+    pose_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([*rotation] + [1.0] * 3))
     graph.add(gtsam.PriorFactorPose3(X(0), state.pose(), pose_noise))
     graph.add(gtsam.PriorFactorVector(V(0), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, 1e2)))
     sigmas = np.array([noise.initial_accel_bias_sigma] * 3 + [noise.initial_gyro_bias_sigma] * 3)
@@ -159,3 +172,71 @@ def positions_at(stamps: np.ndarray, trajectory: list) -> np.ndarray:
     keyframes = np.array([s for s, _ in trajectory])
     positions = np.array([p.translation() for _, p in trajectory])
     return np.column_stack([np.interp(stamps, keyframes, positions[:, a]) for a in range(3)])
+
+
+@dataclass
+class GazeboAsv:
+    """The Gazebo ASV log (`gazebo_ASV.csv`): a simulated boat's IMU at 100 Hz with its true
+    pose and velocity, about 10 s heading west at 2-2.6 m/s. GPS is synthesized from the truth
+    at `gps_rate` with `gps_sigma` (seeded), as the real-data issue did."""
+
+    rows: np.ndarray
+    gps_rate: float = 5.0
+    gps_sigma: float = 0.3  # m, horizontal and vertical
+    seed: int = 3
+
+    @classmethod
+    def load(cls, **options) -> GazeboAsv:
+        path = gtsam.findExampleDataFile("gazebo_ASV.csv")
+        return cls(np.genfromtxt(path, delimiter=",", skip_header=1), **options)
+
+    @property
+    def stamps(self) -> np.ndarray:
+        return EPOCH + self.rows[:, 0]
+
+    @property
+    def truth(self) -> np.ndarray:
+        return self.rows[:, 7:10]
+
+    def true_yaw(self, index: int) -> float:
+        x, y, z, w = self.rows[index, 10:14]
+        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+    def config(self) -> SlamConfig:
+        base = Kitti.config(Kitti(np.zeros((1, 8)), np.zeros((1, 4)), _GAZEBO_IMU_METADATA))
+        gps = base.gps.model_copy(update={"use_velocity": False, "use_heading": False})
+        # A keyframe on every fix, as plain GTSAM has: the same stamps, compared there.
+        keyframes = base.estimator.keyframes.model_copy(
+            update={"min_interval": 0.9 / self.gps_rate, "min_distance": 0.0}
+        )
+        estimator = base.estimator.model_copy(update={"keyframes": keyframes})
+        return base.model_copy(update={"gps": gps, "estimator": estimator})
+
+    def noisy_fixes(self) -> np.ndarray:
+        """The synthetic fixes: time, x, y, z (the log's frame), every 1/gps_rate s."""
+        rng = np.random.default_rng(self.seed)
+        rows = self.rows[:: round(1.0 / (self.gps_rate * 0.01))]
+        return np.column_stack(
+            [rows[:, 0], rows[:, 7:10] + rng.normal(0, self.gps_sigma, (len(rows), 3))]
+        )
+
+    def plain_inputs(self) -> tuple[np.ndarray, np.ndarray, float]:
+        return self.rows[1:, [0, 4, 5, 6, 1, 2, 3]], self.noisy_fixes(), self.gps_sigma
+
+    def measurements(self) -> list:
+        frame = LocalFrame(DATUM)
+        rows = self.rows[1:]  # the first row is all zeros: no sample
+        samples = [
+            ImuSample(EPOCH + row[0], "imu_link", row[4:7].copy(), row[1:4].copy()) for row in rows
+        ]
+        covariance = np.eye(3) * self.gps_sigma**2
+        fixes = [
+            GpsFix(EPOCH + t, "gps_antenna", *frame.to_wgs84(np.array(xyz)), covariance, 1, 8)
+            for t, *xyz in self.noisy_fixes()
+        ]
+        return sorted([*samples, *fixes], key=lambda m: m.stamp)
+
+
+# IMU noise for the Gazebo log: a MEMS grade (0.02 m/s^2 and 1e-3 rad/s per sqrt(Hz)); the log
+# carries none, and tighter than its waves (specific force 8.9-9.6 m/s^2 at the start) is wrong.
+_GAZEBO_IMU_METADATA = np.array([0, 0, 0, 0, 0, 0, 2e-2, 1e-3, 0, 1e-3, 1e-5, 0.01])

@@ -1,10 +1,12 @@
 """Real data: the KITTI car log shipped inside the gtsam wheel (IMU 100 Hz, GPS 1 Hz)."""
 
+import numpy as np
 import pytest
 
 from slam.estimator import Estimator
+from slam.geodesy import LocalFrame
 from slam.validation import GPS_OUTLIER, GPS_RESET
-from tests.real_data import Kitti, plain_isam2, positions_at, rmse
+from tests.real_data import DATUM, EPOCH, GazeboAsv, Kitti, plain_isam2, positions_at, rmse
 
 
 @pytest.fixture(scope="module")
@@ -27,9 +29,9 @@ def test_real_imu_gps_log_as_good_as_plain_gtsam(kitti_run):
     inside = (stamps >= estimator.keyframe_time(0)) & (stamps <= estimator.keyframe_time(-1))
     smoothed = rmse(positions_at(stamps[inside], estimator.trajectory()), fixes[inside])
     online = rmse(positions_at(stamps[inside], estimator.filtered_trajectory()), fixes[inside])
-    plain_smoothed, plain_online = plain_isam2(kitti, config)
+    plain_smoothed, plain_online = plain_isam2(*kitti.plain_inputs(), config)
     local = kitti.gps[:, 1:4]
-    assert smoothed <= 1.1 * rmse(plain_smoothed[inside], local[inside])  # 0.70 vs 0.78 m
+    assert smoothed <= 1.1 * rmse(plain_smoothed[inside], local[inside])  # 0.60 vs 0.82 m
     assert online <= rmse(plain_online[inside], local[inside])
 
 
@@ -46,3 +48,39 @@ def test_no_block_of_refusals_outlasts_the_reset_time(kitti_run):
         blocks.append(stamp - start)
     assert max(blocks) <= config.gps.gate_reset_after + 1.0  # one fix period at 1 Hz
     assert estimator.status()["health"]["gps_rejected_for_s"] == 0.0
+
+
+@pytest.fixture(scope="module")
+def gazebo_run():
+    gazebo = GazeboAsv.load()
+    estimator = Estimator(gazebo.config())
+    for measurement in gazebo.measurements():
+        estimator.add(measurement)
+    estimator.flush()
+    return gazebo, estimator
+
+
+def test_gazebo_asv_starts_in_the_first_second_with_the_right_yaw(gazebo_run):
+    """It started at 5.2 s (waiting for 12 m of course), 40-70% worse than plain GTSAM; started
+    at 1 s by a shorter baseline, the yaw ended 52.7 deg wrong. The hull's sideslip factor now
+    holds the yaw to the course."""
+    gazebo, estimator = gazebo_run
+    assert estimator.keyframe_time(0) - gazebo.stamps[0] <= 1.0 + 1e-6
+    truth = np.array(
+        [estimator.local_frame.to_map(*LocalFrame(DATUM).to_wgs84(p)) for p in gazebo.truth]
+    )
+    fixes = gazebo.noisy_fixes()
+    inside = (fixes[:, 0] + EPOCH >= estimator.keyframe_time(0)) & (
+        fixes[:, 0] + EPOCH <= estimator.keyframe_time(-1)
+    )
+    at = np.searchsorted(gazebo.rows[:, 0], fixes[inside, 0])
+    ours = rmse(positions_at(EPOCH + fixes[inside, 0], estimator.trajectory()), truth[at])
+    imu, gps, sigma = gazebo.plain_inputs()
+    course = gps[5, 1:3] - gps[0, 1:3]  # what asv-slam starts on: the first second's course
+    start_yaw = float(np.arctan2(course[1], course[0]))
+    smoothed, _ = plain_isam2(imu, gps, sigma, estimator.config, 5, start_yaw)
+    plain = rmse(smoothed[inside], gazebo.truth[at])
+    assert ours <= 1.1 * plain
+    final = estimator.trajectory()[-1][1].rotation().yaw()
+    error = (final - gazebo.true_yaw(len(gazebo.rows) - 1) + np.pi) % (2 * np.pi) - np.pi
+    assert abs(np.degrees(error)) < 5.0

@@ -79,7 +79,7 @@ def test_a_static_receiver_without_heading_starts_with_yaw_unknown():
     before = [waiting for stamp, waiting in seen if waiting and "heading" in waiting]
     assert before
     assert re.fullmatch(
-        r"waiting for heading: \d\.\d of 12\.0 m travelled, or a heading source", before[-1]
+        r"waiting for heading: \d+\.\d of \d+\.\d m travelled, or a heading source", before[-1]
     )
     estimator.flush()
     start = estimator.keyframe_time(0)

@@ -34,7 +34,7 @@ class Startup:
     attitude: Attitude | None = None
     fixes: list[tuple[GpsFix, np.ndarray]] = field(default_factory=list)  # fix, antenna in map
     first_stamp: float | None = None
-    # What the start waits for, for status ("waiting for heading: 7.5 of 12 m travelled, ...").
+    # What the start waits for, for status ("waiting for heading: 1.5 of 4.2 m travelled, ...").
     waiting: str = "waiting for a measurement that places the vessel (GPS, IMU, AHRS, odometry)"
 
     def keep_imu(self, sample: ImuSample, most: int) -> None:

@@ -9,7 +9,7 @@ from gtsam.symbol_shorthand import B, V, X
 
 from slam.config import SlamConfig
 from slam.measurements import ImuSample
-from slam.sensors.base import Context, Interval, Sensor, Startup
+from slam.sensors.base import Context, Interval, Keyframe, Sensor, Startup
 from slam.validation import (
     IMU_GAP,
     Refusal,
@@ -40,6 +40,27 @@ def imu_params(config: SlamConfig, frames: dict[str, gtsam.Pose3]):
     params.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
     params.setBodyPSensor(frames[config.imu.frame_id])
     return params
+
+
+def sideslip_factor(sigma: float, index: int) -> gtsam.CustomFactor:
+    """Sway and heave of the hull (velocity in base_link, y and z) near zero: e = [R^T v]_yz.
+    Jacobians: d e / d rotation = [R^T v]x (rows y, z), d e / d v = R^T (rows y, z)."""
+    gaussian = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.345)
+    noise = gtsam.noiseModel.Robust.Create(huber, gaussian)
+
+    def error(factor, values, jacobians):
+        rotation = values.atPose3(factor.keys()[0]).rotation().matrix()
+        body = rotation.T @ values.atVector(factor.keys()[1])
+        if jacobians is not None:
+            skew = np.array(
+                [[0.0, -body[2], body[1]], [body[2], 0.0, -body[0]], [-body[1], body[0], 0.0]]
+            )
+            jacobians[0] = np.hstack([skew[1:], np.zeros((2, 3))])
+            jacobians[1] = rotation.T[1:]
+        return body[1:]
+
+    return gtsam.CustomFactor(noise, [X(index), V(index)], error)
 
 
 def gravity_roll_pitch(
@@ -98,6 +119,10 @@ class ImuSensor(Sensor):
         else:
             self._pim.integrateMeasurement(self.last.accel, self.last.gyro, dt)
         self._integrated_until = stamp
+
+    def keyframe_factors(self, keyframe: Keyframe, context: Context) -> None:
+        if self.config.vessel.sideslip_sigma is not None:
+            keyframe.factors.add(sideslip_factor(self.config.vessel.sideslip_sigma, keyframe.index))
 
     def break_chain(self) -> None:
         """Leave the motion to the next keyframe unmeasured (a GPS reset frees it)."""
