@@ -280,6 +280,10 @@ class VesselConfig(StrictModel):
     # with their non-holonomic constraint; a cross-current makes a boat crab, hence the margin.
     # None: no such factor (a vessel that moves sideways: a thruster-driven one).
     sideslip_sigma: float | None = Field(0.5, gt=0)  # m/s
+    # Without an IMU or AHRS, roll, pitch and height are held level and at the waterline
+    # (slam.hull): boats are planar to first order, and nothing else would measure them.
+    level_sigma: float = Field(0.05, gt=0)  # rad
+    height_sigma: float = Field(0.5, gt=0)  # m, about the start's height
     # Sensor frames -> base_link. base_link itself is implicit.
     frames: dict[str, FrameTransform] = Field(
         default_factory=lambda: {

@@ -37,6 +37,9 @@ class Observation:
     track_id: str | None = None
     index: int = -1  # position in its FeatureArray
     extent: np.ndarray | None = None  # m, length/width/height if the detector gave one
+    # From a sensor that sees no height (its factor: slam.hull): the sigma of a new landmark's
+    # height prior, its detector's planar_height_sigma; None for a 3-D detection.
+    height_sigma: float | None = None
 
 
 @dataclass

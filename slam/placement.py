@@ -212,6 +212,7 @@ def observe(
         feature.track_id,
         index,
         None if feature.extent is None else np.asarray(feature.extent, dtype=float),
+        detector.planar_height_sigma if array.planar else None,
     )
 
 

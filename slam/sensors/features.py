@@ -10,6 +10,7 @@ import numpy as np
 from gtsam.symbol_shorthand import L, X
 
 from slam.config import DetectorConfig, SlamConfig
+from slam.hull import planar_factor
 from slam.landmarks import AMBIGUOUS, MOVING, STATIC, Landmark, LandmarkBook, Observation
 from slam.measurements import Feature, FeatureArray
 from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
@@ -71,6 +72,30 @@ def _validate_feature(detector: DetectorConfig, name: str, feature: Feature) -> 
             )
     if feature.orientation_xyzw is not None:
         check_quaternion(f"{name}.orientation_xyzw", feature.orientation_xyzw)
+
+
+FREE_SIGMA = 1e3  # m: an axis a prior leaves free
+
+
+def _detection_factor(keyframe: int, landmark: int, observation: Observation, kernel):
+    """A 3-D bearing and range from base_link; a planar sensor's in the level plane only."""
+    body = observation.body_position
+    if observation.height_sigma is not None:
+        covariance = observation.body_covariance[:2, :2]
+        return planar_factor(X(keyframe), L(landmark), body[:2], covariance, kernel)
+    distance = float(np.linalg.norm(body))
+    bearing = gtsam.Unit3(body)
+    # Cartesian covariance -> (bearing tangent, range): J = [B^T / r; d^T].
+    jacobian = np.vstack([bearing.basis().T / distance, body / distance])
+    covariance = jacobian @ observation.body_covariance @ jacobian.T
+    noise = gtsam.noiseModel.Robust.Create(kernel, gtsam.noiseModel.Gaussian.Covariance(covariance))
+    return gtsam.BearingRangeFactor3D(X(keyframe), L(landmark), bearing, distance, noise)
+
+
+def _height_prior(landmark: int, initial: np.ndarray, observation: Observation):
+    """Where a planar sensor's new landmark was placed, in height only (x, y left free)."""
+    sigmas = np.array([FREE_SIGMA, FREE_SIGMA, observation.height_sigma])
+    return gtsam.PriorFactorPoint3(L(landmark), initial, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
 
 
 class FeatureSensor(Sensor):
@@ -198,25 +223,15 @@ class FeatureSensor(Sensor):
     def keyframe_factors(self, keyframe: Keyframe, context: Context) -> None:
         kernel = gtsam.noiseModel.mEstimator.Huber.Create(self.config.landmarks.robust_kernel_width)
         for landmark, observation, new in self._pending:
-            body = observation.body_position
-            distance = float(np.linalg.norm(body))
-            bearing = gtsam.Unit3(body)
-            # Cartesian covariance -> (bearing tangent, range): J = [B^T / r; d^T].
-            jacobian = np.vstack([bearing.basis().T / distance, body / distance])
-            covariance = jacobian @ observation.body_covariance @ jacobian.T
-            noise = gtsam.noiseModel.Robust.Create(
-                kernel, gtsam.noiseModel.Gaussian.Covariance(covariance)
-            )
             position = keyframe.factors.size()
-            keyframe.factors.add(
-                gtsam.BearingRangeFactor3D(
-                    X(keyframe.index), L(landmark.id), bearing, distance, noise
-                )
-            )
+            factor = _detection_factor(keyframe.index, landmark.id, observation, kernel)
+            keyframe.factors.add(factor)
             self._slots.append((position, landmark, keyframe.index))
             if new:
                 initial, _ = landmark.tentative_estimate()
                 keyframe.values.insert(L(landmark.id), initial)
+                if observation.height_sigma is not None:  # nothing measures its height
+                    keyframe.factors.add(_height_prior(landmark.id, initial, observation))
         self._pending = []
 
     def factors_placed(self, result: gtsam.ISAM2Result, offset: int) -> None:

@@ -8,6 +8,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from slam.config import SlamConfig
+from slam.hull import level_factors, sideslip_factor
 from slam.measurements import ImuSample
 from slam.sensors.base import Context, Interval, Keyframe, Sensor, Startup
 from slam.validation import (
@@ -40,27 +41,6 @@ def imu_params(config: SlamConfig, frames: dict[str, gtsam.Pose3]):
     params.setBiasAccCovariance(np.eye(3) * noise.accel_bias_random_walk**2)
     params.setBodyPSensor(frames[config.imu.frame_id])
     return params
-
-
-def sideslip_factor(sigma: float, index: int) -> gtsam.CustomFactor:
-    """Sway and heave of the hull (velocity in base_link, y and z) near zero: e = [R^T v]_yz.
-    Jacobians: d e / d rotation = [R^T v]x (rows y, z), d e / d v = R^T (rows y, z)."""
-    gaussian = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
-    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.345)
-    noise = gtsam.noiseModel.Robust.Create(huber, gaussian)
-
-    def error(factor, values, jacobians):
-        rotation = values.atPose3(factor.keys()[0]).rotation().matrix()
-        body = rotation.T @ values.atVector(factor.keys()[1])
-        if jacobians is not None:
-            skew = np.array(
-                [[0.0, -body[2], body[1]], [body[2], 0.0, -body[0]], [-body[1], body[0], 0.0]]
-            )
-            jacobians[0] = np.hstack([skew[1:], np.zeros((2, 3))])
-            jacobians[1] = rotation.T[1:]
-        return body[1:]
-
-    return gtsam.CustomFactor(noise, [X(index), V(index)], error)
 
 
 def gravity_roll_pitch(
@@ -121,8 +101,13 @@ class ImuSensor(Sensor):
         self._integrated_until = stamp
 
     def keyframe_factors(self, keyframe: Keyframe, context: Context) -> None:
-        if self.config.vessel.sideslip_sigma is not None:
-            keyframe.factors.add(sideslip_factor(self.config.vessel.sideslip_sigma, keyframe.index))
+        """The hull's own kinematics at each keyframe (slam.hull): little sideslip; without an
+        IMU or AHRS to measure them, level and at its waterline."""
+        vessel = self.config.vessel
+        if vessel.sideslip_sigma is not None:
+            keyframe.factors.add(sideslip_factor(vessel.sideslip_sigma, keyframe.index))
+        if not (self.config.imu.enabled or self.config.attitude.enabled):
+            level_factors(vessel, keyframe.index, keyframe.predicted.pose(), keyframe.factors)
 
     def break_chain(self) -> None:
         """Leave the motion to the next keyframe unmeasured (a GPS reset frees it)."""
