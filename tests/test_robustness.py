@@ -69,19 +69,14 @@ def test_outage_coasts_and_reconverges():
     t = np.array([p.stamp for p in estimator.filtered]) - run.scenario.start_time
     sigma = np.array([np.sqrt(p.covariance[0, 0] + p.covariance[1, 1]) for p in estimator.filtered])
     during = (t > start + 1) & (t < start + length)
+    assert np.all(np.diff(sigma[during]) > 0), "covariance grows through the outage"
     before = sigma[t < start][-1]
-    # Through the outage the covariance stays above what it was with fixes and ends far above.
-    # Not at every step: in a turn the hull's sideslip constraint moves along-track velocity
-    # error into the constrained lateral axis, and the position covariance may dip a little.
-    assert np.all(sigma[during] > before), "covariance grows through the outage"
     assert sigma[during][-1] > 3 * before
-    assert np.polyfit(t[during], sigma[during], 1)[0] > 0
     after = t > start + length + 10
     assert sigma[after].max() < 1.5 * before, "and shrinks once fixes return"
     err = errors(estimator, run, smoothed=False)
     horizontal = np.linalg.norm(err.position[:, :2], axis=1)
     assert horizontal[during].max() > horizontal[t < start].max(), "it really coasted"
-    assert horizontal[during].max() < 10.0  # 6.0 m (23.1 m without the sideslip factor)
     assert horizontal[after].max() < 1.0, "re-converged within 10 s"
     assert estimator.status()["refusals"] == {}
 

@@ -101,10 +101,10 @@ class ImuSensor(Sensor):
         self._integrated_until = stamp
 
     def keyframe_factors(self, keyframe: Keyframe, context: Context) -> None:
-        """The hull's own kinematics at each keyframe (slam.hull): little sideslip; without an
-        IMU or AHRS to measure them, level and at its waterline."""
-        vessel = self.config.vessel
-        if vessel.sideslip_sigma is not None:
+        """The hull's own kinematics at each keyframe (slam.hull): little sideslip where no
+        AHRS measures the yaw; without an IMU or AHRS, level and at its waterline."""
+        vessel, attitude = self.config.vessel, self.config.attitude
+        if vessel.sideslip_sigma is not None and not (attitude.enabled and attitude.use_yaw):
             keyframe.factors.add(sideslip_factor(vessel.sideslip_sigma, keyframe.index))
         if not (self.config.imu.enabled or self.config.attitude.enabled):
             level_factors(vessel, keyframe.index, keyframe.predicted.pose(), keyframe.factors)
