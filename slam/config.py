@@ -129,7 +129,8 @@ class OdometryConfig(StrictModel):
     # Floor on the relative-motion covariance between two keyframes (per second of motion).
     min_translation_sigma: float = Field(0.01, gt=0)  # m/sqrt(s)
     min_rotation_sigma: float = Field(0.002, gt=0)  # rad/sqrt(s)
-    max_interpolation_gap: float = Field(0.5, gt=0)  # s between two odometry messages
+    max_interpolation_gap: float = Field(0.5, gt=0)  # s between two odometry twists
+    max_pose_gap: float = Field(10.0, gt=0)  # s between two odometry poses (a reset beyond it)
     # Physical bounds of what odometry reports (pose: m and rad alike; twist: m/s and rad/s).
     pose_sigma_bounds: SigmaBounds = SigmaBounds(low=1e-6, high=1e5)
     twist_sigma_bounds: SigmaBounds = SigmaBounds(low=1e-6, high=1e3)

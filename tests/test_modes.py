@@ -128,3 +128,24 @@ def test_pose_odometry_from_an_ekf():
     a = twist_final.trajectory()[-1][1].translation()
     b = estimator.trajectory()[-1][1].translation()
     assert np.linalg.norm(a - b) < 0.1
+
+
+def test_pose_odometry_at_1_hz_is_no_dropout():
+    """An EKF publishing its pose once a second: each 1 s gap was a dropout (the twist's 0.5 s
+    limit), the motion across it left to the fallback model; the next pose still carries it."""
+    config = vessel().model_copy(deep=True)
+    for section in (config.imu, config.gps, config.attitude):
+        section.enabled = False
+    run = simulate(_odometry_scenario(gps={"enabled": False}, attitude={"enabled": False}), config)
+    full = _as_pose_odometry(run)
+    estimates = []
+    for keep in (1, 10):  # every message (10 Hz), every tenth
+        odometry = [m for m in full.measurements if isinstance(m, Odometry)][::keep]
+        estimator = Estimator(config)
+        for measurement in odometry:
+            estimator.add(measurement)
+        estimator.flush()
+        assert estimator.ledger.inputs_used["odometry"] >= len(odometry) - 1  # the first: start
+        estimates.append(estimator.trajectory()[-1][1].translation())
+    # 0.81 m apart after 67 m (the keyframes sit 1 s apart); with each gap a dropout: 66.9 m.
+    assert np.linalg.norm(estimates[0] - estimates[1]) < 1.5

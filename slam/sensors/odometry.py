@@ -135,7 +135,11 @@ class OdometryAccumulator:
     def add(self, odom: Odometry) -> None:
         if self._last is not None:
             gap = odom.stamp - self._last.stamp
-            if gap > self.config.max_interpolation_gap:
+            # A pose still carries the motion across a gap (an EKF publishing at 1-2 Hz); a twist
+            # does not.
+            poses = self._last.position is not None and odom.position is not None
+            limit = self.config.max_pose_gap if poses else self.config.max_interpolation_gap
+            if gap > limit:
                 # A dropout: the motion across the gap is unknown, so this interval is not covered.
                 self.covered_from = None
             else:
