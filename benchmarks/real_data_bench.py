@@ -17,7 +17,16 @@ import numpy as np
 
 from slam.estimator import Estimator
 from slam.geodesy import LocalFrame
-from tests.real_data import DATUM, EPOCH, GazeboAsv, Kitti, plain_isam2, positions_at, rmse
+from tests.real_data import (
+    DATUM,
+    EPOCH,
+    GazeboAsv,
+    Kitti,
+    VictoriaPark,
+    plain_isam2,
+    positions_at,
+    rmse,
+)
 
 RESULTS = Path(__file__).parent / "results" / "real_data.md"
 
@@ -90,7 +99,42 @@ def gazebo_row() -> dict:
     }
 
 
-def report(kitti: dict, gazebo: dict) -> str:
+def victoria_row(steps: int = 1000) -> dict:
+    """The first `steps` odometry steps of Victoria Park and their sightings, ids removed."""
+    park = VictoriaPark.load()
+    park.odometry = park.odometry[:steps]
+    kept = set(park.poses())
+    park.sightings = {pose: seen for pose, seen in park.sightings.items() if pose in kept}
+    started = time.perf_counter()
+    optimum, trees = park.batch_optimum()
+    batch_seconds = time.perf_counter() - started
+    started = time.perf_counter()
+    estimator = Estimator(park.config())
+    for measurement in park.measurements():
+        estimator.add(measurement)
+    estimator.flush()
+    ours_seconds = time.perf_counter() - started
+    trajectory = estimator.trajectory()
+    index = np.round((np.array([s for s, _ in trajectory]) - EPOCH) / park.step).astype(int)
+    ours = np.array([pose.translation()[:2] for _, pose in trajectory])
+    mapped = [position[:2] for position, _ in estimator.mapped_landmarks().values()]
+    found = sum(
+        1
+        for tree in trees.values()
+        if mapped and min(np.linalg.norm(m - tree) for m in mapped) < 2.0
+    )
+    return {
+        "steps": steps,
+        "trees": len(trees),
+        "rms": float(np.sqrt(np.mean(np.sum((ours - optimum[index]) ** 2, axis=1)))),
+        "found": found,
+        "mapped": len(mapped),
+        "ours_seconds": ours_seconds,
+        "batch_seconds": batch_seconds,
+    }
+
+
+def report(kitti: dict, gazebo: dict, park: dict) -> str:
     return "\n".join(
         [
             "# Real data beside plain GTSAM",
@@ -131,9 +175,21 @@ def report(kitti: dict, gazebo: dict) -> str:
             "first update (GTSAM's example waits so for yaw to be observable); asv-slam starts "
             "on the course between its first two fixes. ",
             "",
+            "Victoria Park (`victoria_park.txt`, gtsam's example data): a car's odometry and its "
+            "laser's tree sightings, here as EKF poses and a planar target list without the "
+            "tree ids, 0.2 s a step; the reference is Levenberg-Marquardt on the Pose2 graph "
+            "with the known association. NOT met: asv-slam's association does not hold on it.",
+            "",
+            "| dataset | trajectory RMS from the batch optimum | trees found within 2 m / "
+            "mapped / seen | time asv-slam / batch |",
+            "|---|---|---|---|",
+            f"| Victoria Park, first {park['steps']} steps | {park['rms']:.1f} m | "
+            f"{park['found']} / {park['mapped']} / {park['trees']} | "
+            f"{park['ours_seconds']:.1f} / {park['batch_seconds']:.2f} s |",
+            "",
             "Before the GPS reset and the gate's carried attitude uncertainty, asv-slam refused "
             "378 of the 470 fixes here and ended 22.2 m (smoothed) and 132 m (online) from them. "
-            "Not measured yet: the 2-D range/bearing landmark logs of the real-data issue.",
+            "",
             "",
         ]
     )
@@ -141,7 +197,7 @@ def report(kitti: dict, gazebo: dict) -> str:
 
 def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(kitti_row(), gazebo_row()))
+    RESULTS.write_text(report(kitti_row(), gazebo_row(), victoria_row()))
     print(RESULTS.read_text())
 
 

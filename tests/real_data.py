@@ -9,15 +9,16 @@ the log's own metadata; GPS sigma 0.26 m (variance 0.07), as GTSAM's IMUKittiExa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, V, X
+from gtsam.symbol_shorthand import B, L, V, X
 
-from slam.config import FrameTransform, SlamConfig
+from slam.config import DetectorConfig, FrameTransform, SlamConfig
 from slam.frames import vessel_frames
 from slam.geodesy import Datum, LocalFrame
-from slam.measurements import GpsFix, ImuSample
+from slam.measurements import Feature, FeatureArray, GpsFix, ImuSample, Odometry
 from slam.sensors.imu import imu_params
 from transport.service.configfile import load_vessel
 
@@ -240,3 +241,129 @@ class GazeboAsv:
 # IMU noise for the Gazebo log: a MEMS grade (0.02 m/s^2 and 1e-3 rad/s per sqrt(Hz)); the log
 # carries none, and tighter than its waves (specific force 8.9-9.6 m/s^2 at the start) is wrong.
 _GAZEBO_IMU_METADATA = np.array([0, 0, 0, 0, 0, 0, 2e-2, 1e-3, 0, 1e-3, 1e-5, 0.01])
+
+
+@dataclass
+class VictoriaPark:
+    """The Victoria Park log (`victoria_park.txt`): a car's odometry (6,968 steps) and its laser's
+    tree sightings (3,640 of 151 trees, x and y in the car's frame) with known association, as
+    GTSAM reads it (`gtsam/slam/dataset.cpp`: a sighting's variance v is the range's, v / 10 the
+    bearing's). Steps are `step` s apart (the log has no times): 0.2 s makes it 1,394 s."""
+
+    odometry: list[tuple[int, int, np.ndarray, np.ndarray]]  # from, to, (dx, dy, dyaw), 3x3 cov
+    sightings: dict[int, list[tuple[int, float, float, float]]]  # pose -> (tree, x, y, variance)
+    step: float = 0.2
+
+    @classmethod
+    def load(cls) -> VictoriaPark:
+        odometry, sightings = [], {}
+        for line in Path(gtsam.findExampleDataFile("victoria_park.txt")).read_text().splitlines():
+            fields = line.split()
+            if fields[0] == "ODOMETRY":
+                v = [float(x) for x in fields[6:12]]
+                covariance = np.array([[v[0], v[1], v[2]], [v[1], v[3], v[4]], [v[2], v[4], v[5]]])
+                motion = np.array([float(x) for x in fields[3:6]])
+                odometry.append((int(fields[1]), int(fields[2]), motion, covariance))
+            elif fields[0] == "LANDMARK":
+                pose, tree = int(fields[1]), int(fields[2])
+                x, y, variance = float(fields[3]), float(fields[4]), float(fields[5])
+                sightings.setdefault(pose, []).append((tree, x, y, variance))
+        return cls(odometry, sightings)
+
+    def poses(self) -> list[int]:
+        return [self.odometry[0][0], *[to for _, to, _, _ in self.odometry]]
+
+    def config(self) -> SlamConfig:
+        """Odometry and a planar laser detector at base_link; no IMU, AHRS or GPS."""
+        base = load_vessel("nautilus")
+        off = {"enabled": False}
+        frames = {"laser": FrameTransform()}
+        laser = DetectorConfig(
+            frame_id="laser", planar=True, classes=["tree"], movable_classes=[], max_range=100.0
+        )
+        return base.model_copy(
+            update={
+                "vessel": base.vessel.model_copy(update={"frames": frames}),
+                "imu": base.imu.model_copy(update=off),
+                "attitude": base.attitude.model_copy(update=off),
+                "gps": base.gps.model_copy(update=off),
+                "detectors": {"laser": laser},
+            }
+        )
+
+    def measurements(self) -> list:
+        """The odometry as an EKF's poses (its covariance summed over the steps), each sighting
+        frame as a planar FeatureArray without the tree ids."""
+        pose, covariance = gtsam.Pose2(), np.zeros((3, 3))
+        out = [self._odometry(0, pose, covariance)]
+        for k, (_, to, motion, step_covariance) in enumerate(self.odometry, start=1):
+            pose = pose.compose(gtsam.Pose2(*motion))
+            covariance = covariance + step_covariance
+            out.append(self._odometry(k, pose, covariance))
+            if to in self.sightings:
+                out.append(self._frame(k, self.sightings[to]))
+        return out
+
+    def _odometry(self, k: int, pose: gtsam.Pose2, covariance: np.ndarray) -> Odometry:
+        full = np.eye(6) * 1e-6  # x y z roll pitch yaw, as ROS orders a pose covariance
+        full[np.ix_([0, 1, 5], [0, 1, 5])] += covariance
+        half = pose.theta() / 2
+        quaternion = np.array([0.0, 0.0, np.sin(half), np.cos(half)])
+        position = np.array([pose.x(), pose.y(), 0.0])
+        return Odometry(EPOCH + k * self.step, "odom", "base_link", position, quaternion, full)
+
+    def _frame(self, k: int, sightings) -> FeatureArray:
+        features = []
+        for _, x, y, variance in sightings:
+            distance, bearing = float(np.hypot(x, y)), float(np.arctan2(y, x))
+            # (range, bearing) sigmas -> x, y: J = [[cos, -r sin], [sin, r cos]].
+            jacobian = np.array(
+                [
+                    [np.cos(bearing), -distance * np.sin(bearing)],
+                    [np.sin(bearing), distance * np.cos(bearing)],
+                ]
+            )
+            planar = jacobian @ np.diag([variance, variance / 10.0]) @ jacobian.T
+            covariance = np.eye(3)
+            covariance[:2, :2] = planar
+            features.append(Feature("tree", np.array([x, y, 0.0]), covariance))
+        return FeatureArray(EPOCH + k * self.step, "laser", "laser", tuple(features), planar=True)
+
+    def batch_optimum(self) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        """Levenberg-Marquardt on the Pose2 graph with the known association (GTSAM's factors:
+        BetweenFactorPose2, BearingRangeFactor2D). Each pose's x, y in the odometry's frame."""
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        index = {pose: k for k, pose in enumerate(self.poses())}
+        graph.add(
+            gtsam.PriorFactorPose2(X(0), gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 1e-3))
+        )
+        pose = gtsam.Pose2()
+        values.insert(X(0), pose)
+        for k, (_, _, motion, covariance) in enumerate(self.odometry, start=1):
+            graph.add(
+                gtsam.BetweenFactorPose2(
+                    X(k - 1),
+                    X(k),
+                    gtsam.Pose2(*motion),
+                    gtsam.noiseModel.Gaussian.Covariance(covariance),
+                )
+            )
+            pose = pose.compose(gtsam.Pose2(*motion))
+            values.insert(X(k), pose)
+        for pose_id, sightings in self.sightings.items():
+            k = index[pose_id]
+            for tree, x, y, variance in sightings:
+                noise = gtsam.noiseModel.Diagonal.Sigmas(np.sqrt([variance / 10.0, variance]))
+                bearing = gtsam.Rot2(np.arctan2(y, x))
+                graph.add(
+                    gtsam.BearingRangeFactor2D(X(k), L(tree), bearing, float(np.hypot(x, y)), noise)
+                )
+                if not values.exists(L(tree)):
+                    values.insert(L(tree), values.atPose2(X(k)).transformFrom(np.array([x, y])))
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
+        return np.array(
+            [[result.atPose2(X(k)).x(), result.atPose2(X(k)).y()] for k in range(len(index))]
+        ), {
+            tree: result.atPoint2(L(tree))
+            for tree in {t for s in self.sightings.values() for t, *_ in s}
+        }

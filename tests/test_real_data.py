@@ -6,7 +6,16 @@ import pytest
 from slam.estimator import Estimator
 from slam.geodesy import LocalFrame
 from slam.validation import GPS_OUTLIER, GPS_RESET
-from tests.real_data import DATUM, EPOCH, GazeboAsv, Kitti, plain_isam2, positions_at, rmse
+from tests.real_data import (
+    DATUM,
+    EPOCH,
+    GazeboAsv,
+    Kitti,
+    VictoriaPark,
+    plain_isam2,
+    positions_at,
+    rmse,
+)
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +93,22 @@ def test_gazebo_asv_starts_in_the_first_second_with_the_right_yaw(gazebo_run):
     final = estimator.trajectory()[-1][1].rotation().yaw()
     error = (final - gazebo.true_yaw(len(gazebo.rows) - 1) + np.pi) % (2 * np.pi) - np.pi
     assert abs(np.degrees(error)) < 5.0
+
+
+def test_victoria_park_planar_sightings_without_ids_run_level_and_finite():
+    """The 2-D range/bearing log with its tree ids removed: it crashed (`LinAlgError: Singular
+    matrix` in association) after rolling the car over. Its accuracy against the batch optimum
+    is not there yet (benchmarks/results/real_data.md); it runs, level and finite."""
+    park = VictoriaPark.load()
+    park.odometry = park.odometry[:300]
+    kept = set(park.poses())
+    park.sightings = {pose: seen for pose, seen in park.sightings.items() if pose in kept}
+    estimator = Estimator(park.config())
+    for measurement in park.measurements():
+        estimator.add(measurement)
+    estimator.flush()
+    poses = [pose for _, pose in estimator.trajectory()]
+    assert len(poses) > 50 and "poison" not in estimator.ledger.refusals
+    assert all(np.isfinite(p.matrix()).all() for p in poses)
+    assert max(abs(p.rotation().roll()) + abs(p.rotation().pitch()) for p in poses) < 0.05
+    assert max(abs(p.translation()[2]) for p in poses) < 0.5
