@@ -260,7 +260,10 @@ class Daemon:
             return
         backlog = self.estimator.forwarded - self._consumed
         silent = time.monotonic() - self._progress_at
-        if backlog > 0 and silent > self.config.daemon.watchdog_timeout:
+        # A restarted process replays the whole recording before its first word: it has ten
+        # times as long (on a loaded machine the replay took longer than the watchdog's time).
+        limit = self.config.daemon.watchdog_timeout * (10 if self._degraded else 1)
+        if backlog > 0 and silent > limit:
             self._restart_estimator(f"no progress for {silent:.1f} s, {backlog} inputs waiting")
 
     def _restart_estimator(self, reason: str) -> None:
