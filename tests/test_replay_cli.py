@@ -9,12 +9,15 @@ import numpy as np
 import pytest
 
 from slam.errors import ConfigError
+from slam.evaluation import interpolate_poses, reframe
+from slam.geodesy import Datum, LocalFrame
+from slam.measurements import GpsFix
 from tests.factories import estimate, scenario, simulate
 from transport.cli.main import main
 from transport.service.config import ServiceConfig
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario, scenario_names
-from transport.wire.recording import RECORDING_NAME, read_messages
+from transport.wire.recording import RECORDING_NAME, read_messages, write_measurements
 from transport.wire.tum import read_tum
 
 STABLE_SCENARIOS = {
@@ -119,3 +122,24 @@ def test_sensor_frame_must_exist(tmp_path):
     bad.write_text('[gps]\nframe_id = "nowhere"\n')
     with pytest.raises(ConfigError, match="nowhere"):
         load_vessel(bad)
+
+
+def test_replay_writes_the_trajectory_at_every_fix(tmp_path):
+    """Keyframes sit on a subset of a 10 Hz receiver's fixes; compared with a reference at the
+    fixes' own stamps, the trajectory must be there too (not only at keyframes)."""
+    run = simulate(scenario(legs=scenario().legs[:2]))
+    path = tmp_path / "recording.jsonl"
+    write_measurements(path, "nautilus", run.measurements)
+    command = ["replay", str(path), "--out", str(tmp_path / "out"), "--at-fixes"]
+    assert main(command) == 0
+    stamps, poses = read_tum(tmp_path / "out" / "trajectory_at_fixes.tum")
+    keyframes, _ = read_tum(tmp_path / "out" / "trajectory.tum")
+    fixes = [m.stamp for m in run.measurements if isinstance(m, GpsFix)]
+    assert len(stamps) > 2 * len(keyframes)  # 10 Hz fixes, keyframes every 0.5 s or so
+    assert set(np.round(stamps, 6)) <= set(np.round(fixes, 6))
+    truth, _ = interpolate_poses(run.truth_times, run.truth_poses, np.asarray(stamps))
+    frame = LocalFrame(Datum(*run.scenario.datum))
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    own = LocalFrame(Datum(**summary["datum"]))
+    ours = reframe(np.array([p.translation() for p in poses]), own, frame)
+    assert np.sqrt(np.mean(np.sum((ours[:, :2] - truth[:, :2]) ** 2, axis=1))) < 1.0

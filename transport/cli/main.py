@@ -51,7 +51,7 @@ def _simulate_command(args: argparse.Namespace) -> None:
 def _replay_command(args: argparse.Namespace) -> None:
     recording = Path(args.recording)
     config = load_vessel(args.config or read_header(recording)["vessel"])
-    result = replay(recording, config, Path(args.out), flush=not args.no_flush)
+    result = replay(recording, config, Path(args.out), not args.no_flush, args.at_fixes)
     timings = result.summary["timings"]
     print(
         f"{result.estimator.num_keyframes} keyframes, "
@@ -185,6 +185,11 @@ def _add_offline_parsers(verbs) -> None:
         "--no-flush",
         action="store_true",
         help="stop where a live daemon would be (last lag seconds unprocessed)",
+    )
+    rep.add_argument(
+        "--at-fixes",
+        action="store_true",
+        help="also write trajectory_at_fixes.tum: the smoothed trajectory at every used fix",
     )
     rep.set_defaults(run=_replay_command)
 

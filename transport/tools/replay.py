@@ -9,11 +9,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import gtsam
 import numpy as np
 
 from slam.config import SlamConfig
 from slam.errors import SlamError
 from slam.estimator import Estimator
+from slam.evaluation import interpolate_poses
 from transport.service.configfile import dump_toml
 from transport.service.quarantine import Quarantine
 from transport.service.views import georeference, map_snapshot
@@ -78,6 +80,21 @@ def summarize(estimator: Estimator, messages: int, span: float, wall: float) -> 
     }
 
 
+def trajectory_at_fixes(estimator: Estimator) -> list[tuple[float, gtsam.Pose3]]:
+    """The smoothed trajectory at the capture stamp of every GPS fix the estimator used."""
+    trajectory = estimator.trajectory()
+    used = [d.stamp for d in estimator.ledger.decisions if d.kind == "gps" and d.accepted]
+    if len(trajectory) < 2 or not used:
+        return []
+    stamps = np.array([stamp for stamp, _ in trajectory])
+    query = np.array([s for s in used if stamps[0] <= s <= stamps[-1]])
+    positions, rotations = interpolate_poses(stamps, [pose for _, pose in trajectory], query)
+    return [
+        (float(stamp), gtsam.Pose3(gtsam.Rot3(rotation.as_matrix()), position))
+        for stamp, position, rotation in zip(query, positions, rotations, strict=True)
+    ]
+
+
 def final_pose(estimator: Estimator) -> dict | None:
     """The latest keyframe in map ENU, and (when georeferenced) in WGS84 and UTM."""
     latest = estimator.latest()
@@ -92,11 +109,17 @@ def final_pose(estimator: Estimator) -> dict | None:
     }
 
 
-def replay(recording: Path, config: SlamConfig, out_dir: Path, flush: bool = True) -> ReplayResult:
-    """Run `recording`; write trajectory.tum, filtered.tum, map.json, summary.json, config.toml."""
+def replay(
+    recording: Path, config: SlamConfig, out_dir: Path, flush: bool = True, at_fixes: bool = False
+) -> ReplayResult:
+    """Run `recording`; write trajectory.tum, filtered.tum, map.json, summary.json, config.toml,
+    and with `at_fixes` trajectory_at_fixes.tum: the smoothed trajectory at every used fix's
+    stamp (between keyframes by interpolation), to compare with the fixes or a reference."""
     out_dir.mkdir(parents=True, exist_ok=True)
     result = run_recording(recording, config, flush)
     write_tum(out_dir / "trajectory.tum", result.estimator.trajectory())
+    if at_fixes:
+        write_tum(out_dir / "trajectory_at_fixes.tum", trajectory_at_fixes(result.estimator))
     write_tum(out_dir / "filtered.tum", result.estimator.filtered_trajectory())
     snapshot = map_snapshot(result.estimator, include_trajectory=True, include_graph=True)
     (out_dir / "map.json").write_text(json.dumps(snapshot, indent=1))
