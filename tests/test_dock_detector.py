@@ -1,6 +1,7 @@
 """LiDAR dock detector on synthetic scans (open3d ray casting of the harbor)."""
 
 import numpy as np
+import pytest
 
 from frontends.docks import DockDetector, DockDetectorConfig
 from frontends.sim.lidar import OS1_128, VLP16, HarborScanner
@@ -55,6 +56,7 @@ def test_levelling_with_the_imu_attitude():
     assert [f.object_class for f in features] == ["dock_straight"]
 
 
+@pytest.mark.slow  # 5 s: ray-cast scans of each dock from all around
 def test_partial_views_of_each_dock_type():
     """Each dock type seen from 12 bearings at 20 and 35 m, mostly only the faces turned to the
     sensor: one detection per dock (the pieces occlusion splits apart are joined), and the type

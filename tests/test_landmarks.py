@@ -69,6 +69,7 @@ def test_moving_ship_is_a_track_and_leaves_the_pose_alone(runs):
     )
 
 
+@pytest.mark.slow  # 7 s: the thesis's moving-ship run
 def test_false_dock_from_ship_stern_never_enters_the_graph(runs):
     run, estimator = runs("thesis-moving-ship")
     false_stamps = {t.stamp for t in run.detection_truth if None in t.object_ids}

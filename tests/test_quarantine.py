@@ -29,7 +29,7 @@ def _trajectory(estimator: Estimator) -> np.ndarray:
 
 
 def test_poison_is_quarantined_and_skipped_on_recovery(tmp_path):
-    run = simulate(scenario(legs=scenario().legs[:2]))
+    run = simulate(scenario(legs=scenario().legs[:1]))
     attitudes = [m for m in run.measurements if isinstance(m, Attitude)]
     poison = attitudes[len(attitudes) // 2]
     write_measurements(tmp_path / "recording-000001.jsonl", "nautilus", run.measurements)

@@ -17,6 +17,8 @@ from tests.real_data import (
     rmse,
 )
 
+pytestmark = pytest.mark.slow  # three real logs and their plain-GTSAM baselines, 7 s
+
 
 @pytest.fixture(scope="module")
 def kitti_run():

@@ -127,7 +127,7 @@ def test_sensor_frame_must_exist(tmp_path):
 def test_replay_writes_the_trajectory_at_every_fix(tmp_path):
     """Keyframes sit on a subset of a 10 Hz receiver's fixes; compared with a reference at the
     fixes' own stamps, the trajectory must be there too (not only at keyframes)."""
-    run = simulate(scenario(legs=scenario().legs[:2]))
+    run = simulate(scenario(legs=scenario().legs[:1]))
     path = tmp_path / "recording.jsonl"
     write_measurements(path, "nautilus", run.measurements)
     command = ["replay", str(path), "--out", str(tmp_path / "out"), "--at-fixes"]

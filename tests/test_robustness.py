@@ -81,6 +81,7 @@ def test_outage_coasts_and_reconverges():
     assert estimator.status()["refusals"] == {}
 
 
+@pytest.mark.slow  # 6 s: two full runs, one shuffled
 def test_shuffled_within_lag_gives_same_trajectory():
     run = simulate(scenario(legs=scenario().legs[:3]))
     rng = np.random.default_rng(3)
