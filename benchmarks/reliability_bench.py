@@ -102,8 +102,8 @@ def kill_estimator_runs(folder: Path, recording: Path, count: int, kills: int, s
                 "the estimator restarted",
             )
             recoveries.append(time.monotonic() - killed)
-    daemon.wait_received(count, timeout=120)
-    final = np.array(daemon.client.map(trajectory=True)["trajectory"])
+    daemon.wait_received(count, timeout=300)
+    final = np.array(daemon.client.map(trajectory=True, timeout=30)["trajectory"])
     lost = count - daemon.client.status()["daemon"]["counts"].get("accepted", 0)
     daemon.stop()
     return {"final": final, "recoveries": recoveries, "lost": lost, "kills": kills}

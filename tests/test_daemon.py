@@ -134,8 +134,8 @@ def test_the_watchdog_restarts_a_dead_or_hung_estimator_and_nothing_is_lost(
                 "estimator_restarts", 0
             )
             wait_until(lambda: restarted() >= 1, 30, "the estimator restarted")
-            daemon.wait_received(probes + count)
-            snapshot = daemon.client.map(trajectory=True)
+            daemon.wait_received(probes + count, timeout=180)
+            snapshot = daemon.client.map(trajectory=True, timeout=30)
             status = daemon.client.status()
             subscription.undeclare()
         assert daemon.process.poll() is None

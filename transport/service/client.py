@@ -87,8 +87,8 @@ class SlamClient:
     def pose(self) -> PoseMsg:
         return PoseMsg.model_validate(self.query("pose"))
 
-    def map(self, trajectory: bool = False) -> dict:
-        return self.query("map", "trajectory=true" if trajectory else "")
+    def map(self, trajectory: bool = False, timeout: float = 5.0) -> dict:
+        return self.query("map", "trajectory=true" if trajectory else "", timeout)
 
     def status(self) -> dict:
         return self.query("status")

@@ -493,7 +493,9 @@ class Daemon:
         backlog = self.estimator.forwarded - self._consumed
         estimator = self.live.status()
         # Caught up: the estimator has taken in everything forwarded and processed all it can.
-        estimator["caught_up"] = bool(estimator.get("caught_up")) and backlog == 0
+        estimator["caught_up"] = (
+            bool(estimator.get("caught_up")) and backlog == 0 and self._degraded is None
+        )
         # Stale: the results served are older than the watchdog allows, or being rebuilt.
         age = time.monotonic() - self._progress_at
         estimator["stale"] = self._degraded is not None or (
