@@ -145,8 +145,8 @@ class Daemon:
             self._writer.close()
         self._writer = RecordingWriter(path, self.config.vessel.name, self.config.daemon.fsync)
 
-    def _record(self, message: Message, received: float) -> None:
-        self._writer.write(message, received)
+    def _record(self, message: Message, received: float, encoded: str) -> None:
+        self._writer.write(message, received, encoded)
         if self._writer.size >= self.config.daemon.rotate_bytes:
             self._open_segment()
 
@@ -350,12 +350,12 @@ class Daemon:
         except SchemaError as error:
             self._diagnose(item.key, item.received, "invalid_message", str(error), error.field)
             return
-        if self._recent.seen_before(item.key, message):
-            stamp = capture_stamp(message)
+        encoded, stamp = encode(message), capture_stamp(message)  # once: dedup and recording
+        if self._recent.seen_before(item.key, encoded, stamp):
             detail = f"the same {message.schema_} message at {stamp:.6f} came before"
             self._diagnose(item.key, item.received, DUPLICATE, detail, capture_stamp=stamp)
             return
-        self._record(message, item.received)
+        self._record(message, item.received, encoded)
         measurements = to_measurements(message)
         decisions = [self.live.admit(m, item.received) for m in measurements]
         self.estimator.send(measurements, item.received)

@@ -6,8 +6,6 @@ from __future__ import annotations
 import hashlib
 from collections import deque
 
-from transport.wire.schema import Message, capture_stamp, encode
-
 
 class RecentMessages:
     """Fingerprints (key and canonical content) of the messages accepted within the last
@@ -23,13 +21,13 @@ class RecentMessages:
     def __len__(self) -> int:
         return len(self._seen)
 
-    def seen_before(self, key: str, message: Message) -> bool:
-        """Whether `message` on `key` was accepted before; remembers it when not."""
-        digest = hashlib.blake2b(encode(message).encode(), digest_size=16).digest()
+    def seen_before(self, key: str, encoded: str, stamp: float) -> bool:
+        """Whether the message on `key` whose canonical encoding is `encoded` (capture time
+        `stamp`) was accepted before; remembers it when not."""
+        digest = hashlib.blake2b(encoded.encode(), digest_size=16).digest()
         fingerprint = (key, digest)
         if fingerprint in self._seen:
             return True
-        stamp = capture_stamp(message)
         self._seen.add(fingerprint)
         self._arrivals.append((stamp, fingerprint))
         self._newest = max(self._newest, stamp)

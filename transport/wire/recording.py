@@ -43,9 +43,13 @@ class RecordingWriter:
             header = {"schema": RECORDING_SCHEMA, "vessel": vessel, "created": time.time()}
             self._write_line(json.dumps(header))
 
-    def write(self, message: Message, received: float | None = None) -> None:
+    def write(
+        self, message: Message, received: float | None = None, encoded: str | None = None
+    ) -> None:
+        """Append `message` (`encoded`: its `encode`, when the caller has it already)."""
         stamp = time.time() if received is None else float(received)
-        line = f'{{"key":"{key_for(message)}","received":{stamp!r},"message":{encode(message)}}}'
+        text = encode(message) if encoded is None else encoded
+        line = f'{{"key":"{key_for(message)}","received":{stamp!r},"message":{text}}}'
         self._write_line(line)
 
     def _write_line(self, line: str) -> None:
