@@ -269,6 +269,13 @@ class LandmarkConfig(StrictModel):
     # Candidates for a detection: objects last seen this close to it (a moving object's last
     # sighting may lag; beyond this it is a new object anyway).
     association_radius: float = Field(25.0, gt=0)  # m
+    # Duplicates: every `merge_interval` updates, static landmarks this close whose difference
+    # is known to merge_max_sigma and is zero at merge_probability are merged into one
+    # (slam/merging.py); 0 m: never. Two buoys 2 m apart are 4 sigma apart at 0.5 m: never one.
+    merge_radius: float = Field(3.0, ge=0)  # m
+    merge_max_sigma: float = Field(0.5, gt=0)  # m, horizontal
+    merge_probability: float = Field(0.95, gt=0.5, lt=1.0)
+    merge_interval: int = Field(10, ge=1)  # updates
 
 
 class VesselConfig(StrictModel):

@@ -18,6 +18,7 @@ from slam.config import LandmarkConfig
 STATIC, MOVING, TENTATIVE = "static", "moving", "tentative"
 AMBIGUOUS = -1  # association result: an outlier of a mapped object, used for nothing
 DOCK_CLASSES = ("dock_t", "dock_u", "dock_straight")
+_UNASSIGNABLE = 1e9  # cost of a pair outside the gate
 
 
 def classes_compatible(a: str, b: str) -> bool:
@@ -31,6 +32,7 @@ class Observation:
     stamp: float
     position: np.ndarray  # map, m
     covariance: np.ndarray  # map, m^2 (detection and pose uncertainty)
+    sensor_covariance: np.ndarray  # map axes, m^2: the detection's alone, without the pose's
     body_position: np.ndarray  # base_link, m
     body_covariance: np.ndarray  # base_link, m^2
     object_class: str
@@ -125,6 +127,7 @@ class LandmarkBook:
         self.config = config
         self.landmarks: dict[int, Landmark] = {}
         self.dropped_tracks: list[Landmark] = []
+        self.merged: dict[int, int] = {}  # landmark id -> the id it was merged into
         self.motion = ConstantVelocity(config.track_acceleration_sigma)
         self._next_id = 0
         self._gate = float(chi2.ppf(config.gate_probability, 3))
@@ -157,6 +160,15 @@ class LandmarkBook:
         if landmark.object_class == "unknown":
             landmark.object_class = observation.object_class
 
+    def merge(self, kept: Landmark, dropped: Landmark) -> None:
+        """Two entries of one object: `dropped` leaves the book, its sightings count for `kept`."""
+        del self.landmarks[dropped.id]
+        self.merged[dropped.id] = kept.id
+        kept.observations += dropped.observations
+        kept.track_ids |= dropped.track_ids
+        kept.first_seen = min(kept.first_seen, dropped.first_seen)
+        kept.last_seen = max(kept.last_seen, dropped.last_seen)
+
     def recent_observations(self, landmark: Landmark, stamp: float) -> int:
         """Observations within the confirmation window before `stamp`."""
         window = self.config.confirm_window
@@ -172,34 +184,56 @@ class LandmarkBook:
 
     # ------------------------------------------------------------------ association
 
-    def associate(self, observations: list[Observation], static_estimate) -> list[int | None]:
+    def associate(self, observations: list[Observation], static_estimates) -> list[int | None]:
         """One-to-one assignment of a frame's detections (Hungarian on the negative
         log-likelihood, gated, classes compatible; a matching detector track id lowers the
         cost). Returns for each detection a landmark id, None for a new object, or AMBIGUOUS
         for an unmatched detection too close to a mapped object to be a new one.
 
-        `static_estimate(landmark)` gives a static landmark's (position, marginal covariance).
+        `static_estimates(landmarks)` gives each static landmark's id -> (position, covariance
+        of its offset from the vessel): the landmark's and the pose's uncertainty with their
+        correlation. Without it, a vessel far from where its map began sees every landmark
+        through its own drift twice over, and the gate opens onto the neighbouring objects.
         """
         if not self.landmarks or not observations:
             return [None] * len(observations)
         candidates = self._nearby(observations)
         if not candidates:
             return [None] * len(observations)
-        big = 1e9
-        cost = np.full((len(observations), len(candidates)), big)
-        # distance from each detection to each mapped (static/moving) candidate, for exclusion
+        estimates = self._candidate_estimates(candidates, observations[0].stamp, static_estimates)
+        cost, mapped_distance = self._costs(observations, candidates, estimates)
+        rows, cols = linear_sum_assignment(cost)
+        result: list[int | None] = [None] * len(observations)
+        taken = np.zeros(len(candidates), dtype=bool)
+        for i, j in zip(rows, cols, strict=True):
+            if cost[i, j] < _UNASSIGNABLE:
+                result[i] = candidates[j].id
+                taken[j] = True
+        for i in range(len(observations)):
+            # Near a mapped object that no other detection of this frame claimed: its outlier.
+            # Near one already claimed: a second object beside it, which may be new.
+            if result[i] is None and np.any(mapped_distance[i, ~taken] < self._exclusion):
+                result[i] = AMBIGUOUS
+        return result
+
+    def _costs(self, observations, candidates, estimates) -> tuple[np.ndarray, np.ndarray]:
+        """The assignment's cost matrix, and each detection's distance to each mapped
+        (static or moving) candidate, for the exclusion test."""
+        cost = np.full((len(observations), len(candidates)), _UNASSIGNABLE)
         mapped_distance = np.full((len(observations), len(candidates)), np.inf)
         for j, landmark in enumerate(candidates):
-            mean, covariance = self._candidate_estimate(
-                landmark, observations[0].stamp, static_estimate
-            )
+            mean, covariance = estimates[j]
             for i, observation in enumerate(observations):
                 if not classes_compatible(observation.object_class, landmark.object_class):
                     continue
                 innovation = observation.position - mean
                 if innovation @ innovation > 400.0 + 25 * np.trace(covariance):
                     continue  # far beyond any gate: skip the solve
-                innovation_covariance = observation.covariance + covariance
+                # A static landmark's covariance already holds the pose's part (relative).
+                own = observation.sensor_covariance if landmark.state == STATIC else None
+                innovation_covariance = (observation.covariance if own is None else own) + (
+                    covariance
+                )
                 distance = float(innovation @ np.linalg.solve(innovation_covariance, innovation))
                 if landmark.state != TENTATIVE:
                     mapped_distance[i, j] = distance
@@ -211,19 +245,7 @@ class LandmarkBook:
                 if observation.track_id is not None and observation.track_id in landmark.track_ids:
                     likelihood_cost += 2.0 * np.log(self.config.track_id_bonus)
                 cost[i, j] = likelihood_cost
-        rows, cols = linear_sum_assignment(cost)
-        result: list[int | None] = [None] * len(observations)
-        taken = np.zeros(len(candidates), dtype=bool)
-        for i, j in zip(rows, cols, strict=True):
-            if cost[i, j] < big:
-                result[i] = candidates[j].id
-                taken[j] = True
-        for i in range(len(observations)):
-            # Near a mapped object that no other detection of this frame claimed: its outlier.
-            # Near one already claimed: a second object beside it, which may be new.
-            if result[i] is None and np.any(mapped_distance[i, ~taken] < self._exclusion):
-                result[i] = AMBIGUOUS
-        return result
+        return cost, mapped_distance
 
     def _nearby(self, observations: list[Observation]) -> list[Landmark]:
         """Landmarks last seen within `association_radius` of any detection: a cheap pre-filter
@@ -235,13 +257,18 @@ class LandmarkBook:
         near = gaps.min(axis=1) <= self.config.association_radius
         return [lm for lm, keep in zip(landmarks, near, strict=True) if keep]
 
-    def _candidate_estimate(self, landmark: Landmark, stamp: float, static_estimate):
-        if landmark.state == STATIC:
-            return static_estimate(landmark)
-        if landmark.state == MOVING:
-            state, covariance = self.track_at(landmark, stamp)
-            return state[:3], covariance[:3, :3]
-        return landmark.tentative_estimate()
+    def _candidate_estimates(self, candidates: list[Landmark], stamp: float, static_estimates):
+        statics = static_estimates([lm for lm in candidates if lm.state == STATIC])
+        estimates = []
+        for landmark in candidates:
+            if landmark.state == STATIC:
+                estimates.append(statics[landmark.id])
+            elif landmark.state == MOVING:
+                state, covariance = self.track_at(landmark, stamp)
+                estimates.append((state[:3], covariance[:3, :3]))
+            else:
+                estimates.append(landmark.tentative_estimate())
+        return estimates
 
     # ------------------------------------------------------------------ motion
 

@@ -195,17 +195,13 @@ def observe(
     body_covariance = mount_rotation @ sensor_covariance @ mount_rotation.T
     rotation = pose.rotation().matrix()
     world = pose.transformFrom(body)
-    lever = rotation @ body
-    skew = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
-    covariance = (
-        rotation @ body_covariance @ rotation.T
-        + pose_covariance[:3, :3]
-        + skew @ pose_covariance[3:, 3:] @ skew.T
-    )
+    sensor_map = rotation @ body_covariance @ rotation.T
+    covariance = sensor_map + pose_part(rotation @ body, pose_covariance)
     return Observation(
         array.stamp,
         world,
         covariance,
+        sensor_map,
         body,
         body_covariance,
         feature.object_class,
@@ -214,6 +210,13 @@ def observe(
         None if feature.extent is None else np.asarray(feature.extent, dtype=float),
         detector.planar_height_sigma if array.planar else None,
     )
+
+
+def pose_part(lever: np.ndarray, pose_covariance: np.ndarray) -> np.ndarray:
+    """What a pose's uncertainty (6x6, map axes, position first) adds to a point at `lever`
+    (m, map axes) from it: the position's, and the rotation's swung through the lever."""
+    skew = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
+    return pose_covariance[:3, :3] + skew @ pose_covariance[3:, 3:] @ skew.T
 
 
 def place_frame(
@@ -232,7 +235,18 @@ def place_frame(
         for i, feature in enumerate(array.features)
         if feature.confidence >= minimum
     ]
-    matches = book.associate(observations, lambda landmark: mapped[landmark.id])
+
+    def static_estimates(landmarks) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        # Marginals only (no joint with this propagated pose): conservative, it ignores their
+        # correlation; this placement is what the map shows until the graph takes the frame.
+        out = {}
+        for landmark in landmarks:
+            mean, covariance = mapped[landmark.id]
+            lever = mean - estimate.position
+            out[landmark.id] = (mean, covariance + pose_part(lever, estimate.covariance))
+        return out
+
+    matches = book.associate(observations, static_estimates)
     return [
         LiveDetection(
             array.detector,

@@ -1,14 +1,18 @@
 """Landmarks on the thesis's experiments (simulated): one landmark per object, tracks for movers,
 association in clutter, pose correction by re-observation, late detections."""
 
+import gtsam
 import numpy as np
 import pytest
+from gtsam.symbol_shorthand import L, X
 
 from frontends.sim.scenario import Outage, WorldObject
 from frontends.sim.scoring import LANDMARK_SCENARIOS, association_accuracy, score_map
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
+from slam.landmarks import STATIC, Landmark
 from slam.measurements import FeatureArray
+from slam.merging import duplicate_pairs
 from tests.factories import errors
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
@@ -192,3 +196,27 @@ def test_live_detections_show_frames_before_the_graph_takes_them():
             gap = live.position - position
             within.append(gap @ np.linalg.solve(live.covariance + covariance, gap) < 11.34)
     assert len(within) > 200 and np.mean(within) > 0.95, "placed within 3 sigma (chi2, 3 dof)"
+
+
+def _two_landmarks(offset: float):
+    """A pose and two static landmarks, each seen from it once, `offset` m apart (x)."""
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    pose_noise = gtsam.noiseModel.Isotropic.Sigma(6, 0.05)
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), pose_noise))
+    values.insert(X(0), gtsam.Pose3())
+    seen = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01, 0.01, 0.2]))  # rad, rad, m
+    for j, x in enumerate([10.0, 10.0 + offset]):
+        point = np.array([x, 0.0, 0.0])
+        graph.add(gtsam.BearingRangeFactor3D(X(0), L(j), gtsam.Unit3(point), x, seen))
+        values.insert(L(j), point + 0.05)
+    isam = gtsam.ISAM2()
+    isam.update(graph, values)
+    return isam, [Landmark(j, "buoy", STATIC, 0.0, 0.0, observations=5 - j) for j in range(2)]
+
+
+def test_two_entries_of_one_buoy_are_merged_and_two_buoys_are_not():
+    isam, landmarks = _two_landmarks(0.1)
+    pairs = duplicate_pairs(isam, landmarks, 3.0, 0.999, 0.3)
+    assert [(kept.id, dropped.id) for kept, dropped in pairs] == [(0, 1)]  # the better observed
+    isam, landmarks = _two_landmarks(2.0)
+    assert duplicate_pairs(isam, landmarks, 3.0, 0.999, 0.3) == []

@@ -13,6 +13,7 @@ from slam.config import DetectorConfig, SlamConfig
 from slam.hull import planar_factor
 from slam.landmarks import AMBIGUOUS, MOVING, STATIC, Landmark, LandmarkBook, Observation
 from slam.measurements import Feature, FeatureArray
+from slam.merging import duplicate_pairs, same_object_factor
 from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
 from slam.sensors.base import Context, Keyframe, Sensor
 from slam.validation import (
@@ -108,6 +109,7 @@ class FeatureSensor(Sensor):
         self.book = LandmarkBook(config.landmarks)
         self.associations: list[tuple[float, int, int]] = []  # (stamp, feature index, landmark)
         self._pending: list[tuple[Landmark, Observation, bool]] = []
+        self._merges: list[tuple[Landmark, Landmark]] = []  # (kept, dropped), for the next keyframe
         # landmark id -> (update, factor count, marginal): for association, and for queries
         self._marginals: dict[int, tuple[int, int, np.ndarray]] = {}
         self._query_marginals: dict[int, tuple[int, int, np.ndarray]] = {}
@@ -133,7 +135,9 @@ class FeatureSensor(Sensor):
             for i, feature in enumerate(array.features)
             if feature.confidence >= detector.min_confidence
         ]
-        matches = self.book.associate(observations, self._static_estimate)
+        matches = self.book.associate(
+            observations, lambda landmarks: self._relative_estimates(landmarks, context)
+        )
         allowed = self._factors_allowed(array.stamp, pose)
         for observation, match in zip(observations, matches, strict=True):
             self._take(array, observation, match, allowed, context)
@@ -220,7 +224,35 @@ class FeatureSensor(Sensor):
 
     # ---------------------------------------------------------------- factors
 
+    def keyframe_done(self, stamp: float, bias: gtsam.imuBias.ConstantBias) -> None:
+        config = self.config.landmarks
+        if self.graph.updates % config.merge_interval == 0:
+            self._merges = duplicate_pairs(
+                self.graph.isam,
+                self.book.live(STATIC),
+                config.merge_radius,
+                config.merge_probability,
+                config.merge_max_sigma,
+            )
+
+    def _merge_duplicates(self, keyframe: Keyframe, context: Context) -> None:
+        """Each queued pair tied by a zero-offset factor; the factors of the dropped entry
+        count as the kept one's (if it turns out to move, they all leave the graph)."""
+        for kept, dropped in self._merges:
+            if dropped.id not in self.book.landmarks or kept.id not in self.book.landmarks:
+                continue
+            self._slots.append((keyframe.factors.size(), kept, keyframe.index))
+            keyframe.factors.add(same_object_factor(kept, dropped))
+            kept.factor_indices.extend(dropped.factor_indices)
+            self._positions.setdefault(kept.id, []).extend(self._positions.pop(dropped.id, []))
+            self._marginals.pop(dropped.id, None)
+            self.book.merge(kept, dropped)
+            context.ledger.counts["landmarks_merged"] += 1
+            log.info("landmark %d merged into %d: one object", dropped.id, kept.id)
+        self._merges = []
+
     def keyframe_factors(self, keyframe: Keyframe, context: Context) -> None:
+        self._merge_duplicates(keyframe, context)
         kernel = gtsam.noiseModel.mEstimator.Huber.Create(self.config.landmarks.robust_kernel_width)
         for landmark, observation, new in self._pending:
             position = keyframe.factors.size()
@@ -291,6 +323,32 @@ class FeatureSensor(Sensor):
             cached = (updates, factors, isam.marginalCovariance(key))
             cache[landmark.id] = cached
         return isam.calculateEstimatePoint3(key), cached[2]
+
+    def _relative_estimates(self, landmarks: list[Landmark], context: Context) -> dict:
+        """Each landmark's position and the covariance of its offset from the vessel: from the
+        joint marginal of the newest keyframe and the landmarks (one call for them all), so the
+        pose's uncertainty they share cancels. r = l - (t + R b), with b the landmark in the
+        keyframe's body frame and Pose3's tangent (rotation, translation) in that frame:
+        dr/d(rotation) = R [b]x, dr/d(translation) = -R, dr/dl = I."""
+        if not landmarks:
+            return {}
+        isam, pose_key = self.graph.isam, X(context.keyframe)
+        keys = [pose_key, *(L(lm.id) for lm in landmarks)]
+        joint = isam.jointMarginalCovariance(gtsam.KeyVector(keys))
+        pose = isam.calculateEstimatePose3(pose_key)
+        rotation, origin = pose.rotation().matrix(), pose.translation()
+        pose_covariance = joint.at(pose_key, pose_key)
+        out = {}
+        for landmark, key in zip(landmarks, keys[1:], strict=True):
+            mean = isam.calculateEstimatePoint3(key)
+            b = rotation.T @ (mean - origin)
+            skew = np.array([[0, -b[2], b[1]], [b[2], 0, -b[0]], [-b[1], b[0], 0]])
+            jacobian = np.hstack([rotation @ skew, -rotation])
+            cross = jacobian @ joint.at(pose_key, key)
+            covariance = jacobian @ pose_covariance @ jacobian.T + cross + cross.T
+            covariance = covariance + joint.at(key, key)
+            out[landmark.id] = (mean, 0.5 * (covariance + covariance.T))
+        return out
 
     def live_detections(self, now: float, predict) -> list[LiveDetection]:
         """Each detector's newest frame captured after `now`, placed with `predict(stamp)` (the
