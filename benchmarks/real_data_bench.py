@@ -99,17 +99,36 @@ def gazebo_row() -> dict:
     }
 
 
-def victoria_row(steps: int = 1000) -> dict:
-    """The first `steps` odometry steps of Victoria Park and their sightings, ids removed."""
+# A sighting's sigmas as measured: the residuals at the known-association optimum of the first
+# 1,000 steps have std 0.28 m in range and 0.072 rad in bearing, where the log's variance says
+# 0.63 m and 0.2 rad (GTSAM's reading of it).
+CALIBRATED_SIGHTINGS = (0.3, 0.075)  # m, rad
+
+
+def victoria_rows(steps: int = 1000) -> list[dict]:
+    """The first `steps` odometry steps of Victoria Park, ids removed: with the log's noise,
+    with the calibrated noise, and with the known association as a control."""
+    return [
+        victoria_row(steps, None, known=False),
+        victoria_row(steps, CALIBRATED_SIGHTINGS, known=False),
+        victoria_row(steps, CALIBRATED_SIGHTINGS, known=True),
+    ]
+
+
+def victoria_row(steps: int, sigmas: tuple[float, float] | None, known: bool) -> dict:
     park = VictoriaPark.load()
+    park.sighting_sigmas = sigmas
     park.odometry = park.odometry[:steps]
     kept = set(park.poses())
     park.sightings = {pose: seen for pose, seen in park.sightings.items() if pose in kept}
+    optimum, _ = park.batch_optimum()
     started = time.perf_counter()
-    optimum, trees = park.batch_optimum()
-    batch_seconds = time.perf_counter() - started
-    started = time.perf_counter()
+    park.plain_isam2()
+    plain_seconds = time.perf_counter() - started
     estimator = Estimator(park.config())
+    if known:
+        park.give_known_association(estimator)
+    started = time.perf_counter()
     for measurement in park.measurements():
         estimator.add(measurement)
     estimator.flush()
@@ -117,24 +136,18 @@ def victoria_row(steps: int = 1000) -> dict:
     trajectory = estimator.trajectory()
     index = np.round((np.array([s for s, _ in trajectory]) - EPOCH) / park.step).astype(int)
     ours = np.array([pose.translation()[:2] for _, pose in trajectory])
-    mapped = [position[:2] for position, _ in estimator.mapped_landmarks().values()]
-    found = sum(
-        1
-        for tree in trees.values()
-        if mapped and min(np.linalg.norm(m - tree) for m in mapped) < 2.0
-    )
     return {
         "steps": steps,
-        "trees": len(trees),
+        "noise": "the log's" if sigmas is None else f"{sigmas[0]} m, {sigmas[1]} rad",
+        "association": "known (control)" if known else "asv-slam's",
         "rms": float(np.sqrt(np.mean(np.sum((ours - optimum[index]) ** 2, axis=1)))),
-        "found": found,
-        "mapped": len(mapped),
+        **park.association_score(estimator),
         "ours_seconds": ours_seconds,
-        "batch_seconds": batch_seconds,
+        "plain_seconds": plain_seconds,
     }
 
 
-def report(kitti: dict, gazebo: dict, park: dict) -> str:
+def report(kitti: dict, gazebo: dict) -> str:
     return "\n".join(
         [
             "# Real data beside plain GTSAM",
@@ -175,18 +188,6 @@ def report(kitti: dict, gazebo: dict, park: dict) -> str:
             "first update (GTSAM's example waits so for yaw to be observable); asv-slam starts "
             "on the course between its first two fixes. ",
             "",
-            "Victoria Park (`victoria_park.txt`, gtsam's example data): a car's odometry and its "
-            "laser's tree sightings, here as EKF poses and a planar target list without the "
-            "tree ids, 0.2 s a step; the reference is Levenberg-Marquardt on the Pose2 graph "
-            "with the known association. NOT met: asv-slam's association does not hold on it.",
-            "",
-            "| dataset | trajectory RMS from the batch optimum | trees found within 2 m / "
-            "mapped / seen | time asv-slam / batch |",
-            "|---|---|---|---|",
-            f"| Victoria Park, first {park['steps']} steps | {park['rms']:.1f} m | "
-            f"{park['found']} / {park['mapped']} / {park['trees']} | "
-            f"{park['ours_seconds']:.1f} / {park['batch_seconds']:.2f} s |",
-            "",
             "Before the GPS reset and the gate's carried attitude uncertainty, asv-slam refused "
             "378 of the 470 fixes here and ended 22.2 m (smoothed) and 132 m (online) from them. "
             "",
@@ -195,9 +196,33 @@ def report(kitti: dict, gazebo: dict, park: dict) -> str:
     )
 
 
+def victoria_report(rows: list[dict]) -> str:
+    lines = [
+        "Victoria Park (`victoria_park.txt`, gtsam's example data): a car's wheel odometry "
+        "(as a twist, exactly each step's motion) and its laser's tree sightings as a planar "
+        "target list without the tree ids, 0.2 s a step. Reference: Levenberg-Marquardt on the "
+        "Pose2 graph with the known association, with the same sighting noise. Plain iSAM2: "
+        "GTSAM's Pose2 loop with the known association, one update per step. Trees found: "
+        "mapped landmarks whose sightings are mostly that tree's; duplicates: further "
+        "landmarks of a tree already found.",
+        "",
+        "| steps | sighting noise | association | trajectory RMS from the batch optimum | "
+        "trees found / seen | duplicates | sightings on their landmark's tree | "
+        "loop time asv-slam / plain iSAM2 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['steps']} | {row['noise']} | {row['association']} | {row['rms']:.2f} m | "
+            f"{row['found']} / {row['trees']} | {row['duplicates']} | {row['purity']:.0%} | "
+            f"{row['ours_seconds']:.1f} / {row['plain_seconds']:.2f} s |"
+        )
+    return "\n".join([*lines, "", ""])
+
+
 def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(kitti_row(), gazebo_row(), victoria_row()))
+    RESULTS.write_text(report(kitti_row(), gazebo_row()) + victoria_report(victoria_rows()))
     print(RESULTS.read_text())
 
 

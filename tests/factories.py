@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
+
+import numpy as np
+from scipy.spatial.transform import Rotation
 
 from frontends.sim.scenario import Leg, Scenario
 from frontends.sim.simulator import SimulatedRun, Simulator
-from slam.config import SlamConfig
+from slam.config import DetectorConfig, FrameTransform, SlamConfig
 from slam.estimator import Estimator
 from slam.evaluation import TrajectoryErrors, trajectory_errors
 from slam.geodesy import Datum, LocalFrame
+from slam.measurements import FeatureArray
 from transport.service.configfile import load_vessel
 
 LEGS = [
@@ -54,3 +59,40 @@ def errors(estimator: Estimator, run: SimulatedRun, smoothed: bool = True) -> Tr
     return trajectory_errors(
         trajectory, run.truth_times, run.truth_poses, estimator.local_frame, truth_frame(run)
     )
+
+
+RADAR_HEIGHT = 2.0  # m above base_link
+
+
+def radar_config() -> SlamConfig:
+    """Odometry and a level radar at the mast (2 m up), no IMU, AHRS or GPS."""
+    config = vessel()
+    frames = {**config.vessel.frames, "radar": FrameTransform(translation=(0.0, 0.0, RADAR_HEIGHT))}
+    off = {"enabled": False}
+    return config.model_copy(
+        update={
+            "vessel": config.vessel.model_copy(update={"frames": frames}),
+            "imu": config.imu.model_copy(update=off),
+            "attitude": config.attitude.model_copy(update=off),
+            "gps": config.gps.model_copy(update=off),
+            "detectors": {
+                "radar": DetectorConfig(frame_id="radar", planar=True, noise_floor_sigma=0.3)
+            },
+        }
+    )
+
+
+def as_radar(array: FeatureArray) -> FeatureArray:
+    """The camera's detections as a level radar at the mast would report them: x, y in its own
+    (base_link-aligned) frame, no height."""
+    mount = vessel().vessel.frames[array.frame_id]
+    rotation = Rotation.from_quat(mount.rotation_xyzw).as_matrix()
+    features = []
+    for feature in array.features:
+        body = rotation @ np.asarray(feature.position) + np.asarray(mount.translation)
+        covariance = rotation @ np.asarray(feature.covariance) @ rotation.T
+        covariance[2, :], covariance[:, 2] = 0.0, 0.0
+        covariance[2, 2] = 1.0
+        position = np.array([body[0], body[1], 0.0])
+        features.append(dataclasses.replace(feature, position=position, covariance=covariance))
+    return FeatureArray(array.stamp, "radar", "radar", tuple(features), planar=True)

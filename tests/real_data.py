@@ -8,6 +8,7 @@ the log's own metadata; GPS sigma 0.26 m (variance 0.07), as GTSAM's IMUKittiExa
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -253,6 +254,8 @@ class VictoriaPark:
     odometry: list[tuple[int, int, np.ndarray, np.ndarray]]  # from, to, (dx, dy, dyaw), 3x3 cov
     sightings: dict[int, list[tuple[int, float, float, float]]]  # pose -> (tree, x, y, variance)
     step: float = 0.2
+    # (range m, bearing rad) sigmas of a sighting; None: the log's (from its variance, as GTSAM)
+    sighting_sigmas: tuple[float, float] | None = None
 
     @classmethod
     def load(cls) -> VictoriaPark:
@@ -274,15 +277,26 @@ class VictoriaPark:
         return [self.odometry[0][0], *[to for _, to, _, _ in self.odometry]]
 
     def config(self) -> SlamConfig:
-        """Odometry and a planar laser detector at base_link; no IMU, AHRS or GPS."""
+        """Wheel odometry and a planar laser detector at base_link; no IMU, AHRS or GPS."""
         base = load_vessel("nautilus")
         off = {"enabled": False}
         frames = {"laser": FrameTransform()}
         laser = DetectorConfig(
             frame_id="laser", planar=True, classes=["tree"], movable_classes=[], max_range=100.0
         )
+        # A tree is seen a few times, seconds apart: confirm it on two sightings in 20 s; and
+        # every sighting frame carries its factors, as the reference graph has them.
+        landmarks = base.landmarks.model_copy(
+            update={
+                "confirm_observations": 2,
+                "confirm_window": 20.0,
+                "min_travel": 0.0,
+                "max_interval": 0.1,
+            }
+        )
         return base.model_copy(
             update={
+                "landmarks": landmarks,
                 "vessel": base.vessel.model_copy(update={"frames": frames}),
                 "imu": base.imu.model_copy(update=off),
                 "attitude": base.attitude.model_copy(update=off),
@@ -292,25 +306,33 @@ class VictoriaPark:
         )
 
     def measurements(self) -> list:
-        """The odometry as an EKF's poses (its covariance summed over the steps), each sighting
-        frame as a planar FeatureArray without the tree ids."""
-        pose, covariance = gtsam.Pose2(), np.zeros((3, 3))
-        out = [self._odometry(0, pose, covariance)]
-        for k, (_, to, motion, step_covariance) in enumerate(self.odometry, start=1):
-            pose = pose.compose(gtsam.Pose2(*motion))
-            covariance = covariance + step_covariance
-            out.append(self._odometry(k, pose, covariance))
-            if to in self.sightings:
-                out.append(self._frame(k, self.sightings[to]))
+        """The odometry as wheel odometry's twist (each step's motion over its `step` seconds,
+        held from the step's start, its covariance the step's over step^2), each sighting frame
+        as a planar FeatureArray without the tree ids."""
+        out = []
+        for k, pose in enumerate(self.poses()):
+            if k < len(self.odometry):
+                out.append(self._twist(k, self.odometry[k][2], self.odometry[k][3]))
+            else:  # the last pose: at rest, so that its sightings have a motion to sit on
+                out.append(self._twist(k, np.zeros(3), self.odometry[-1][3]))
+            if pose in self.sightings:
+                out.append(self._frame(k, self.sightings[pose]))
         return out
 
-    def _odometry(self, k: int, pose: gtsam.Pose2, covariance: np.ndarray) -> Odometry:
-        full = np.eye(6) * 1e-6  # x y z roll pitch yaw, as ROS orders a pose covariance
-        full[np.ix_([0, 1, 5], [0, 1, 5])] += covariance
-        half = pose.theta() / 2
-        quaternion = np.array([0.0, 0.0, np.sin(half), np.cos(half)])
-        position = np.array([pose.x(), pose.y(), 0.0])
-        return Odometry(EPOCH + k * self.step, "odom", "base_link", position, quaternion, full)
+    def _twist(self, k: int, motion: np.ndarray, step_covariance: np.ndarray) -> Odometry:
+        # The twist whose exponential over one step is the Pose2 step exactly.
+        step = gtsam.Pose3(gtsam.Pose2(*motion))
+        xi = gtsam.Pose3.Logmap(step) / self.step  # (rx ry rz x y z) per second
+        covariance = np.eye(6) * 1e-6  # (x y z rx ry rz), as ROS orders a twist covariance
+        covariance[np.ix_([0, 1, 5], [0, 1, 5])] = step_covariance / self.step**2
+        return Odometry(
+            EPOCH + k * self.step,
+            "odom",
+            "base_link",
+            linear_velocity=xi[3:],
+            angular_velocity=xi[:3],
+            twist_covariance=covariance,
+        )
 
     def _frame(self, k: int, sightings) -> FeatureArray:
         features = []
@@ -323,41 +345,127 @@ class VictoriaPark:
                     [np.sin(bearing), distance * np.cos(bearing)],
                 ]
             )
-            planar = jacobian @ np.diag([variance, variance / 10.0]) @ jacobian.T
+            planar = jacobian @ np.diag(self._sighting_variances(variance)) @ jacobian.T
             covariance = np.eye(3)
             covariance[:2, :2] = planar
             features.append(Feature("tree", np.array([x, y, 0.0]), covariance))
         return FeatureArray(EPOCH + k * self.step, "laser", "laser", tuple(features), planar=True)
 
-    def batch_optimum(self) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-        """Levenberg-Marquardt on the Pose2 graph with the known association (GTSAM's factors:
-        BetweenFactorPose2, BearingRangeFactor2D). Each pose's x, y in the odometry's frame."""
+    def _sighting_variances(self, variance: float) -> tuple[float, float]:
+        if self.sighting_sigmas is None:
+            return variance, variance / 10.0
+        return self.sighting_sigmas[0] ** 2, self.sighting_sigmas[1] ** 2
+
+    def tree_of(self) -> dict[tuple[int, int], int]:
+        """(step, index in its frame) -> tree id: the known association, for scoring only."""
+        out = {}
+        for k, pose in enumerate(self.poses()):
+            for i, (tree, *_) in enumerate(self.sightings.get(pose, [])):
+                out[(k, i)] = tree
+        return out
+
+    def association_score(self, estimator) -> dict:
+        """Each mapped landmark's tree by majority of the sightings associated with it: trees
+        found, duplicates (landmarks of a tree that already has one), purity (sightings on
+        their landmark's tree)."""
+        tree_of = self.tree_of()
+        votes: dict[int, Counter] = {}
+        for stamp, index, landmark in estimator.associations:
+            step = round((stamp - EPOCH) / self.step)
+            votes.setdefault(landmark, Counter())[tree_of[(step, index)]] += 1
+        owners = [votes[lm].most_common(1)[0] for lm in estimator.mapped_landmarks() if lm in votes]
+        trees = {tree for tree, _ in owners}
+        seen = {tree for seen in self.sightings.values() for tree, *_ in seen}
+        on_owner = sum(count for _, count in owners)
+        total = sum(sum(votes[lm].values()) for lm in estimator.mapped_landmarks() if lm in votes)
+        return {
+            "trees": len(seen),
+            "found": len(trees),
+            "mapped": len(owners),
+            "duplicates": len(owners) - len(trees),
+            "purity": on_owner / max(total, 1),
+        }
+
+    def give_known_association(self, estimator) -> None:
+        """A control, not a mode: the estimator's association replaced by the log's tree ids
+        (a sighting goes to its tree's landmark once that exists), everything else unchanged."""
+        book, tree_of, landmark_of = estimator.landmarks, self.tree_of(), {}
+        create = book.new_landmark
+
+        def tree(observation) -> int:
+            return tree_of[(round((observation.stamp - EPOCH) / self.step), observation.index)]
+
+        def associate(observations, _estimates):
+            ids = [landmark_of.get(tree(o)) for o in observations]
+            return [i if i in book.landmarks else None for i in ids]
+
+        def new_landmark(observation, *args):
+            landmark = create(observation, *args)
+            landmark_of[tree(observation)] = landmark.id
+            return landmark
+
+        book.associate, book.new_landmark = associate, new_landmark
+
+    def plain_isam2(self) -> np.ndarray:
+        """GTSAM's own loop with the known association: a Pose2 per step, its BetweenFactorPose2
+        and BearingRangeFactor2Ds, one iSAM2 update per step. Each pose's x, y at the end."""
+        isam = gtsam.ISAM2(gtsam.ISAM2Params())
+        graph, values = self._pose2_start()
+        pose, known = gtsam.Pose2(), set()
+        for k, (_, to, motion, covariance) in enumerate(self.odometry, start=1):
+            noise = gtsam.noiseModel.Gaussian.Covariance(covariance)
+            graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(*motion), noise))
+            pose = pose.compose(gtsam.Pose2(*motion))
+            values.insert(X(k), pose)
+            for factor, tree, x, y in self._sighting_factors(k, self.sightings.get(to, [])):
+                graph.add(factor)
+                if tree not in known:
+                    known.add(tree)
+                    values.insert(L(tree), pose.transformFrom(np.array([x, y])))
+            isam.update(graph, values)
+            graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+            pose = isam.calculateEstimatePose2(X(k))
+        estimate = isam.calculateEstimate()
+        return np.array(
+            [
+                [estimate.atPose2(X(k)).x(), estimate.atPose2(X(k)).y()]
+                for k in range(len(self.odometry) + 1)
+            ]
+        )
+
+    def _pose2_start(self):
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        index = {pose: k for k, pose in enumerate(self.poses())}
         graph.add(
             gtsam.PriorFactorPose2(X(0), gtsam.Pose2(), gtsam.noiseModel.Isotropic.Sigma(3, 1e-3))
         )
-        pose = gtsam.Pose2()
-        values.insert(X(0), pose)
-        for k, (_, _, motion, covariance) in enumerate(self.odometry, start=1):
-            graph.add(
-                gtsam.BetweenFactorPose2(
-                    X(k - 1),
-                    X(k),
-                    gtsam.Pose2(*motion),
-                    gtsam.noiseModel.Gaussian.Covariance(covariance),
-                )
+        values.insert(X(0), gtsam.Pose2())
+        return graph, values
+
+    def _sighting_factors(self, k: int, sightings):
+        for tree, x, y, variance in sightings:
+            range_variance, bearing_variance = self._sighting_variances(variance)
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.sqrt([bearing_variance, range_variance]))
+            bearing = gtsam.Rot2(np.arctan2(y, x))
+            factor = gtsam.BearingRangeFactor2D(
+                X(k), L(tree), bearing, float(np.hypot(x, y)), noise
             )
+            yield factor, tree, x, y
+
+    def batch_optimum(self) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        """Levenberg-Marquardt on the Pose2 graph with the known association (GTSAM's factors:
+        BetweenFactorPose2, BearingRangeFactor2D). Each pose's x, y in the odometry's frame."""
+        index = {pose: k for k, pose in enumerate(self.poses())}
+        graph, values = self._pose2_start()
+        pose = gtsam.Pose2()
+        for k, (_, _, motion, covariance) in enumerate(self.odometry, start=1):
+            noise = gtsam.noiseModel.Gaussian.Covariance(covariance)
+            graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(*motion), noise))
             pose = pose.compose(gtsam.Pose2(*motion))
             values.insert(X(k), pose)
         for pose_id, sightings in self.sightings.items():
             k = index[pose_id]
-            for tree, x, y, variance in sightings:
-                noise = gtsam.noiseModel.Diagonal.Sigmas(np.sqrt([variance / 10.0, variance]))
-                bearing = gtsam.Rot2(np.arctan2(y, x))
-                graph.add(
-                    gtsam.BearingRangeFactor2D(X(k), L(tree), bearing, float(np.hypot(x, y)), noise)
-                )
+            for factor, tree, x, y in self._sighting_factors(k, sightings):
+                graph.add(factor)
                 if not values.exists(L(tree)):
                     values.insert(L(tree), values.atPose2(X(k)).transformFrom(np.array([x, y])))
         result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()

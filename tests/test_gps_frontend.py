@@ -142,6 +142,10 @@ def test_frontend_process_feeds_a_live_daemon(tmp_path, lines):
             30,
             "29 fixes at the daemon",
         )
+        # The receiver alone starts the estimator (its IMU never spoke: level, after gps_wait).
+        wait_until(
+            lambda: daemon.client.status()["estimator"]["initialized"], 30, "a start on the fixes"
+        )
         refused = daemon.client.status()["daemon"]["counts"].get("refused_invalid_message", 0)
     assert refused == 0
 
