@@ -222,7 +222,7 @@ def victoria_report(rows: list[dict]) -> str:
 
 def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(kitti_row(), gazebo_row()) + victoria_report(victoria_rows()))
+    RESULTS.write_text(report(kitti_row(), gazebo_row()) + "\n" + victoria_report(victoria_rows()))
     print(RESULTS.read_text())
 
 

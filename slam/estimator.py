@@ -29,6 +29,7 @@ from slam.measurements import Decision, FeatureArray, ImuSample, Measurement
 from slam.placement import LiveDetection, MotionState, PoseEstimate, Propagation
 from slam.reorder import ReorderBuffer
 from slam.sensors import KINDS, kind_of
+from slam.sensors import base as sensor_base
 from slam.sensors.base import Georeference, Interval, Keyframe, Sensor, Startup
 from slam.sensors.features import FeatureSensor
 from slam.sensors.imu import ImuSensor
@@ -259,8 +260,7 @@ class Estimator:
             self.filtered.pop()  # the provisional start-up estimate
         self.filtered.append(PoseEstimate(keyframe.stamp, pose, velocity, covariance, j))
         self.timings.append(KeyframeTiming(j, keyframe.stamp, seconds, keyframe.factors.size()))
-        for sensor in self.sensors.values():
-            sensor.keyframe_done(keyframe.stamp, self.bias)
+        sensor_base.keyframe_done_all(self.sensors.values(), keyframe.stamp, self.bias, self.ledger)
 
     def _recover(self, error: RuntimeError, keyframes: int) -> None:
         """iSAM2 threw (or its estimate is not finite): drop this update's factors."""

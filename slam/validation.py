@@ -56,6 +56,7 @@ POISON = "poison"
 DUPLICATE = "duplicate"
 CLOCK_JUMP = "clock_jump"
 GPS_RESET = "gps_reset"
+SENSOR_FAILURE = "sensor_failure"  # a sensor module failed after an update; the update stands
 
 
 def check_finite(name: str, array: np.ndarray) -> None:

@@ -9,7 +9,7 @@ from slam.estimator import Estimator
 from slam.evaluation import interpolate_poses
 from slam.measurements import Attitude, Odometry
 from slam.sensors.attitude import AttitudeSensor
-from slam.validation import OPTIMIZER_FAILURE
+from slam.validation import OPTIMIZER_FAILURE, SENSOR_FAILURE
 from tests.factories import errors, estimate, scenario, simulate, vessel
 
 
@@ -74,6 +74,35 @@ def test_gtsam_failure_is_refused_and_estimator_goes_on():
     assert faulty.injected
     assert len(failures) == 1 and "Indeterminate" in failures[0].detail
     assert failures[0].key is None  # no one input's fault: reported as the estimator's
+    assert estimator.num_keyframes > 50
+    assert errors(estimator, run).horizontal_rmse < 0.5
+
+
+class _AttitudeThatFailsAfterAnUpdate(AttitudeSensor):
+    """Raises once after iSAM2 took a keyframe's update (a sensor's bug, not gtsam's)."""
+
+    failed = False
+
+    def keyframe_done(self, stamp, bias):
+        if not self.failed and self.graph.updates == 20:
+            self.failed = True
+            raise ValueError("a bug in keyframe_done")
+        super().keyframe_done(stamp, bias)
+
+
+def test_a_sensor_failing_after_the_update_is_reported_and_the_estimator_goes_on():
+    """Taken for poison, it used to be rolled back with that keyframe's variables left in the
+    rebuilt graph: every later keyframe failed ('key already exists'), the run stalled."""
+    run = simulate(scenario(legs=scenario().legs[:2]))
+    estimator = Estimator(vessel())
+    faulty = _AttitudeThatFailsAfterAnUpdate(estimator.config, estimator.frames, estimator.graph)
+    estimator.sensors[Attitude] = faulty
+    for measurement in run.measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    assert faulty.failed and estimator.ledger.refusals.get(SENSOR_FAILURE) == 1
+    assert "poison" not in estimator.ledger.refusals
+    assert estimator.ledger.counts.get("optimizer_failures", 0) == 0
     assert estimator.num_keyframes > 50
     assert errors(estimator, run).horizontal_rmse < 0.5
 

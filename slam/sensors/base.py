@@ -9,6 +9,7 @@ the rest of the estimator only through `Context`, and the graph only through the
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -18,12 +19,15 @@ import numpy as np
 from slam.config import SlamConfig
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import Attitude, GpsFix, ImuSample, Measurement
+from slam.validation import SENSOR_FAILURE
 
 if TYPE_CHECKING:
     from slam.graph import Graph
     from slam.intake import Ledger
     from slam.placement import PoseEstimate
     from slam.sensors.imu import ImuSensor
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -163,3 +167,18 @@ class Sensor:
     def map_layers(self, trajectory: list[tuple[float, gtsam.Pose3]]) -> dict[str, list]:
         """Extra layers this sensor serves with the trajectory in the map (name -> entries)."""
         return {}
+
+
+def keyframe_done_all(
+    sensors, stamp: float, bias: gtsam.imuBias.ConstantBias, ledger: Ledger
+) -> None:
+    """Each sensor starts its next interval after an update. The update stands whatever one of
+    them does: the others have already moved on to the new keyframe, so rolling it back would
+    leave them (and the graph) out of step."""
+    for sensor in sensors:
+        try:
+            sensor.keyframe_done(stamp, bias)
+        except Exception as error:  # a sensor module's bug: reported, contained
+            name = type(sensor).__name__
+            log.error("%s failed after the update at %.3f", name, stamp, exc_info=error)
+            ledger.failure(stamp, SENSOR_FAILURE, f"{name}: {type(error).__name__}: {error}")
