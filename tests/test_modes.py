@@ -62,14 +62,20 @@ class _FaultyAttitude(AttitudeSensor):
             keyframe.values.insert(L(1), np.ones(3))
 
 
-def test_gtsam_failure_is_refused_and_estimator_goes_on():
+def _run_with_attitude(sensor_class):
+    """A short run whose attitude sensor is `sensor_class` (plugged in as any sensor is)."""
     run = simulate(scenario(legs=scenario().legs[:2]))
     estimator = Estimator(vessel())
-    faulty = _FaultyAttitude(estimator.config, estimator.frames, estimator.graph)
+    faulty = sensor_class(estimator.config, estimator.frames, estimator.graph)
     estimator.sensors[Attitude] = faulty
     for measurement in run.measurements:
         estimator.add(measurement)
     estimator.flush()
+    return run, estimator, faulty
+
+
+def test_gtsam_failure_is_refused_and_estimator_goes_on():
+    run, estimator, faulty = _run_with_attitude(_FaultyAttitude)
     failures = [d for d in estimator.ledger.decisions if d.reason == OPTIMIZER_FAILURE]
     assert faulty.injected
     assert len(failures) == 1 and "Indeterminate" in failures[0].detail
@@ -93,13 +99,7 @@ class _AttitudeThatFailsAfterAnUpdate(AttitudeSensor):
 def test_a_sensor_failing_after_the_update_is_reported_and_the_estimator_goes_on():
     """Taken for poison, it used to be rolled back with that keyframe's variables left in the
     rebuilt graph: every later keyframe failed ('key already exists'), the run stalled."""
-    run = simulate(scenario(legs=scenario().legs[:2]))
-    estimator = Estimator(vessel())
-    faulty = _AttitudeThatFailsAfterAnUpdate(estimator.config, estimator.frames, estimator.graph)
-    estimator.sensors[Attitude] = faulty
-    for measurement in run.measurements:
-        estimator.add(measurement)
-    estimator.flush()
+    run, estimator, faulty = _run_with_attitude(_AttitudeThatFailsAfterAnUpdate)
     assert faulty.failed and estimator.ledger.refusals.get(SENSOR_FAILURE) == 1
     assert "poison" not in estimator.ledger.refusals
     assert estimator.ledger.counts.get("optimizer_failures", 0) == 0
