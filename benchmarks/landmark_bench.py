@@ -22,7 +22,7 @@ from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.evaluation import trajectory_errors
 from slam.geodesy import Datum, LocalFrame
-from slam.live import snapshot_of
+from slam.live import MapSender, snapshot_of
 from slam.measurements import FeatureArray
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
@@ -119,15 +119,17 @@ def buoy_field(count: int) -> dict:
     )
     config = load_vessel(scenario.vessel)
     run = Simulator(scenario, config).run()
-    timings = []
+    timings, snapshots, sender = [], {"full": [], "changes": []}, MapSender()
     estimator = Estimator(config)
     for measurement in run.measurements:
         started = time.perf_counter()
         estimator.add(measurement)
         if isinstance(measurement, FeatureArray):
             timings.append(time.perf_counter() - started)
+            if estimator.initialized and len(timings) % 10 == 0:
+                snapshots["full"].append(_snapshot_seconds(estimator, None))
+                snapshots["changes"].append(_snapshot_seconds(estimator, sender))
     mapped = len(estimator.mapped_landmarks())
-    snapshot = _snapshot_ms(estimator)
     updates = np.array([t.update_seconds for t in estimator.timings]) * 1e3
     frames = np.array(timings) * 1e3
     return {
@@ -138,19 +140,18 @@ def buoy_field(count: int) -> dict:
         "update_p99": float(np.percentile(updates, 99)),
         "frame_p50": float(np.percentile(frames, 50)),
         "frame_p99": float(np.percentile(frames, 99)),
-        "snapshot_ms": snapshot,
+        "snapshot_ms": float(np.median(snapshots["full"]) * 1e3),
+        "changes_ms": float(np.median(snapshots["changes"]) * 1e3),
     }
 
 
-def _snapshot_ms(estimator: Estimator, runs: int = 20) -> float:
-    """What one result snapshot costs the daemon (`transport/estimator_process.py`): taken and
-    pickled by the estimator process, unpickled by the Zenoh-facing one (median ms)."""
-    times = []
-    for _ in range(runs):
-        started = time.perf_counter()
-        pickle.loads(pickle.dumps(snapshot_of(estimator)))
-        times.append(time.perf_counter() - started)
-    return float(np.median(times) * 1e3)
+def _snapshot_seconds(estimator: Estimator, sender: MapSender | None) -> float:
+    """What one result snapshot costs the daemon (`transport/service/estimator_process.py`):
+    taken and pickled by the estimator process, unpickled by the Zenoh-facing one; the whole
+    map, or with a `sender` its changes since the last."""
+    started = time.perf_counter()
+    pickle.loads(pickle.dumps(snapshot_of(estimator, sender)))
+    return time.perf_counter() - started
 
 
 def report(rows: list[dict], fields: list[dict]) -> str:
@@ -211,12 +212,14 @@ def _trajectory_section(rows: list[dict]) -> list[str]:
 def _field_section(fields: list[dict]) -> list[str]:
     header = (
         "| buoys | mapped | keyframes | iSAM2 update p50 / p99 ms | feature frame "
-        "(association + factors) p50 / p99 ms | daemon result snapshot ms |"
+        "(association + factors) p50 / p99 ms | daemon result snapshot, whole map / "
+        "changes ms |"
     )
     cells = [
         f"| {f['count']} | {f['mapped']} | {f['keyframes']} | "
         f"{f['update_p50']:.2f} / {f['update_p99']:.2f} | "
-        f"{f['frame_p50']:.2f} / {f['frame_p99']:.2f} | {f['snapshot_ms']:.2f} |"
+        f"{f['frame_p50']:.2f} / {f['frame_p99']:.2f} | {f['snapshot_ms']:.2f} / "
+        f"{f['changes_ms']:.2f} |"
         for f in fields
     ]
     lines = _section(
@@ -225,7 +228,9 @@ def _field_section(fields: list[dict]) -> list[str]:
     lines += [
         "",
         "Daemon result snapshot: what the estimator process sends the Zenoh-facing one when "
-        "the map changed (taken, pickled and unpickled; at most 25 a second).",
+        "the map changed (taken, pickled and unpickled; at most 25 a second; median over "
+        "every 10th detection frame): the whole map as before, or its changes since the last "
+        "snapshot (`slam.live.MapSender`: new, moved over 1 cm, gone), as it is now sent.",
         "",
         "Not measured: a 1,000-buoy field (`buoy_field(1000)`). On this machine it had not "
         "finished after 35 CPU-minutes (about 1,600 s of survey): py-spy shows the time in "

@@ -125,7 +125,11 @@ def victoria_row(steps: int, sigmas: tuple[float, float] | None, known: bool) ->
     started = time.perf_counter()
     park.plain_isam2()
     plain_seconds = time.perf_counter() - started
-    estimator = Estimator(park.config())
+    config = park.config()
+    if known:  # association and merging both left to the tree ids
+        landmarks = config.landmarks.model_copy(update={"merge_radius": 0.0})
+        config = config.model_copy(update={"landmarks": landmarks})
+    estimator = Estimator(config)
     if known:
         park.give_known_association(estimator)
     started = time.perf_counter()
@@ -204,7 +208,9 @@ def victoria_report(rows: list[dict]) -> str:
         "Pose2 graph with the known association, with the same sighting noise. Plain iSAM2: "
         "GTSAM's Pose2 loop with the known association, one update per step. Trees found: "
         "mapped landmarks whose sightings are mostly that tree's; duplicates: further "
-        "landmarks of a tree already found.",
+        "landmarks of a tree already found. The control gives the estimator the tree ids and "
+        "no merging (with merging on it ends 0.33 m off, 45 trees: some stand 1 m apart and "
+        "are tied into one).",
         "",
         "| steps | sighting noise | association | trajectory RMS from the batch optimum | "
         "trees found / seen | duplicates | sightings on their landmark's tree | "

@@ -50,15 +50,88 @@ class EstimatorSnapshot:
     georeferenced: bool
     datum: Datum | None
     # Live landmarks, slimmed for association; static: position, marginal covariance. Both None
-    # when the estimator's `map_version` is the previous snapshot's.
+    # when the snapshot carries `changes` instead, or the map is the previous snapshot's.
     landmarks: dict[int, Landmark] | None
     mapped: dict[int, tuple[np.ndarray, np.ndarray]] | None
     status: dict
+    changes: MapChanges | None = None
 
 
-def snapshot_of(estimator: Estimator, with_map: bool = True) -> EstimatorSnapshot:
-    """The results of `estimator` as they stand; without the
-    landmarks (`with_map=False`) when the receiver has them from the same `map_version`."""
+@dataclass(frozen=True)
+class MapChanges:
+    """The map since the snapshot before: landmarks new or changed (slimmed) and those gone;
+    static positions new or moved, and those no longer static."""
+
+    landmarks: dict[int, Landmark]
+    removed: tuple[int, ...]
+    mapped: dict[int, tuple[np.ndarray, np.ndarray]]
+    unmapped: tuple[int, ...]
+
+
+# A static landmark is sent again when it moved this far from where it was last sent, or its
+# uncertainty changed by this share (so what was sent never lags by more).
+MOVED = 0.01  # m
+RESIZED = 0.1  # of the covariance's trace
+
+
+class MapSender:
+    """What a receiver was last sent of an estimator's map, and the changes since: the map
+    crosses the process boundary in proportion to what changed, not to its size."""
+
+    def __init__(self) -> None:
+        self.fresh = True  # nothing sent yet: the first send is the whole map
+        self._landmarks: dict[int, tuple] = {}  # id -> what makes a slimmed copy change
+        self._mapped: dict[int, tuple[np.ndarray, float]] = {}  # id -> position, trace
+
+    def everything(self, estimator: Estimator) -> tuple[dict, dict]:
+        """The whole map (for a receiver starting afresh), remembered as sent."""
+        self._landmarks, self._mapped, self.fresh = {}, {}, False
+        changes = self.changes(estimator)
+        return changes.landmarks, changes.mapped
+
+    def changes(self, estimator: Estimator) -> MapChanges:
+        live = {lm.id: lm for lm in estimator.landmarks.live()}
+        changed = {}
+        for lid, landmark in live.items():
+            signature = (landmark.state, landmark.object_class, landmark.observations)
+            if self._landmarks.get(lid) != signature:
+                changed[lid] = _slim(landmark)
+                self._landmarks[lid] = signature
+        removed = tuple(lid for lid in self._landmarks if lid not in live)
+        for lid in removed:
+            del self._landmarks[lid]
+        mapped = estimator.mapped_landmarks()
+        moved = {lid: entry for lid, entry in mapped.items() if self._moved(lid, *entry)}
+        unmapped = tuple(lid for lid in self._mapped if lid not in mapped)
+        for lid in unmapped:
+            del self._mapped[lid]
+        return MapChanges(changed, removed, moved, unmapped)
+
+    def _moved(self, lid: int, position: np.ndarray, covariance: np.ndarray) -> bool:
+        trace = float(np.trace(covariance))
+        sent = self._mapped.get(lid)
+        if sent is not None:
+            offset = float(np.linalg.norm(position - sent[0]))
+            if offset <= MOVED and abs(trace - sent[1]) <= RESIZED * sent[1]:
+                return False
+        self._mapped[lid] = (np.array(position), trace)
+        return True
+
+
+def snapshot_of(
+    estimator: Estimator, sender: MapSender | None = None, with_map: bool = True
+) -> EstimatorSnapshot:
+    """The results of `estimator` as they stand, with the whole map; with a `sender`, with the
+    map's changes since what it sent (the whole map the first time); without the map
+    (`with_map=False`) when the receiver has it from the same `map_version`."""
+    landmarks = mapped = changes = None
+    if with_map and sender is None:
+        landmarks = {lm.id: _slim(lm) for lm in estimator.landmarks.live()}
+        mapped = dict(estimator.mapped_landmarks())
+    elif with_map and sender.fresh:
+        landmarks, mapped = sender.everything(estimator)
+    elif with_map:
+        changes = sender.changes(estimator)
     frame = estimator.local_frame
     return EstimatorSnapshot(
         updates=estimator.updates,
@@ -68,9 +141,10 @@ def snapshot_of(estimator: Estimator, with_map: bool = True) -> EstimatorSnapsho
         initialized=estimator.initialized,
         georeferenced=estimator.georeferenced,
         datum=None if frame is None else frame.datum,
-        landmarks={lm.id: _slim(lm) for lm in estimator.landmarks.live()} if with_map else None,
-        mapped=dict(estimator.mapped_landmarks()) if with_map else None,
+        landmarks=landmarks,
+        mapped=mapped,
         status=estimator.status(),
+        changes=changes,
     )
 
 
@@ -85,6 +159,16 @@ def _slim(landmark: Landmark) -> Landmark:
         keyframes=[],
         history=deque(kept, maxlen=landmark.history.maxlen),
     )
+
+
+def _apply(changes: MapChanges, landmarks: dict, mapped: dict) -> None:
+    """In place: the map is this process's own copy, read by queries between updates."""
+    landmarks.update(changes.landmarks)
+    for lid in changes.removed:
+        landmarks.pop(lid, None)
+    mapped.update(changes.mapped)
+    for lid in changes.unmapped:
+        mapped.pop(lid, None)
 
 
 class LiveMap:
@@ -128,10 +212,11 @@ class LiveMap:
         self.update(snapshot)
 
     def update(self, snapshot: EstimatorSnapshot) -> None:
-        if snapshot.landmarks is None:  # the same map as the last snapshot's
-            snapshot = dataclasses.replace(
-                snapshot, landmarks=self._snapshot.landmarks, mapped=self._snapshot.mapped
-            )
+        if snapshot.landmarks is None:  # the last snapshot's map, or changes to it
+            landmarks, mapped = self._snapshot.landmarks, self._snapshot.mapped
+            if snapshot.changes is not None:
+                _apply(snapshot.changes, landmarks, mapped)
+            snapshot = dataclasses.replace(snapshot, landmarks=landmarks, mapped=mapped)
         if snapshot.motion is not None:
             self._propagation = Propagation(self._imu_params, snapshot.motion)
         self._snapshot = snapshot

@@ -9,7 +9,7 @@ import pytest
 
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
-from slam.live import LiveMap, snapshot_of
+from slam.live import MOVED, RESIZED, LiveMap, MapSender, snapshot_of
 from slam.measurements import FeatureArray, ImuSample
 from transport.service.configfile import load_vessel
 from transport.service.views import landmark_entries, live_entries, map_snapshot, obstacles
@@ -72,3 +72,33 @@ def test_live_map_answers_as_the_estimator_would():
     assert frames > 100 and refused > 100
     assert landmark_entries(live), "the mission maps its docks"
     assert _same(map_snapshot(live), map_snapshot(estimator))
+
+
+def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
+    """The estimator process sends the map as changes (new, moved more than 1 cm, gone): the
+    live map they build is the one full copies give, to within that, and far smaller to send."""
+    config = load_vessel("nautilus")
+    run = Simulator(load_scenario("cluttered-buoys"), config).run()
+    estimator, by_changes, by_copies = Estimator(config), LiveMap(config), LiveMap(config)
+    sender, sent = MapSender(), {"changes": 0, "copies": 0}
+    for measurement in run.measurements:
+        estimator.add(measurement)
+        by_changes.admit(measurement)
+        by_copies.admit(measurement)
+        if not isinstance(measurement, FeatureArray) or not estimator.initialized:
+            continue
+        changes, copy = (
+            pickle.dumps(snapshot_of(estimator, sender)),
+            pickle.dumps(snapshot_of(estimator)),
+        )
+        sent["changes"] += len(changes)
+        sent["copies"] += len(copy)
+        by_changes.update(pickle.loads(changes))
+        by_copies.update(pickle.loads(copy))
+    a, b = by_changes.mapped_landmarks(), by_copies.mapped_landmarks()
+    assert len(a) >= 25 and a.keys() == b.keys()
+    for lid, (position, covariance) in a.items():
+        assert np.linalg.norm(position - b[lid][0]) <= MOVED
+        assert abs(np.trace(covariance) - np.trace(b[lid][1])) <= RESIZED * np.trace(b[lid][1])
+    assert by_changes.landmarks.landmarks.keys() == by_copies.landmarks.landmarks.keys()
+    assert sent["changes"] < 0.5 * sent["copies"]

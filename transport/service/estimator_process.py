@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from slam.estimator import Estimator
-from slam.live import snapshot_of
+from slam.live import MapSender, snapshot_of
 from slam.validation import POISON
 from transport.service.config import ServiceConfig
 from transport.service.logs import JsonFormatter, configure_logging
@@ -97,6 +97,7 @@ class _Worker:
         self.sent_at = float("-inf")
         self.update_ms, self.timed_at = _update_ms(self.estimator), float("-inf")
         self.map_sent: tuple = ()  # map_version of the last snapshot with the map
+        self.sender = MapSender()  # the map goes as changes to what the daemon holds
 
     def start(self, data_dir: Path, limit: int | None) -> None:
         self.data_dir = data_dir
@@ -109,7 +110,7 @@ class _Worker:
             len(self.quarantine),
             self.estimator.num_keyframes,
         )
-        snapshot = snapshot_of(self.estimator)
+        snapshot = snapshot_of(self.estimator, self.sender)
         self.map_sent = self.estimator.map_version
         self.outbox.put(Recovered(self.recovered, snapshot, self.estimator.pending()))
         self._mark_sent()
@@ -184,10 +185,11 @@ class _Worker:
         recover(self.estimator, self.data_dir, self.quarantine, limit=taken)
         self.reported = len(self.estimator.ledger.decisions)
         self.map_sent = ()
+        self.sender = MapSender()  # a new estimator: its landmark ids are its own
 
     def _send_snapshot(self) -> None:
         version = self.estimator.map_version
-        snapshot = snapshot_of(self.estimator, with_map=version != self.map_sent)
+        snapshot = snapshot_of(self.estimator, self.sender, with_map=version != self.map_sent)
         self.map_sent = version
         if time.monotonic() - self.timed_at >= 1.0:
             self.update_ms, self.timed_at = _update_ms(self.estimator), time.monotonic()
