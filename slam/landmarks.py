@@ -130,7 +130,7 @@ class LandmarkBook:
         self.merged: dict[int, int] = {}  # landmark id -> the id it was merged into
         self.motion = ConstantVelocity(config.track_acceleration_sigma)
         self._next_id = 0
-        self._gate = float(chi2.ppf(config.gate_probability, 3))
+        self.gate = float(chi2.ppf(config.gate_probability, 3))
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
         self._moving_gate = float(chi2.ppf(config.moving_probability, 2))
@@ -190,9 +190,10 @@ class LandmarkBook:
         cost). Returns for each detection a landmark id, None for a new object, or AMBIGUOUS
         for an unmatched detection too close to a mapped object to be a new one.
 
-        `static_estimates(landmarks)` gives each static landmark's id -> (position, covariance
-        of its offset from the vessel): the landmark's and the pose's uncertainty with their
-        correlation. Without it, a vessel far from where its map began sees every landmark
+        `static_estimates(landmarks, observations)` gives static landmarks' id -> (position,
+        covariance of the offset from the vessel): the landmark's and the pose's uncertainty
+        with their correlation; it may leave out those out of reach of every observation.
+        Without the correlation, a vessel far from where its map began sees every landmark
         through its own drift twice over, and the gate opens onto the neighbouring objects.
         """
         if not self.landmarks or not observations:
@@ -200,7 +201,7 @@ class LandmarkBook:
         candidates = self._nearby(observations)
         if not candidates:
             return [None] * len(observations)
-        estimates = self._candidate_estimates(candidates, observations[0].stamp, static_estimates)
+        estimates = self._candidate_estimates(candidates, observations, static_estimates)
         cost, mapped_distance = self._costs(observations, candidates, estimates)
         rows, cols = linear_sum_assignment(cost)
         result: list[int | None] = [None] * len(observations)
@@ -222,6 +223,8 @@ class LandmarkBook:
         cost = np.full((len(observations), len(candidates)), _UNASSIGNABLE)
         mapped_distance = np.full((len(observations), len(candidates)), np.inf)
         for j, landmark in enumerate(candidates):
+            if estimates[j] is None:
+                continue
             mean, covariance = estimates[j]
             for i, observation in enumerate(observations):
                 if not classes_compatible(observation.object_class, landmark.object_class):
@@ -237,7 +240,7 @@ class LandmarkBook:
                 distance = float(innovation @ np.linalg.solve(innovation_covariance, innovation))
                 if landmark.state != TENTATIVE:
                     mapped_distance[i, j] = distance
-                if distance > self._gate:
+                if distance > self.gate:
                     continue
                 # Negative log-likelihood, not bare Mahalanobis distance: otherwise a vague
                 # tentative (large covariance) steals detections from a well-known landmark.
@@ -257,12 +260,14 @@ class LandmarkBook:
         near = gaps.min(axis=1) <= self.config.association_radius
         return [lm for lm, keep in zip(landmarks, near, strict=True) if keep]
 
-    def _candidate_estimates(self, candidates: list[Landmark], stamp: float, static_estimates):
-        statics = static_estimates([lm for lm in candidates if lm.state == STATIC])
+    def _candidate_estimates(self, candidates: list[Landmark], observations, static_estimates):
+        """Each candidate's (position, covariance), None for a static one out of reach."""
+        stamp = observations[0].stamp
+        statics = static_estimates([lm for lm in candidates if lm.state == STATIC], observations)
         estimates = []
         for landmark in candidates:
             if landmark.state == STATIC:
-                estimates.append(statics[landmark.id])
+                estimates.append(statics.get(landmark.id))
             elif landmark.state == MOVING:
                 state, covariance = self.track_at(landmark, stamp)
                 estimates.append((state[:3], covariance[:3, :3]))

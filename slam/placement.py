@@ -236,7 +236,7 @@ def place_frame(
         if feature.confidence >= minimum
     ]
 
-    def static_estimates(landmarks) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    def static_estimates(landmarks, _observations) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         # Marginals only (no joint with this propagated pose): conservative, it ignores their
         # correlation; this placement is what the map shows until the graph takes the frame.
         out = {}

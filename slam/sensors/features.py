@@ -136,7 +136,10 @@ class FeatureSensor(Sensor):
             if feature.confidence >= detector.min_confidence
         ]
         matches = self.book.associate(
-            observations, lambda landmarks: self._relative_estimates(landmarks, context)
+            observations,
+            lambda landmarks, seen: self._relative_estimates(
+                self._in_reach(landmarks, seen), context
+            ),
         )
         allowed = self._factors_allowed(array.stamp, pose)
         for observation, match in zip(observations, matches, strict=True):
@@ -323,6 +326,22 @@ class FeatureSensor(Sensor):
             cached = (updates, factors, isam.marginalCovariance(key))
             cache[landmark.id] = cached
         return isam.calculateEstimatePoint3(key), cached[2]
+
+    def _in_reach(self, landmarks: list[Landmark], observations: list[Observation]) -> list:
+        """The landmarks some observation could be, by the cheap conservative test (cached
+        marginals, the pose's uncertainty counted on both sides) with a wide margin: only
+        these are worth a joint marginal."""
+        reach = 4.0 * self.book.gate
+        kept = []
+        for landmark in landmarks:
+            mean, covariance = self._static_estimate(landmark)
+            for observation in observations:
+                offset = observation.position - mean
+                bound = covariance + observation.covariance
+                if offset @ np.linalg.solve(bound, offset) <= reach:
+                    kept.append(landmark)
+                    break
+        return kept
 
     def _relative_estimates(self, landmarks: list[Landmark], context: Context) -> dict:
         """Each landmark's position and the covariance of its offset from the vessel: from the
