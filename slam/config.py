@@ -203,6 +203,9 @@ class EstimatorConfig(StrictModel):
     # the new time base: then the clock has really changed and the estimator follows it.
     max_stamp_jump: float = Field(10.0, gt=0)  # s
     jump_confirmations: int = Field(20, ge=1)
+    # The newest decisions (refusals, fixes used) and detection associations kept in memory for
+    # reports and scoring; counts are kept whole. None: all (an offline replay's report).
+    history_kept: int | None = Field(100_000, ge=1)
     keyframes: KeyframePolicy = KeyframePolicy()
     initialization: InitializationConfig = InitializationConfig()
     # Not GTSAM's 0.1: there iSAM2 stayed about 26% above the batch optimum's graph cost (0.1% at

@@ -45,7 +45,7 @@ class Estimator:
         self.config = config
         self.frames = vessel_frames(config)
         self.graph = Graph(config.estimator)
-        self.ledger = Ledger()  # decisions taken, counts, refusal reasons
+        self.ledger = Ledger(config.estimator.history_kept)  # decisions, counts, refusals
         self.startup = Startup()
         self.georeference = Georeference.from_config(config)
         self.sensors: dict[type, Sensor] = {

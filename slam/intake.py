@@ -9,7 +9,7 @@ status reports.
 from __future__ import annotations
 
 import logging
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
 
@@ -55,10 +55,13 @@ def decision_for(
 
 
 class Ledger:
-    """Every decision taken, and counts by kind, by refusal reason and by input used."""
+    """The decisions taken (the newest `keep` of them; all with None), and counts by kind,
+    by refusal reason and by input used (never forgotten)."""
 
-    def __init__(self) -> None:
-        self.decisions: list[Decision] = []
+    def __init__(self, keep: int | None = None) -> None:
+        # Bounded: a day at 10 Hz GPS is 864,000 "used" decisions.
+        self.decisions: deque[Decision] = deque(maxlen=keep)
+        self.decided = 0  # decisions taken so far, kept or not
         self.counts: Counter = Counter()
         self.refusals: Counter = Counter()  # reason -> count, kept as refusals happen
         self.inputs_used: Counter = Counter()
@@ -69,7 +72,7 @@ class Ledger:
         if refusal.field is not None:
             extra.setdefault("field", refusal.field)
         decision = decision_for(measurement, False, refusal.reason, refusal.detail, **extra)
-        self.decisions.append(decision)
+        self._record(decision)
         self.refusals[refusal.reason] += 1
         self.counts[f"{decision.kind}_refused"] += 1
         log.info("refused %s at %.3f: %s", decision.kind, measurement.stamp, refusal)
@@ -79,7 +82,16 @@ class Ledger:
         kind = kind_of(measurement)
         self.use(kind.name)
         if kind.logs_use:
-            self.decisions.append(decision_for(measurement, True, "used", **extra))
+            self._record(decision_for(measurement, True, "used", **extra))
+
+    def _record(self, decision: Decision) -> None:
+        self.decisions.append(decision)
+        self.decided += 1
+
+    def since(self, taken: int) -> list[Decision]:
+        """The decisions after the first `taken` ones, as far as they are still kept."""
+        missing = min(self.decided - taken, len(self.decisions))
+        return list(self.decisions)[len(self.decisions) - missing :] if missing > 0 else []
 
     def use(self, input_name: str) -> None:
         """An input contributed to the estimate (a measurement, or a part of one)."""
@@ -106,5 +118,5 @@ class Ledger:
 
     def failure(self, stamp: float, reason: str, detail: str) -> None:
         """Something that was no one measurement's fault (an update that could not be solved)."""
-        self.decisions.append(Decision(stamp, "estimator", False, reason, detail, {}, None))
+        self._record(Decision(stamp, "estimator", False, reason, detail, {}, None))
         self.refusals[reason] += 1

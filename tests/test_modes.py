@@ -178,3 +178,23 @@ def test_pose_odometry_at_1_hz_is_no_dropout():
         estimates.append(estimator.trajectory()[-1][1].translation())
     # 0.81 m apart after 67 m (the keyframes sit 1 s apart); with each gap a dropout: 66.9 m.
     assert np.linalg.norm(estimates[0] - estimates[1]) < 1.5
+
+
+def test_decisions_kept_are_bounded_and_counts_are_whole():
+    """A day at 10 Hz GPS is 864,000 decisions: the estimator keeps the newest
+    `history_kept`, counts them all, and hands out those since any point still kept."""
+    config = vessel()
+    config = config.model_copy(
+        update={"estimator": config.estimator.model_copy(update={"history_kept": 50})}
+    )
+    estimator = Estimator(config)
+    run = simulate(scenario(legs=scenario().legs[:2]))
+    for measurement in run.measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    ledger = estimator.ledger
+    used = ledger.counts["gps_used"]
+    assert used > 200 and ledger.decided >= used and len(ledger.decisions) == 50
+    newest = ledger.since(ledger.decided - 10)
+    assert newest == list(ledger.decisions)[-10:]
+    assert ledger.since(0) == list(ledger.decisions)  # the forgotten ones are gone

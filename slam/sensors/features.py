@@ -4,6 +4,7 @@ when they move, and bearing-range factors between keyframes and static landmarks
 from __future__ import annotations
 
 import logging
+from collections import deque
 
 import gtsam
 import numpy as np
@@ -107,7 +108,10 @@ class FeatureSensor(Sensor):
     def __init__(self, config: SlamConfig, frames: dict[str, gtsam.Pose3], graph) -> None:
         super().__init__(config, frames, graph)
         self.book = LandmarkBook(config.landmarks)
-        self.associations: list[tuple[float, int, int]] = []  # (stamp, feature index, landmark)
+        # (stamp, feature index, landmark), the newest of them
+        self.associations: deque[tuple[float, int, int]] = deque(
+            maxlen=config.estimator.history_kept
+        )
         self._pending: list[tuple[Landmark, Observation, bool]] = []
         self._merges: list[tuple[Landmark, Landmark]] = []  # (kept, dropped), for the next keyframe
         # landmark id -> (update, factor count, marginal): for association, and for queries

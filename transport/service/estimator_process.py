@@ -103,7 +103,7 @@ class _Worker:
         self.data_dir = data_dir
         self.quarantine = Quarantine(data_dir)
         self.recovered = recover(self.estimator, data_dir, self.quarantine, limit)
-        self.reported = len(self.estimator.ledger.decisions)
+        self.reported = self.estimator.ledger.decided
         log.info(
             "recovered %d messages (%d quarantined measurements skipped), %d keyframes",
             self.recovered,
@@ -163,10 +163,10 @@ class _Worker:
         return (self.estimator.map_version, self.estimator.processed_until, self.consumed)
 
     def _report(self) -> None:
-        decisions = self.estimator.ledger.decisions
-        if len(decisions) > self.reported:
-            refused = [d for d in decisions[self.reported :] if not d.accepted]
-            self.reported = len(decisions)
+        ledger = self.estimator.ledger
+        if ledger.decided > self.reported:
+            refused = [d for d in ledger.since(self.reported) if not d.accepted]
+            self.reported = ledger.decided
             if refused:
                 self.outbox.put(Refusals(refused))
             poison = [d for d in refused if d.reason == POISON]
@@ -183,7 +183,7 @@ class _Worker:
         self.estimator = Estimator(self.config)
         taken = self.recovered + self.consumed
         recover(self.estimator, self.data_dir, self.quarantine, limit=taken)
-        self.reported = len(self.estimator.ledger.decisions)
+        self.reported = self.estimator.ledger.decided
         self.map_sent = ()
         self.sender = MapSender()  # a new estimator: its landmark ids are its own
 

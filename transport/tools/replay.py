@@ -35,7 +35,9 @@ class ReplayResult:
 def run_recording(recording: Path, config: SlamConfig, flush: bool = True) -> ReplayResult:
     """Replay `recording`. `flush=False` stops where a live daemon would be: the last `lag`
     seconds still buffered, as a daemon holds them until newer data arrives."""
-    estimator = Estimator(config)
+    # Offline, the report lists every decision however long the recording.
+    kept = config.estimator.model_copy(update={"history_kept": None})
+    estimator = Estimator(config.model_copy(update={"estimator": kept}))
     quarantine = Quarantine(recording.parent)  # a daemon's data folder may hold one
     started = time.perf_counter()
     first, last = float("inf"), float("-inf")
