@@ -12,7 +12,13 @@ from slam.estimator import Estimator
 from slam.live import MOVED, RESIZED, LiveMap, MapSender, snapshot_of
 from slam.measurements import FeatureArray, ImuSample
 from transport.service.configfile import load_vessel
-from transport.service.views import landmark_entries, live_entries, map_snapshot, obstacles
+from transport.service.views import (
+    EntryCache,
+    landmark_entries,
+    live_entries,
+    map_snapshot,
+    obstacles,
+)
 from transport.tools.simulate import load_scenario
 
 pytestmark = pytest.mark.slow  # real daemon processes
@@ -76,11 +82,13 @@ def test_live_map_answers_as_the_estimator_would():
 
 def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
     """The estimator process sends the map as changes (new, moved more than 1 cm, gone): the
-    live map they build is the one full copies give, to within that, and far smaller to send."""
+    live map they build is the one full copies give, to within that, and far smaller to send;
+    the daemon's cache of landmark entries (made again only when one changed) renders it the
+    same as it would afresh."""
     config = load_vessel("nautilus")
     run = Simulator(load_scenario("cluttered-buoys"), config).run()
     estimator, by_changes, by_copies = Estimator(config), LiveMap(config), LiveMap(config)
-    sender, sent = MapSender(), {"changes": 0, "copies": 0}
+    sender, sent, cache, frames = MapSender(), {"changes": 0, "copies": 0}, EntryCache(), 0
     for measurement in run.measurements:
         estimator.add(measurement)
         by_changes.admit(measurement)
@@ -95,6 +103,9 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
         sent["copies"] += len(copy)
         by_changes.update(pickle.loads(changes))
         by_copies.update(pickle.loads(copy))
+        frames += 1
+        if frames % 25 == 0:  # the daemon's entry cache gives what a fresh rendering gives
+            assert landmark_entries(by_changes, cache=cache) == landmark_entries(by_changes)
     a, b = by_changes.mapped_landmarks(), by_copies.mapped_landmarks()
     assert len(a) >= 25 and a.keys() == b.keys()
     for lid, (position, covariance) in a.items():

@@ -43,6 +43,7 @@ from transport.service.messages import (
 )
 from transport.service.session import json_encoding, session_config
 from transport.service.views import (
+    EntryCache,
     landmark_entries,
     live_entries,
     map_snapshot,
@@ -83,6 +84,7 @@ class Daemon:
         self.prefix = config.daemon.prefix.rstrip("/")
         self.data_dir = Path(data_dir or config.daemon.data_dir)
         self.live = LiveMap(config)
+        self.entries = EntryCache()  # static landmarks' entries, made again when they change
         self.estimator = EstimatorProcess(config, self.data_dir)
         queues = config.daemon.queues
         self.inputs = InputQueue(queues.inputs, queues.input_bytes)
@@ -460,7 +462,7 @@ class Daemon:
         """Landmarks new, changed (state, class, moved > 1 cm, velocity) or removed since the last
         change message, at most `map_changes_rate` times a second."""
         self._changes_version = self.live.updates
-        current = {entry["id"]: entry for entry in landmark_entries(self.live)}
+        current = {entry["id"]: entry for entry in landmark_entries(self.live, cache=self.entries)}
         changed = [
             entry
             for lid, entry in current.items()
@@ -566,11 +568,12 @@ class Daemon:
                     started,
                 )
                 return True
-            payload, schema = json.dumps(map_snapshot(self.live)), "asv.map/1"
+            payload, schema = json.dumps(map_snapshot(self.live, cache=self.entries)), "asv.map/1"
         elif kind == "obstacles":
             selection = {name: parameters.get(name) for name in ("radius", "class")}
             selection = {name: value for name, value in selection.items() if value}
-            payload, schema = json.dumps(obstacles(self.live, selection)), "asv.obstacles/1"
+            reply = obstacles(self.live, selection, self.entries)
+            payload, schema = json.dumps(reply), "asv.obstacles/1"
         elif kind == "graph":
             self._waiting[self.estimator.request("graph")] = (
                 query,

@@ -27,7 +27,10 @@ def pose_message(estimator: MapView, estimate: PoseEstimate) -> PoseMsg:
 
 
 def map_snapshot(
-    estimator: MapView, include_trajectory: bool = False, include_graph: bool = False
+    estimator: MapView,
+    include_trajectory: bool = False,
+    include_graph: bool = False,
+    cache: EntryCache | None = None,
 ) -> dict:
     """The map (`asv.map/1`): datum, latest pose, landmarks and tracks, and on request every
     keyframe's estimate."""
@@ -44,7 +47,7 @@ def map_snapshot(
             mode="json", by_alias=True, exclude_none=True
         ),
     }
-    snapshot["landmarks"] = landmark_entries(estimator)
+    snapshot["landmarks"] = landmark_entries(estimator, cache=cache)
     snapshot["live_detections"] = live_entries(estimator)
     if include_graph:
         snapshot["graph"] = graph(estimator)
@@ -86,40 +89,95 @@ def ellipse(covariance: np.ndarray, sigmas: float = 3.0) -> dict:
     }
 
 
-def landmark_entries(estimator: MapView, stamp: float | None = None) -> list[dict]:
-    """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`)."""
+class EntryCache:
+    """Each static landmark's entry, made again only when the landmark changed: georeferencing
+    and the ellipse cost about 0.2 ms an object, so a map of a thousand would cost every query
+    and every change message 0.2 s; with this, what changed."""
+
+    def __init__(self) -> None:
+        self._entries: dict[int, tuple[tuple, dict]] = {}
+
+    def entry(self, key: tuple, make) -> dict:
+        kept = self._entries.get(key[0])
+        if kept is None or kept[0] != key:
+            kept = (key, make())
+            self._entries[key[0]] = kept
+        return kept[1]
+
+    def keep(self, ids: set[int]) -> None:
+        """Forget the landmarks no longer in the map."""
+        for lid in [lid for lid in self._entries if lid not in ids]:
+            del self._entries[lid]
+
+
+def landmark_entries(
+    estimator: MapView, stamp: float | None = None, cache: EntryCache | None = None
+) -> list[dict]:
+    """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`); with
+    a `cache`, a static landmark's entry is reused while it is unchanged."""
     stamp = estimator.newest_stamp if stamp is None else stamp
-    entries = []
     mapped = estimator.mapped_landmarks()
+    entries = []
     for landmark in estimator.landmarks.live():
         if landmark.state == "tentative":
             continue
-        entry = {
-            "id": landmark.id,
-            "class": landmark.object_class,
-            "state": landmark.state,
-            "observations": landmark.observations,
-            "first_seen": landmark.first_seen,
-            "last_seen": landmark.last_seen,
-            "extent": None if landmark.extent is None else landmark.extent.tolist(),
-        }
-        if landmark.state == "static":
-            position, covariance = mapped[landmark.id]
-            velocity = np.zeros(3)
-        else:
-            state, full = estimator.landmarks.track_at(landmark, stamp)
-            position, covariance, velocity = state[:3], full[:3, :3], state[3:]
-            entry["velocity_covariance"] = full[3:, 3:].tolist()
-            entry["predicted_to"] = stamp
-        entry.update(
-            position=position.tolist(),
-            covariance=covariance.tolist(),
-            velocity=velocity.tolist(),
-            ellipse=ellipse(covariance),
-            **georeference(estimator, position),
+        if landmark.state != "static":
+            entries.append(_track_entry(estimator, landmark, stamp))
+            continue
+        position, covariance = mapped[landmark.id]
+        if cache is None:
+            entries.append(_static_entry(estimator, landmark, position, covariance))
+            continue
+        key = (
+            landmark.id,
+            landmark.object_class,
+            landmark.observations,
+            landmark.last_seen,
+            position.tobytes(),
+            covariance.tobytes(),
+            None if landmark.extent is None else landmark.extent.tobytes(),
+            estimator.georeferenced,
         )
-        entries.append(entry)
+        make = lambda: _static_entry(estimator, landmark, position, covariance)  # noqa: B023, E731
+        entries.append(cache.entry(key, make))
+    if cache is not None:
+        cache.keep({entry["id"] for entry in entries})
     return entries
+
+
+def _common_entry(landmark) -> dict:
+    return {
+        "id": landmark.id,
+        "class": landmark.object_class,
+        "state": landmark.state,
+        "observations": landmark.observations,
+        "first_seen": landmark.first_seen,
+        "last_seen": landmark.last_seen,
+        "extent": None if landmark.extent is None else landmark.extent.tolist(),
+    }
+
+
+def _static_entry(estimator: MapView, landmark, position, covariance) -> dict:
+    return _placed(estimator, _common_entry(landmark), position, covariance, np.zeros(3))
+
+
+def _track_entry(estimator: MapView, landmark, stamp: float) -> dict:
+    state, full = estimator.landmarks.track_at(landmark, stamp)
+    entry = _common_entry(landmark)
+    entry["velocity_covariance"] = full[3:, 3:].tolist()
+    entry["predicted_to"] = stamp
+    return _placed(estimator, entry, state[:3], full[:3, :3], state[3:])
+
+
+def _placed(estimator: MapView, entry: dict, position, covariance, velocity) -> dict:
+    entry.update(
+        position=position.tolist(),
+        covariance=covariance.tolist(),
+        velocity=velocity.tolist(),
+        ellipse=ellipse(covariance),
+        **georeference(estimator, position),
+    )
+    return entry
 
 
 def live_entries(estimator: MapView, detections: list[LiveDetection] | None = None) -> list[dict]:
@@ -158,7 +216,7 @@ def _selected(entries: list[dict], parameters: dict, vessel_position) -> list[di
     return entries
 
 
-def obstacles(estimator: MapView, parameters: dict) -> dict:
+def obstacles(estimator: MapView, parameters: dict, cache: EntryCache | None = None) -> dict:
     """`asv.obstacles/1`: what an obstacle-avoidance method (AVOA) needs, filtered by the selector
     parameters `radius` (m from the vessel) and `class` (comma-separated)."""
     pose = estimator.predict(estimator.newest_stamp)
@@ -168,7 +226,7 @@ def obstacles(estimator: MapView, parameters: dict) -> dict:
         "stamp": estimator.newest_stamp,
         "frame_id": "map",
         "vessel_position": None if pose is None else pose.position.tolist(),
-        "obstacles": _selected(landmark_entries(estimator), parameters, position),
+        "obstacles": _selected(landmark_entries(estimator, cache=cache), parameters, position),
         "live_detections": _selected(live_entries(estimator), parameters, position),
     }
 
