@@ -127,6 +127,7 @@ def buoy_field(count: int) -> dict:
         if isinstance(measurement, FeatureArray):
             timings.append(time.perf_counter() - started)
             if estimator.initialized and len(timings) % 10 == 0:
+                estimator.mapped_landmarks()  # the marginals: paid once per update either way
                 snapshots["full"].append(_snapshot_seconds(estimator, None))
                 snapshots["changes"].append(_snapshot_seconds(estimator, sender))
     mapped = len(estimator.mapped_landmarks())

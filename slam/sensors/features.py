@@ -120,6 +120,7 @@ class FeatureSensor(Sensor):
         self._slots: list[tuple[int, Landmark, int]] = []
         self._positions: dict[int, list[int]] = {}  # landmark id -> positions among accepted
         self._mapped: tuple[int, dict] = (-1, {})
+        self._relative: tuple[tuple, dict] = ((), {})  # (update, keyframe) -> offsets, by id
         self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
         self.waiting = WaitingFrames()  # each detector's newest frame still in the buffer
 
@@ -349,13 +350,23 @@ class FeatureSensor(Sensor):
 
     def _relative_estimates(self, landmarks: list[Landmark], context: Context) -> dict:
         """Each landmark's position and the covariance of its offset from the vessel: from the
-        joint marginal of the newest keyframe and the landmarks (one call for them all), so the
-        pose's uncertainty they share cancels. r = l - (t + R b), with b the landmark in the
-        keyframe's body frame and Pose3's tangent (rotation, translation) in that frame:
-        dr/d(rotation) = R [b]x, dr/d(translation) = -R, dr/dl = I."""
-        if not landmarks:
-            return {}
-        isam, pose_key = self.graph.isam, X(context.keyframe)
+        joint marginal of the newest keyframe and the landmarks, so the pose's uncertainty they
+        share cancels. Frames come faster than updates, and until the next update the answer
+        is the same: kept per (update, keyframe), computed for the new candidates in one call."""
+        version = (self.graph.updates, context.keyframe)
+        if self._relative[0] != version:
+            self._relative = (version, {})
+        known = self._relative[1]
+        missing = [lm for lm in landmarks if lm.id not in known]
+        if missing:
+            known.update(self._joint_offsets(missing, context.keyframe))
+        return {lm.id: known[lm.id] for lm in landmarks}
+
+    def _joint_offsets(self, landmarks: list[Landmark], keyframe: int) -> dict:
+        """r = l - (t + R b), with b the landmark in the keyframe's body frame and Pose3's
+        tangent (rotation, translation) in that frame: dr/d(rotation) = R [b]x,
+        dr/d(translation) = -R, dr/dl = I."""
+        isam, pose_key = self.graph.isam, X(keyframe)
         keys = [pose_key, *(L(lm.id) for lm in landmarks)]
         joint = isam.jointMarginalCovariance(gtsam.KeyVector(keys))
         pose = isam.calculateEstimatePose3(pose_key)
