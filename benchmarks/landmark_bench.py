@@ -233,12 +233,13 @@ def _field_section(fields: list[dict]) -> list[str]:
         "every 10th detection frame): the whole map as before, or its changes since the last "
         "snapshot (`slam.live.MapSender`: new, moved over 1 cm, gone), as it is now sent.",
         "",
-        "Not measured: a 1,000-buoy field (`buoy_field(1000)`). On this machine it had not "
-        "finished after 35 CPU-minutes (about 1,600 s of survey): py-spy shows the time in "
-        "landmark marginal refreshes for association (`FeatureSensor._static_estimate`) and in "
-        "iSAM2 updates on a landmark-dense Bayes tree. The 100-buoy p99 update points the same "
-        "way. Making this scale (marginals from a cheaper bound, or a fixed-lag/partitioned "
-        "graph) is open work.",
+        "Not measured: a 1,000-buoy field (`buoy_field(1000)`). Before the association "
+        "changes of docs/landmarks.md it had not finished after 35 CPU-minutes (py-spy: "
+        "landmark marginal refreshes for association, iSAM2 updates on a landmark-dense Bayes "
+        "tree). A sampled 150-buoy run since spent half its time in the simulator's detection "
+        "generation and a fifth in association's joint marginals, which are now taken for the "
+        "candidates in reach only and kept per update; a bounded graph (fixed-lag) is open "
+        "work.",
         "",
     ]
     return lines

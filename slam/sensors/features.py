@@ -382,6 +382,9 @@ class FeatureSensor(Sensor):
             covariance = jacobian @ pose_covariance @ jacobian.T + cross + cross.T
             covariance = covariance + joint.at(key, key)
             out[landmark.id] = (mean, 0.5 * (covariance + covariance.T))
+        # The joint leaves shortcuts cached on the Bayes tree's cliques; each later update then
+        # walks them to delete them (a 100-buoy field's update p50: 2.2 ms with, 1.3 without).
+        isam.deleteCachedShortcuts()
         return out
 
     def live_detections(self, now: float, predict) -> list[LiveDetection]:
