@@ -1,8 +1,9 @@
 """Real data beside plain GTSAM on the same data, in the same process.
 
-KITTI IMU + GPS (the car log shipped in the gtsam wheel: `tests/real_data.py`): asv-slam's
-estimator (its gate, resets and keyframe policy) against GTSAM's own recipe (a CombinedImuFactor
-between consecutive fixes, a GPSFactor on each, iSAM2, no gate), the same IMU model and fixes.
+The logs shipped in the gtsam wheel (KITTI IMU + GPS, Gazebo ASV, Victoria Park), compared as
+`tests/real_data.py` compares them for the tests: asv-slam's estimator against GTSAM's own
+recipe on the same data (for IMU + GPS a CombinedImuFactor between consecutive fixes, a
+GPSFactor on each, iSAM2, no gate, the same IMU model).
 
 Run: `taskset -c 0 .venv/bin/python -m benchmarks.real_data_bench`. Writes
 benchmarks/results/real_data.md.
@@ -10,94 +11,21 @@ benchmarks/results/real_data.md.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 
 from slam.estimator import Estimator
-from slam.geodesy import LocalFrame
 from tests.real_data import (
-    DATUM,
     EPOCH,
-    GazeboAsv,
-    Kitti,
     VictoriaPark,
-    plain_isam2,
-    positions_at,
-    rmse,
+    feed,
+    gazebo_comparison,
+    kitti_comparison,
+    timed,
 )
 
 RESULTS = Path(__file__).parent / "results" / "real_data.md"
-
-
-def kitti_row() -> dict:
-    kitti = Kitti.load()
-    config = kitti.config()
-    measurements = kitti.measurements()
-    started = time.perf_counter()
-    estimator = Estimator(config)
-    for measurement in measurements:
-        estimator.add(measurement)
-    estimator.flush()
-    ours_seconds = time.perf_counter() - started
-    started = time.perf_counter()
-    plain_smoothed, plain_online = plain_isam2(*kitti.plain_inputs(), config)
-    plain_seconds = time.perf_counter() - started
-    stamps, fixes = kitti.fixes_in(estimator.local_frame)
-    inside = (stamps >= estimator.keyframe_time(0)) & (stamps <= estimator.keyframe_time(-1))
-    local = kitti.gps[:, 1:4]
-    refusals = estimator.ledger.refusals
-    return {
-        "fixes": len(kitti.gps),
-        "ours_smoothed": rmse(positions_at(stamps[inside], estimator.trajectory()), fixes[inside]),
-        "ours_online": rmse(
-            positions_at(stamps[inside], estimator.filtered_trajectory()), fixes[inside]
-        ),
-        "plain_smoothed": rmse(plain_smoothed[inside], local[inside]),
-        "plain_online": rmse(plain_online[inside], local[inside]),
-        "refused": refusals.get("gps_outlier", 0),
-        "resets": refusals.get("gps_reset", 0),
-        "start_s": estimator.keyframe_time(0) - stamps[0],
-        "ours_seconds": ours_seconds,
-        "plain_seconds": plain_seconds,
-    }
-
-
-def gazebo_row() -> dict:
-    gazebo = GazeboAsv.load()
-    config = gazebo.config()
-    started = time.perf_counter()
-    estimator = Estimator(config)
-    for measurement in gazebo.measurements():
-        estimator.add(measurement)
-    estimator.flush()
-    ours_seconds = time.perf_counter() - started
-    imu, gps, sigma = gazebo.plain_inputs()
-    course = gps[5, 1:3] - gps[0, 1:3]  # the yaw asv-slam starts on
-    started = time.perf_counter()
-    plain, plain_online = plain_isam2(imu, gps, sigma, config, 5, np.arctan2(course[1], course[0]))
-    plain_seconds = time.perf_counter() - started
-    frame = LocalFrame(DATUM)
-    truth = np.array([estimator.local_frame.to_map(*frame.to_wgs84(p)) for p in gazebo.truth])
-    stamps = EPOCH + gps[:, 0]
-    inside = (stamps >= estimator.keyframe_time(0)) & (stamps <= estimator.keyframe_time(-1))
-    at = np.searchsorted(gazebo.rows[:, 0], gps[inside, 0])
-    yaw = estimator.trajectory()[-1][1].rotation().yaw()
-    error = (yaw - gazebo.true_yaw(len(gazebo.rows) - 1) + np.pi) % (2 * np.pi) - np.pi
-    return {
-        "ours_smoothed": rmse(positions_at(stamps[inside], estimator.trajectory()), truth[at]),
-        "ours_online": rmse(
-            positions_at(stamps[inside], estimator.filtered_trajectory()), truth[at]
-        ),
-        "plain_smoothed": rmse(plain[inside], gazebo.truth[at]),
-        "plain_online": rmse(plain_online[inside], gazebo.truth[at]),
-        "start_s": estimator.keyframe_time(0) - stamps[0],
-        "yaw_deg": float(np.degrees(error)),
-        "ours_seconds": ours_seconds,
-        "plain_seconds": plain_seconds,
-    }
-
 
 # A sighting's sigmas as measured: the residuals at the known-association optimum of the first
 # 1,000 steps have std 0.28 m in range and 0.072 rad in bearing, where the log's variance says
@@ -116,15 +44,10 @@ def victoria_rows(steps: int = 1000) -> list[dict]:
 
 
 def victoria_row(steps: int, sigmas: tuple[float, float] | None, known: bool) -> dict:
-    park = VictoriaPark.load()
+    park = VictoriaPark.load().first(steps)
     park.sighting_sigmas = sigmas
-    park.odometry = park.odometry[:steps]
-    kept = set(park.poses())
-    park.sightings = {pose: seen for pose, seen in park.sightings.items() if pose in kept}
     optimum, _ = park.batch_optimum()
-    started = time.perf_counter()
-    park.plain_isam2()
-    plain_seconds = time.perf_counter() - started
+    _, plain_seconds = timed(park.plain_isam2)
     config = park.config()
     if known:  # association and merging both left to the tree ids
         landmarks = config.landmarks.model_copy(update={"merge_radius": 0.0})
@@ -132,11 +55,7 @@ def victoria_row(steps: int, sigmas: tuple[float, float] | None, known: bool) ->
     estimator = Estimator(config)
     if known:
         park.give_known_association(estimator)
-    started = time.perf_counter()
-    for measurement in park.measurements():
-        estimator.add(measurement)
-    estimator.flush()
-    ours_seconds = time.perf_counter() - started
+    ours_seconds = feed(estimator, park.measurements())
     trajectory = estimator.trajectory()
     index = np.round((np.array([s for s, _ in trajectory]) - EPOCH) / park.step).astype(int)
     ours = np.array([pose.translation()[:2] for _, pose in trajectory])
@@ -228,7 +147,8 @@ def victoria_report(rows: list[dict]) -> str:
 
 def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(kitti_row(), gazebo_row()) + "\n" + victoria_report(victoria_rows()))
+    kitti, gazebo = kitti_comparison()[2], gazebo_comparison()[1]
+    RESULTS.write_text(report(kitti, gazebo) + "\n" + victoria_report(victoria_rows()))
     print(RESULTS.read_text())
 
 

@@ -27,6 +27,12 @@ def vessel_frames(config: SlamConfig) -> dict[str, gtsam.Pose3]:
     return frames
 
 
+def skew(vector: np.ndarray) -> np.ndarray:
+    """[v]x: skew(v) @ u == cross(v, u)."""
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
 def world_covariance(pose: gtsam.Pose3, tangent_covariance: np.ndarray) -> np.ndarray:
     """GTSAM's body-tangent Pose3 covariance (rx ry rz x y z) -> map axes (x y z rx ry rz)."""
     rotation = pose.rotation().matrix()

@@ -15,13 +15,9 @@ import numpy as np
 from gtsam.symbol_shorthand import V, X
 
 from slam.config import VesselConfig
+from slam.frames import skew
 
 UNOBSERVED = 1e4  # m^2, rad^2: the directions a level prior leaves free
-
-
-def _skew(vector: np.ndarray) -> np.ndarray:
-    x, y, z = vector
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def sideslip_factor(sigma: float, index: int) -> gtsam.CustomFactor:
@@ -34,7 +30,7 @@ def sideslip_factor(sigma: float, index: int) -> gtsam.CustomFactor:
         rotation = values.atPose3(factor.keys()[0]).rotation().matrix()
         body = rotation.T @ values.atVector(factor.keys()[1])
         if jacobians is not None:
-            jacobians[0] = np.hstack([_skew(body)[1:], np.zeros((2, 3))])
+            jacobians[0] = np.hstack([skew(body)[1:], np.zeros((2, 3))])
             jacobians[1] = rotation.T[1:]
         return body[1:]
 

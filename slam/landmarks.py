@@ -127,7 +127,6 @@ class LandmarkBook:
         self.config = config
         self.landmarks: dict[int, Landmark] = {}
         self.dropped_tracks: list[Landmark] = []
-        self.merged: dict[int, int] = {}  # landmark id -> the id it was merged into
         self.motion = ConstantVelocity(config.track_acceleration_sigma)
         self._next_id = 0
         self.gate = float(chi2.ppf(config.gate_probability, 3))
@@ -163,7 +162,6 @@ class LandmarkBook:
     def merge(self, kept: Landmark, dropped: Landmark) -> None:
         """Two entries of one object: `dropped` leaves the book, its sightings count for `kept`."""
         del self.landmarks[dropped.id]
-        self.merged[dropped.id] = kept.id
         kept.observations += dropped.observations
         kept.track_ids |= dropped.track_ids
         kept.first_seen = min(kept.first_seen, dropped.first_seen)
@@ -233,10 +231,9 @@ class LandmarkBook:
                 if innovation @ innovation > 400.0 + 25 * np.trace(covariance):
                     continue  # far beyond any gate: skip the solve
                 # A static landmark's covariance already holds the pose's part (relative).
-                own = observation.sensor_covariance if landmark.state == STATIC else None
-                innovation_covariance = (observation.covariance if own is None else own) + (
-                    covariance
-                )
+                static = landmark.state == STATIC
+                own = observation.sensor_covariance if static else observation.covariance
+                innovation_covariance = own + covariance
                 distance = float(innovation @ np.linalg.solve(innovation_covariance, innovation))
                 if landmark.state != TENTATIVE:
                     mapped_distance[i, j] = distance

@@ -16,13 +16,14 @@ from gtsam.symbol_shorthand import L
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
+from slam.graph import Graph
 from slam.landmarks import Landmark, classes_compatible
 
 SAME_OBJECT_SIGMA = 0.01  # m: the merged pair's offset, zero up to this
 
 
 def duplicate_pairs(
-    isam: gtsam.ISAM2,
+    graph: Graph,
     landmarks: list[Landmark],
     radius: float,
     probability: float,
@@ -35,14 +36,14 @@ def duplicate_pairs(
     pass the gate as one."""
     if len(landmarks) < 2 or radius <= 0:
         return []
-    positions = np.array([isam.calculateEstimatePoint3(L(lm.id)) for lm in landmarks])
+    positions = np.array([graph.isam.calculateEstimatePoint3(L(lm.id)) for lm in landmarks])
     gate = float(chi2.ppf(probability, 3))
     pairs, used = [], set()
     for i, j in sorted(cKDTree(positions).query_pairs(radius)):
         a, b = landmarks[i], landmarks[j]
         if a.id in used or b.id in used or not classes_compatible(a.object_class, b.object_class):
             continue
-        if _difference_statistic(isam, a, b, positions[i] - positions[j], max_sigma) > gate:
+        if _difference_statistic(graph, a, b, positions[i] - positions[j], max_sigma) > gate:
             continue
         kept, dropped = (a, b) if a.observations >= b.observations else (b, a)
         pairs.append((kept, dropped))
@@ -51,12 +52,12 @@ def duplicate_pairs(
 
 
 def _difference_statistic(
-    isam: gtsam.ISAM2, a: Landmark, b: Landmark, offset: np.ndarray, max_sigma: float
+    graph: Graph, a: Landmark, b: Landmark, offset: np.ndarray, max_sigma: float
 ) -> float:
     """The offset's normalized square, or inf where the difference is known no better than
     `max_sigma` in the plane (too uncertain to judge)."""
     keys = [L(a.id), L(b.id)]
-    joint = isam.jointMarginalCovariance(gtsam.KeyVector(keys))
+    joint = graph.joint_marginal(keys)
     cross = joint.at(keys[0], keys[1])
     covariance = joint.at(keys[0], keys[0]) + joint.at(keys[1], keys[1]) - cross - cross.T
     if np.linalg.eigvalsh(covariance[:2, :2])[-1] > max_sigma**2:

@@ -14,6 +14,7 @@ import gtsam
 import numpy as np
 
 from slam.config import SlamConfig
+from slam.frames import skew
 from slam.landmarks import AMBIGUOUS, LandmarkBook, Observation
 from slam.measurements import FeatureArray, ImuSample
 
@@ -215,8 +216,8 @@ def observe(
 def pose_part(lever: np.ndarray, pose_covariance: np.ndarray) -> np.ndarray:
     """What a pose's uncertainty (6x6, map axes, position first) adds to a point at `lever`
     (m, map axes) from it: the position's, and the rotation's swung through the lever."""
-    skew = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
-    return pose_covariance[:3, :3] + skew @ pose_covariance[3:, 3:] @ skew.T
+    swing = skew(lever)
+    return pose_covariance[:3, :3] + swing @ pose_covariance[3:, 3:] @ swing.T
 
 
 def place_frame(

@@ -38,6 +38,15 @@ def vessel(name: str = "nautilus") -> SlamConfig:
     return load_vessel(name)
 
 
+def with_sensors(config: SlamConfig, **enabled: bool) -> SlamConfig:
+    """`config` with the named sensor sections (imu, attitude, gps, odometry) on or off."""
+    update = {
+        name: getattr(config, name).model_copy(update={"enabled": on})
+        for name, on in enabled.items()
+    }
+    return config.model_copy(update=update)
+
+
 def simulate(scn: Scenario, config: SlamConfig | None = None) -> SimulatedRun:
     return Simulator(scn, config or vessel(scn.vessel)).run()
 
@@ -66,15 +75,11 @@ RADAR_HEIGHT = 2.0  # m above base_link
 
 def radar_config() -> SlamConfig:
     """Odometry and a level radar at the mast (2 m up), no IMU, AHRS or GPS."""
-    config = vessel()
+    config = with_sensors(vessel(), imu=False, attitude=False, gps=False)
     frames = {**config.vessel.frames, "radar": FrameTransform(translation=(0.0, 0.0, RADAR_HEIGHT))}
-    off = {"enabled": False}
     return config.model_copy(
         update={
             "vessel": config.vessel.model_copy(update={"frames": frames}),
-            "imu": config.imu.model_copy(update=off),
-            "attitude": config.attitude.model_copy(update=off),
-            "gps": config.gps.model_copy(update=off),
             "detectors": {
                 "radar": DetectorConfig(frame_id="radar", planar=True, noise_floor_sigma=0.3)
             },

@@ -8,6 +8,8 @@ the log's own metadata; GPS sigma 0.26 m (variance 0.07), as GTSAM's IMUKittiExa
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,10 +19,12 @@ import numpy as np
 from gtsam.symbol_shorthand import B, L, V, X
 
 from slam.config import DetectorConfig, FrameTransform, SlamConfig
+from slam.estimator import Estimator
 from slam.frames import vessel_frames
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import Feature, FeatureArray, GpsFix, ImuSample, Odometry
 from slam.sensors.imu import imu_params
+from tests.factories import with_sensors
 from transport.service.configfile import load_vessel
 
 EPOCH = 1.7e9  # s: KITTI stamps are seconds of a day, placed on a plausible epoch
@@ -45,7 +49,7 @@ class Kitti:
 
     def config(self) -> SlamConfig:
         """A vessel with only the car's IMU and GPS, both at base_link, noise from metadata."""
-        base = load_vessel("nautilus")
+        base = with_sensors(load_vessel("nautilus"), attitude=False, odometry=False)
         m = self.metadata
         noise = base.imu.noise.model_copy(
             update={
@@ -60,13 +64,10 @@ class Kitti:
         vessel = base.vessel.model_copy(
             update={"frames": {"imu_link": origin, "gps_antenna": origin}}
         )
-        off = {"enabled": False}
         return base.model_copy(
             update={
                 "vessel": vessel,
                 "imu": base.imu.model_copy(update={"noise": noise}),
-                "attitude": base.attitude.model_copy(update=off),
-                "odometry": base.odometry.model_copy(update=off),
                 "detectors": {},
             }
         )
@@ -163,6 +164,99 @@ def _plain_priors(config, state, bias, first_fix, gps_noise, start_yaw):
     values.insert(V(0), state.velocity())
     values.insert(B(0), bias)
     return graph, values
+
+
+def feed(estimator: Estimator, measurements: list) -> float:
+    """`measurements` into `estimator`, flushed; the seconds that took."""
+    started = time.perf_counter()
+    for measurement in measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    return time.perf_counter() - started
+
+
+def replayed(config: SlamConfig, measurements: list) -> tuple[Estimator, float]:
+    """A new estimator fed `measurements`, and the seconds that took."""
+    estimator = Estimator(config)
+    return estimator, feed(estimator, measurements)
+
+
+def timed(function, *args):
+    """`function(*args)` and the seconds it took."""
+    started = time.perf_counter()
+    result = function(*args)
+    return result, time.perf_counter() - started
+
+
+def kitti_comparison() -> tuple[Estimator, SlamConfig, dict]:
+    """asv-slam and plain iSAM2 on the KITTI log: 3-D RMSE against the fixes after asv-slam's
+    start, smoothed and online, refusals, start and loop times."""
+    kitti = Kitti.load()
+    config = kitti.config()
+    estimator, ours_seconds = replayed(config, kitti.measurements())
+    (plain_smoothed, plain_online), plain_seconds = timed(
+        plain_isam2, *kitti.plain_inputs(), config
+    )
+    stamps, fixes = kitti.fixes_in(estimator.local_frame)
+    inside = _inside(estimator, stamps)
+    local = kitti.gps[:, 1:4]
+    refusals = estimator.ledger.refusals
+    return (
+        estimator,
+        config,
+        {
+            "fixes": len(kitti.gps),
+            **_ours(estimator, stamps[inside], fixes[inside]),
+            "plain_smoothed": rmse(plain_smoothed[inside], local[inside]),
+            "plain_online": rmse(plain_online[inside], local[inside]),
+            "refused": refusals.get("gps_outlier", 0),
+            "resets": refusals.get("gps_reset", 0),
+            "start_s": estimator.keyframe_time(0) - stamps[0],
+            "ours_seconds": ours_seconds,
+            "plain_seconds": plain_seconds,
+        },
+    )
+
+
+def gazebo_comparison() -> tuple[Estimator, dict]:
+    """asv-slam and plain iSAM2 (started on the first second's course, as asv-slam is) on the
+    Gazebo ASV log with synthetic GPS: ATE against the truth at the fixes after asv-slam's
+    start, start time, final yaw error, loop times."""
+    gazebo = GazeboAsv.load()
+    config = gazebo.config()
+    estimator, ours_seconds = replayed(config, gazebo.measurements())
+    imu, gps, sigma = gazebo.plain_inputs()
+    course = gps[5, 1:3] - gps[0, 1:3]
+    start_yaw = float(np.arctan2(course[1], course[0]))
+    (plain, plain_online), plain_seconds = timed(plain_isam2, imu, gps, sigma, config, 5, start_yaw)
+    frame = LocalFrame(DATUM)
+    truth = np.array([estimator.local_frame.to_map(*frame.to_wgs84(p)) for p in gazebo.truth])
+    stamps = EPOCH + gps[:, 0]
+    inside = _inside(estimator, stamps)
+    at = np.searchsorted(gazebo.rows[:, 0], gps[inside, 0])
+    yaw = estimator.trajectory()[-1][1].rotation().yaw()
+    error = (yaw - gazebo.true_yaw(len(gazebo.rows) - 1) + np.pi) % (2 * np.pi) - np.pi
+    return estimator, {
+        **_ours(estimator, stamps[inside], truth[at]),
+        "plain_smoothed": rmse(plain[inside], gazebo.truth[at]),
+        "plain_online": rmse(plain_online[inside], gazebo.truth[at]),
+        "start_s": estimator.keyframe_time(0) - stamps[0],
+        "yaw_deg": float(np.degrees(error)),
+        "ours_seconds": ours_seconds,
+        "plain_seconds": plain_seconds,
+    }
+
+
+def _inside(estimator: Estimator, stamps: np.ndarray) -> np.ndarray:
+    """The stamps within the estimator's keyframes."""
+    return (stamps >= estimator.keyframe_time(0)) & (stamps <= estimator.keyframe_time(-1))
+
+
+def _ours(estimator: Estimator, stamps: np.ndarray, reference: np.ndarray) -> dict:
+    return {
+        "ours_smoothed": rmse(positions_at(stamps, estimator.trajectory()), reference),
+        "ours_online": rmse(positions_at(stamps, estimator.filtered_trajectory()), reference),
+    }
 
 
 def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
@@ -276,10 +370,16 @@ class VictoriaPark:
     def poses(self) -> list[int]:
         return [self.odometry[0][0], *[to for _, to, _, _ in self.odometry]]
 
+    def first(self, steps: int) -> VictoriaPark:
+        """The log's first `steps` odometry steps and the sightings from their poses."""
+        shorter = dataclasses.replace(self, odometry=self.odometry[:steps])
+        kept = set(shorter.poses())
+        shorter.sightings = {pose: seen for pose, seen in self.sightings.items() if pose in kept}
+        return shorter
+
     def config(self) -> SlamConfig:
         """Wheel odometry and a planar laser detector at base_link; no IMU, AHRS or GPS."""
-        base = load_vessel("nautilus")
-        off = {"enabled": False}
+        base = with_sensors(load_vessel("nautilus"), imu=False, attitude=False, gps=False)
         frames = {"laser": FrameTransform()}
         laser = DetectorConfig(
             frame_id="laser", planar=True, classes=["tree"], movable_classes=[], max_range=100.0
@@ -298,9 +398,6 @@ class VictoriaPark:
             update={
                 "landmarks": landmarks,
                 "vessel": base.vessel.model_copy(update={"frames": frames}),
-                "imu": base.imu.model_copy(update=off),
-                "attitude": base.attitude.model_copy(update=off),
-                "gps": base.gps.model_copy(update=off),
                 "detectors": {"laser": laser},
             }
         )

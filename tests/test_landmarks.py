@@ -9,7 +9,9 @@ from gtsam.symbol_shorthand import L, X
 from frontends.sim.scenario import Outage, WorldObject
 from frontends.sim.scoring import LANDMARK_SCENARIOS, association_accuracy, score_map
 from frontends.sim.simulator import Simulator
+from slam.config import EstimatorConfig
 from slam.estimator import Estimator
+from slam.graph import Graph
 from slam.landmarks import STATIC, Landmark
 from slam.measurements import FeatureArray
 from slam.merging import duplicate_pairs
@@ -209,14 +211,17 @@ def _two_landmarks(offset: float):
         point = np.array([x, 0.0, 0.0])
         graph.add(gtsam.BearingRangeFactor3D(X(0), L(j), gtsam.Unit3(point), x, seen))
         values.insert(L(j), point + 0.05)
-    isam = gtsam.ISAM2()
-    isam.update(graph, values)
-    return isam, [Landmark(j, "buoy", STATIC, 0.0, 0.0, observations=5 - j) for j in range(2)]
+    estimator_graph = Graph(EstimatorConfig())
+    estimator_graph.update(graph, values)
+    estimator_graph.commit(graph, values)
+    return estimator_graph, [
+        Landmark(j, "buoy", STATIC, 0.0, 0.0, observations=5 - j) for j in range(2)
+    ]
 
 
 def test_two_entries_of_one_buoy_are_merged_and_two_buoys_are_not():
-    isam, landmarks = _two_landmarks(0.1)
-    pairs = duplicate_pairs(isam, landmarks, 3.0, 0.999, 0.3)
+    graph, landmarks = _two_landmarks(0.1)
+    pairs = duplicate_pairs(graph, landmarks, 3.0, 0.999, 0.3)
     assert [(kept.id, dropped.id) for kept, dropped in pairs] == [(0, 1)]  # the better observed
-    isam, landmarks = _two_landmarks(2.0)
-    assert duplicate_pairs(isam, landmarks, 3.0, 0.999, 0.3) == []
+    graph, landmarks = _two_landmarks(2.0)
+    assert duplicate_pairs(graph, landmarks, 3.0, 0.999, 0.3) == []

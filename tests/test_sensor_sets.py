@@ -15,7 +15,7 @@ from frontends.sim.scenario import OdometrySim
 from slam.estimator import Estimator
 from slam.evaluation import interpolate_poses
 from slam.measurements import FeatureArray, GpsFix
-from tests.factories import as_radar, errors, radar_config, simulate, vessel
+from tests.factories import as_radar, errors, radar_config, simulate, vessel, with_sensors
 from transport.tools.simulate import load_scenario
 
 pytestmark = pytest.mark.slow  # nine simulated runs of 100 s
@@ -75,14 +75,10 @@ def _scenario(sensor_set: SensorSet):
 
 
 def _config(sensor_set: SensorSet):
-    config = vessel()
-    update = {
-        name: getattr(config, name).model_copy(update={"enabled": name in sensor_set.sensors})
-        for name in ("imu", "attitude", "odometry", "gps")
-    }
-    update["gps"] = update["gps"].model_copy(
-        update={"use_heading": "heading" in sensor_set.sensors}
-    )
+    names = ("imu", "attitude", "odometry", "gps")
+    config = with_sensors(vessel(), **{name: name in sensor_set.sensors for name in names})
+    gps = config.gps.model_copy(update={"use_heading": "heading" in sensor_set.sensors})
+    update = {"gps": gps}
     if sensor_set.name == "odometry+planar":
         update["detectors"] = radar_config().detectors
         update["vessel"] = radar_config().vessel

@@ -11,18 +11,13 @@ from slam.errors import SlamError
 from slam.estimator import Estimator
 from slam.evaluation import interpolate_poses
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample
-from tests.factories import errors, scenario, simulate, truth_frame, vessel
+from tests.factories import errors, scenario, simulate, truth_frame, vessel, with_sensors
 from transport.tools.replay import run_recording
 from transport.wire.recording import write_measurements
 
 
 def _config(**sections):
-    config = vessel()
-    update = {
-        name: getattr(config, name).model_copy(update={"enabled": enabled})
-        for name, enabled in sections.items()
-    }
-    return config.model_copy(update=update)
+    return with_sensors(vessel(), **sections)
 
 
 def _raw_rmse(run, fixes) -> float:

@@ -11,6 +11,7 @@ import numpy as np
 from gtsam.symbol_shorthand import L, X
 
 from slam.config import DetectorConfig, SlamConfig
+from slam.frames import skew
 from slam.hull import planar_factor
 from slam.landmarks import AMBIGUOUS, MOVING, STATIC, Landmark, LandmarkBook, Observation
 from slam.measurements import Feature, FeatureArray
@@ -236,7 +237,7 @@ class FeatureSensor(Sensor):
         config = self.config.landmarks
         if self.graph.updates % config.merge_interval == 0:
             self._merges = duplicate_pairs(
-                self.graph.isam,
+                self.graph,
                 self.book.live(STATIC),
                 config.merge_radius,
                 config.merge_probability,
@@ -368,23 +369,18 @@ class FeatureSensor(Sensor):
         dr/d(translation) = -R, dr/dl = I."""
         isam, pose_key = self.graph.isam, X(keyframe)
         keys = [pose_key, *(L(lm.id) for lm in landmarks)]
-        joint = isam.jointMarginalCovariance(gtsam.KeyVector(keys))
+        joint = self.graph.joint_marginal(keys)
         pose = isam.calculateEstimatePose3(pose_key)
         rotation, origin = pose.rotation().matrix(), pose.translation()
         pose_covariance = joint.at(pose_key, pose_key)
         out = {}
         for landmark, key in zip(landmarks, keys[1:], strict=True):
             mean = isam.calculateEstimatePoint3(key)
-            b = rotation.T @ (mean - origin)
-            skew = np.array([[0, -b[2], b[1]], [b[2], 0, -b[0]], [-b[1], b[0], 0]])
-            jacobian = np.hstack([rotation @ skew, -rotation])
+            jacobian = np.hstack([rotation @ skew(rotation.T @ (mean - origin)), -rotation])
             cross = jacobian @ joint.at(pose_key, key)
             covariance = jacobian @ pose_covariance @ jacobian.T + cross + cross.T
             covariance = covariance + joint.at(key, key)
             out[landmark.id] = (mean, 0.5 * (covariance + covariance.T))
-        # The joint leaves shortcuts cached on the Bayes tree's cliques; each later update then
-        # walks them to delete them (a 100-buoy field's update p50: 2.2 ms with, 1.3 without).
-        isam.deleteCachedShortcuts()
         return out
 
     def live_detections(self, now: float, predict) -> list[LiveDetection]:

@@ -97,12 +97,13 @@ class EntryCache:
     def __init__(self) -> None:
         self._entries: dict[int, tuple[tuple, dict]] = {}
 
-    def entry(self, key: tuple, make) -> dict:
+    def get(self, key: tuple) -> dict | None:
         kept = self._entries.get(key[0])
-        if kept is None or kept[0] != key:
-            kept = (key, make())
-            self._entries[key[0]] = kept
-        return kept[1]
+        return kept[1] if kept is not None and kept[0] == key else None
+
+    def put(self, key: tuple, entry: dict) -> dict:
+        self._entries[key[0]] = (key, entry)
+        return entry
 
     def keep(self, ids: set[int]) -> None:
         """Forget the landmarks no longer in the map."""
@@ -116,6 +117,7 @@ def landmark_entries(
     """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`); with
     a `cache`, a static landmark's entry is reused while it is unchanged."""
     stamp = estimator.newest_stamp if stamp is None else stamp
+    cache = EntryCache() if cache is None else cache  # without one, every entry made afresh
     mapped = estimator.mapped_landmarks()
     entries = []
     for landmark in estimator.landmarks.live():
@@ -125,9 +127,6 @@ def landmark_entries(
             entries.append(_track_entry(estimator, landmark, stamp))
             continue
         position, covariance = mapped[landmark.id]
-        if cache is None:
-            entries.append(_static_entry(estimator, landmark, position, covariance))
-            continue
         key = (
             landmark.id,
             landmark.object_class,
@@ -138,10 +137,11 @@ def landmark_entries(
             None if landmark.extent is None else landmark.extent.tobytes(),
             estimator.georeferenced,
         )
-        make = lambda: _static_entry(estimator, landmark, position, covariance)  # noqa: B023, E731
-        entries.append(cache.entry(key, make))
-    if cache is not None:
-        cache.keep({entry["id"] for entry in entries})
+        entry = cache.get(key)
+        if entry is None:
+            entry = cache.put(key, _static_entry(estimator, landmark, position, covariance))
+        entries.append(entry)
+    cache.keep({entry["id"] for entry in entries})
     return entries
 
 
