@@ -33,8 +33,10 @@ RESULTS = Path(__file__).resolve().parent / "results" / "estimator.md"
 GROWTH_KEYFRAMES = 10_000
 
 
-def update_time_growth() -> list[tuple[str, float, float]]:
-    """p50/p99 of the iSAM2 update per keyframe, per 1,000-keyframe band, up to 10,000."""
+def update_time_growth() -> dict:
+    """p50/p99 of the iSAM2 update per keyframe, per 1,000-keyframe band, up to 10,000: with
+    the default window and with every keyframe kept (the unbounded graph, as before), on the
+    same measurements; and the bounded run's marginalizations."""
     scenario = load_scenario("long-mission")
     scenario = scenario.model_copy(
         update={"gps": scenario.gps.model_copy(update={"rate": 10.0}), "legs": scenario.legs * 2}
@@ -42,11 +44,32 @@ def update_time_growth() -> list[tuple[str, float, float]]:
     config = load_vessel(scenario.vessel).model_copy(deep=True)
     config.estimator.keyframes.min_interval = 0.3
     run = Simulator(scenario, config).run()
+    bounded = _grow(config, run.measurements)
+    unbounded_config = config.model_copy(deep=True)
+    unbounded_config.estimator.window = None
+    unbounded = _grow(unbounded_config, run.measurements)
+    return {
+        "window": config.estimator.window,
+        "bands": [
+            (name, *a, *b)
+            for (name, *a), (_, *b) in zip(*map(_bands, (bounded, unbounded)), strict=True)
+        ],
+        "marginalizations": bounded.history.marginalizations,
+        "in_graph": (bounded.num_keyframes - bounded.history.first_kept, unbounded.num_keyframes),
+        "minutes": (bounded.keyframe_stamps[-1] - bounded.keyframe_stamps[0]) / 60,
+    }
+
+
+def _grow(config, measurements) -> Estimator:
     estimator = Estimator(config)
-    for measurement in run.measurements:
+    for measurement in measurements:
         estimator.add(measurement)
         if estimator.num_keyframes >= GROWTH_KEYFRAMES:
             break
+    return estimator
+
+
+def _bands(estimator: Estimator) -> list[tuple[str, float, float]]:
     times = np.array([t.update_seconds for t in estimator.timings]) * 1e3
     bands = []
     for start in range(0, min(len(times), GROWTH_KEYFRAMES), 1000):
@@ -85,13 +108,18 @@ def batch_optimum(estimator: Estimator) -> tuple[list[tuple[float, gtsam.Pose3]]
 
 
 def long_mission() -> dict:
+    """The 1-hour replay with the default window; the same recording unbounded for the batch
+    optimum (on every factor) and the unbounded smoothed figure."""
     scenario = load_scenario("long-mission")
     config = load_vessel(scenario.vessel)
+    unbounded_config = config.model_copy(deep=True)
+    unbounded_config.estimator.window = None
     with tempfile.TemporaryDirectory() as folder:
         run = simulate(scenario, config, Path(folder))
         started = time.process_time()
         result = run_recording(Path(folder) / RECORDING_NAME, config)
         cpu = time.process_time() - started
+        unbounded = run_recording(Path(folder) / RECORDING_NAME, unbounded_config).estimator
     estimator = result.estimator
     truth = LocalFrame(Datum(*scenario.datum))
 
@@ -102,7 +130,7 @@ def long_mission() -> dict:
         return errors.horizontal_rmse, errors.rmse_3d
 
     started = time.perf_counter()
-    batch, isam_cost, batch_cost = batch_optimum(estimator)
+    batch, isam_cost, batch_cost = batch_optimum(unbounded)
     batch_seconds = time.perf_counter() - started
     return {
         "duration": scenario.duration,
@@ -112,6 +140,7 @@ def long_mission() -> dict:
         "speed": result.summary["timings"]["speed_vs_real_time"],
         "refusals": result.summary["status"]["refusals"],
         "isam_smoothed": rmse(estimator.trajectory()),
+        "unbounded_smoothed": rmse(unbounded.trajectory()),
         "isam_real_time": rmse(estimator.filtered_trajectory()),
         "batch": rmse(batch),
         "batch_seconds": batch_seconds,
@@ -123,7 +152,8 @@ def long_mission() -> dict:
 
 
 ROW_NAMES = {
-    "isam_smoothed": "iSAM2, smoothed (final)",
+    "isam_smoothed": "iSAM2, smoothed (final; older than the window: as last smoothed)",
+    "unbounded_smoothed": "iSAM2 unbounded (every keyframe kept), smoothed",
     "isam_real_time": "iSAM2, real-time (each keyframe as first estimated)",
     "batch": "batch Levenberg-Marquardt, same graph (the limit)",
     "dead_reckoning": "IMU-only dead reckoning",
@@ -137,8 +167,9 @@ def _rmse_rows(mission: dict) -> list[str]:
     ]
 
 
-def report(bands: list, mission: dict) -> str:
+def report(growth: dict, mission: dict) -> str:
     ratio = mission["isam_smoothed"][0] / mission["batch"][0]
+    restarts = np.array([seconds for _, seconds in growth["marginalizations"]]) * 1e3
     lines = [
         "# Estimator benchmark",
         "",
@@ -149,11 +180,21 @@ def report(bands: list, mission: dict) -> str:
         "## iSAM2 update per keyframe as the graph grows",
         "",
         "long-mission legs twice over, GPS 10 Hz, IMU 100 Hz, AHRS 10 Hz, keyframe min_interval "
-        "0.3 s; time of `isam.update` plus the newest state's marginals.",
+        f"0.3 s ({growth['minutes']:.0f} minutes); time of `isam.update` plus the newest state's "
+        f"marginals. Bounded: the default window ({growth['window']:.0f} s, docs/estimator.md); "
+        "unbounded: every keyframe kept, on the same measurements in the same process.",
         "",
-        "| keyframes | p50 ms | p99 ms |",
-        "|---|---|---|",
-        *[f"| {name} | {p50:.2f} | {p99:.2f} |" for name, p50, p99 in bands],
+        "| keyframes | bounded p50 ms | bounded p99 ms | unbounded p50 ms | unbounded p99 ms |",
+        "|---|---|---|---|---|",
+        *[
+            f"| {name} | {a:.2f} | {b:.2f} | {c:.2f} | {d:.2f} |"
+            for name, a, b, c, d in growth["bands"]
+        ],
+        "",
+        f"Keyframes in the graph at the end: {growth['in_graph'][0]} bounded, "
+        f"{growth['in_graph'][1]} unbounded. {len(restarts)} marginalizations (each restarts "
+        f"iSAM2 on the window), median {np.median(restarts) if len(restarts) else 0:.0f} ms, "
+        f"longest {restarts.max() if len(restarts) else 0:.0f} ms.",
         "",
         "## 1-hour replay (`long-mission`)",
         "",
@@ -185,10 +226,10 @@ def report(bands: list, mission: dict) -> str:
 
 
 def main() -> None:
-    bands = update_time_growth()
+    growth = update_time_growth()
     mission = long_mission()
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(bands, mission))
+    RESULTS.write_text(report(growth, mission))
     print(RESULTS.read_text())
 
 

@@ -206,6 +206,10 @@ class EstimatorConfig(StrictModel):
     # The newest decisions (refusals, fixes used) and detection associations kept in memory for
     # reports and scoring; counts are kept whole. None: all (an offline replay's report).
     history_kept: int | None = Field(100_000, ge=1)
+    # Seconds of keyframes the graph keeps in full; older ones are marginalized into a summary
+    # (docs/estimator.md, "A bounded graph"), so update time and memory stop growing with the
+    # mission. None: keep every keyframe (an offline replay's batch optimum).
+    window: float | None = Field(600.0, gt=0)
     keyframes: KeyframePolicy = KeyframePolicy()
     initialization: InitializationConfig = InitializationConfig()
     # Not GTSAM's 0.1: there iSAM2 stayed about 26% above the batch optimum's graph cost (0.1% at

@@ -1,10 +1,12 @@
 """The estimator: measurements in, one at a time; an iSAM2 graph of keyframes out. No I/O.
 
-Keyframe k holds X(k) (Pose3 of base_link in map), V(k) (velocity in map, m/s) and B(k) (IMU
-bias). The estimator is the loop around its sensors (`slam.sensors`, one module per measurement
-kind): intake into a reorder buffer (`EstimatorConfig.lag`), processing strictly in capture
-order (so late and shuffled arrivals give the same graph as in-order ones), the keyframe policy,
-one iSAM2 update per keyframe with the factors its sensors added, and recovery when one fails.
+Keyframe k holds X(k) (Pose3 of base_link in map), V(k) (velocity in map, m/s) and, with an
+IMU, B(k) (its bias); keyframes older than `EstimatorConfig.window` are marginalized into a
+summary (slam.window). The estimator is the loop around its sensors (`slam.sensors`, one module
+per measurement kind): intake into a reorder buffer (`EstimatorConfig.lag`), processing strictly
+in capture order (so late and shuffled arrivals give the same graph as in-order ones), the
+keyframe policy, one iSAM2 update per keyframe with the factors its sensors added, and recovery
+when one fails.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from slam.geodesy import LocalFrame
 from slam.graph import Graph
 from slam.initialization import InitialState, initial_state, prior_factors
 from slam.intake import Ledger, admit, decision_for
-from slam.keyframes import KeyframeSchedule, KeyframeTiming, constant_velocity
+from slam.keyframes import VIRTUAL_BIAS, KeyframeSchedule, KeyframeTiming, constant_velocity
 from slam.landmarks import LandmarkBook
 from slam.measurements import Decision, FeatureArray, ImuSample, Measurement
 from slam.placement import LiveDetection, MotionState, PoseEstimate, Propagation
@@ -34,6 +36,7 @@ from slam.sensors.base import Georeference, Interval, Keyframe, Sensor, Startup
 from slam.sensors.features import FeatureSensor
 from slam.sensors.imu import ImuSensor
 from slam.validation import OPTIMIZER_FAILURE, POISON, Refusal
+from slam.window import BoundedHistory, is_landmark
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +47,7 @@ class Estimator:
     def __init__(self, config: SlamConfig) -> None:
         self.config = config
         self.frames = vessel_frames(config)
-        self.graph = Graph(config.estimator)
+        self.graph = Graph(config.estimator, with_bias=config.imu.enabled)
         self.ledger = Ledger(config.estimator.history_kept)  # decisions, counts, refusals
         self.startup = Startup()
         self.georeference = Georeference.from_config(config)
@@ -57,6 +60,7 @@ class Estimator:
         self._policy = KeyframeSchedule(config.estimator.keyframes)
         self.now = float("-inf")
         self.keyframe_stamps: list[float] = []
+        self.history = BoundedHistory(config.estimator.window)
         self.filtered: list[PoseEstimate] = []
         self.timings: list[KeyframeTiming] = []
         self.bias = gtsam.imuBias.ConstantBias()
@@ -220,11 +224,14 @@ class Estimator:
         keyframe = self._keyframe_at(j, stamp)
         keyframe.values.insert(X(j), keyframe.predicted.pose())
         keyframe.values.insert(V(j), keyframe.predicted.velocity())
-        keyframe.values.insert(B(j), self.bias)
-        interval = Interval(k, j, self.keyframe_stamps[k], stamp, keyframe.factors)
+        if self.config.imu.enabled:
+            keyframe.values.insert(B(j), self.bias)
+        interval = Interval(k, j, self.keyframe_stamps[k], stamp, keyframe.factors, keyframe.values)
         measured = [sensor.motion_factors(interval) for sensor in self.sensors.values()]
         if not any(measured):
-            constant_velocity(self.config.estimator, self.latest(), interval)
+            constant_velocity(
+                self.config.estimator, self.latest(), interval, self.config.imu.enabled
+            )
         self.keyframe_stamps.append(stamp)
         self._keyframe_factors(keyframe)
 
@@ -251,7 +258,8 @@ class Estimator:
         covariance = world_covariance(pose, isam.marginalCovariance(X(j)))
         self.velocity_covariance = isam.marginalCovariance(V(j))
         velocity = isam.calculateEstimateVector(V(j))
-        self.bias = isam.calculateEstimateConstantBias(B(j))
+        if self.config.imu.enabled:
+            self.bias = isam.calculateEstimateConstantBias(B(j))
         if not all(np.isfinite(a).all() for a in (pose.matrix(), covariance, velocity)):
             raise RuntimeError(f"the estimate at keyframe {j} is not finite")
         # Only now, with marginals computed, is this update known to be good.
@@ -261,6 +269,27 @@ class Estimator:
         self.filtered.append(PoseEstimate(keyframe.stamp, pose, velocity, covariance, j))
         self.timings.append(KeyframeTiming(j, keyframe.stamp, seconds, keyframe.factors.size()))
         sensor_base.keyframe_done_all(self.sensors.values(), keyframe.stamp, self.bias, self.ledger)
+        self._bound_graph()
+
+    def _bound_graph(self) -> None:
+        """Keyframes that left the window: their poses to the history, their variables out."""
+        cut, first = self.history.cut(self.keyframe_stamps), self.history.first_kept
+        if cut is None:
+            return
+        started = time.perf_counter()
+        estimate = self.graph.smoothed()
+        poses = [estimate.atPose3(X(k)) for k in range(first, cut)]
+        old = [key(k) for k in range(first, cut) for key in (X, V, B, VIRTUAL_BIAS)]
+        try:
+            renumbering, summary = self.graph.marginalize(old, is_landmark)
+        except (RuntimeError, ValueError, np.linalg.LinAlgError) as error:
+            log.error("marginalizing keyframes %d-%d failed: %s", first, cut - 1, error)
+            self.ledger.failure(self.keyframe_stamps[-1], OPTIMIZER_FAILURE, str(error))
+            self.history.failed(self.keyframe_stamps[-1])  # the graph is as it was
+            return
+        self.history.keep(poses, time.perf_counter() - started)
+        self._renumbered(renumbering, summary.index_of_keys())
+        log.info("keyframes %d-%d marginalized into %d factors", first, cut - 1, len(summary.keys))
 
     def _recover(self, error: RuntimeError, keyframes: int) -> None:
         """iSAM2 threw (or its estimate is not finite): drop this update's factors."""
@@ -279,9 +308,13 @@ class Estimator:
         """Back to the first `keyframes` keyframes and the factors accepted with them."""
         del self.keyframe_stamps[keyframes:]
         self.filtered = [p for p in self.filtered if p.keyframe < keyframes]
-        self.graph.rebuild()
         for sensor in self.sensors.values():
             sensor.update_failed()
+        self._renumbered(self.graph.rebuild(), {})
+
+    def _renumbered(self, renumbering: np.ndarray, summary: dict[int, int]) -> None:
+        for sensor in self.sensors.values():
+            sensor.renumbered(renumbering, summary)
 
     # ------------------------------------------------------------------ results
 
@@ -335,18 +368,22 @@ class Estimator:
         return self._buffer.pending()
 
     def trajectory(self) -> list[tuple[float, gtsam.Pose3]]:
-        """The smoothed trajectory: every keyframe's current (iSAM2) estimate."""
+        """The smoothed trajectory: every keyframe's current (iSAM2) estimate, and for those
+        marginalized their last one."""
         if not self.initialized:
             return []
-        estimate = self.graph.smoothed()
-        return [(stamp, estimate.atPose3(X(k))) for k, stamp in enumerate(self.keyframe_stamps)]
+        estimate, stamps = self.graph.smoothed(), self.keyframe_stamps
+        poses = self.history.marginalized_poses()
+        poses += [estimate.atPose3(X(k)) for k in range(len(poses), len(stamps))]
+        return list(zip(stamps, poses, strict=True))
 
     def filtered_trajectory(self) -> list[tuple[float, gtsam.Pose3]]:
         """Each keyframe as first estimated, using only measurements up to its own stamp."""
         return [(p.stamp, p.pose) for p in self.filtered]
 
     def factor_graph(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """Every factor accepted so far and the current estimate (for a batch re-solve)."""
+        """The graph's factors (the summary of marginalized keyframes and everything accepted
+        since) and the current estimate, for a batch re-solve."""
         return self.graph.accepted_factors(), self.graph.smoothed()
 
     def map_layers(self, trajectory: list[tuple[float, gtsam.Pose3]]) -> dict[str, list]:
@@ -390,6 +427,7 @@ class Estimator:
             "waiting_for": None if self.initialized else self.startup.waiting,
             "georeferenced": self.georeferenced,
             "keyframes": self.num_keyframes,
+            "keyframes_marginalized": self.history.first_kept,
             "buffered": len(self._buffer),
             "caught_up": not self._buffer.has_ready(),  # everything released is processed
             "watermark": self._buffer.watermark,

@@ -2,7 +2,8 @@
 
 Only the new factors of each update go to `ISAM2.update` (re-adding old ones would count their
 information twice); every accepted factor is also kept here, so a failed update can be dropped by
-rebuilding iSAM2 from the factors accepted before it.
+rebuilding iSAM2 from the factors accepted before it. A factor's index in iSAM2 is its position
+among the accepted ones; a rebuild or a marginalization renumbers both alike and says how.
 """
 
 from __future__ import annotations
@@ -10,8 +11,10 @@ from __future__ import annotations
 import logging
 
 import gtsam
+import numpy as np
 
 from slam.config import EstimatorConfig
+from slam.window import Summary, summarize
 
 log = logging.getLogger(__name__)
 
@@ -19,8 +22,9 @@ log = logging.getLogger(__name__)
 class Graph:
     """iSAM2 plus the accepted factors and the initial guesses of every accepted variable."""
 
-    def __init__(self, config: EstimatorConfig) -> None:
+    def __init__(self, config: EstimatorConfig, with_bias: bool = True) -> None:
         self.config = config
+        self.with_bias = with_bias  # whether keyframes carry IMU bias variables
         self.isam = self._new_isam()
         self._accepted = gtsam.NonlinearFactorGraph()
         self._guesses = gtsam.Values()
@@ -40,20 +44,53 @@ class Graph:
         self._guesses.insert(values)
         self.updates += 1
 
-    def rebuild(self) -> None:
-        """Drop the uncommitted update: a new iSAM2 from every factor accepted so far."""
-        self.isam = self._new_isam()
-        # Initial guesses of every accepted variable are enough to relinearize from.
-        self.isam.update(self.accepted_factors(), self._guesses)
-        self.updates += 1
+    def rebuild(self) -> np.ndarray:
+        """Drop the uncommitted update: a new iSAM2 from every factor accepted so far (from
+        their initial guesses, enough to relinearize from). Returns the renumbering."""
+        kept = [i for i in range(self._accepted.size()) if self._accepted.exists(i)]
+        return self._restart(gtsam.NonlinearFactorGraph(), kept, self._guesses)
 
-    def remove(
-        self, isam_indices: list[int], positions: list[int], replacement: gtsam.NonlinearFactorGraph
-    ) -> None:
-        """Take factors out (iSAM2 indices and positions among the accepted) and add others."""
-        self.isam.update(replacement, gtsam.Values(), isam_indices)
-        for position in positions:
-            self._accepted.remove(position)
+    def marginalize(self, old_keys: list[int], is_landmark) -> tuple[np.ndarray, Summary]:
+        """Eliminate `old_keys` from the graph (slam.window): the factors that touch them become
+        a summary, a new iSAM2 starts from it and the rest at the current estimate. Returns the
+        renumbering of the remaining factors and the summary (its factors first, from 0)."""
+        old_keys = [key for key in old_keys if self.isam.valueExists(key)]
+        estimate, old = self.smoothed(), set(old_keys)
+        touching, kept = gtsam.NonlinearFactorGraph(), []
+        for i in range(self._accepted.size()):
+            if not self._accepted.exists(i):
+                continue
+            factor = self._accepted.at(i)
+            if not old.isdisjoint(factor.keys()):
+                touching.push_back(factor)
+            else:
+                kept.append(i)
+        summary = summarize(touching, old_keys, estimate, is_landmark)
+        guesses = gtsam.Values(estimate)
+        for key in old_keys:
+            guesses.erase(key)
+        return self._restart(summary.factors, kept, guesses), summary
+
+    def _restart(self, first: gtsam.NonlinearFactorGraph, kept: list[int], guesses) -> np.ndarray:
+        """iSAM2 anew on `first` and then the accepted factors at positions `kept`."""
+        accepted = gtsam.NonlinearFactorGraph()
+        accepted.push_back(first)
+        renumbering = np.full(self._accepted.size(), -1, dtype=np.int64)
+        for i in kept:
+            renumbering[i] = accepted.size()
+            accepted.push_back(self._accepted.at(i))
+        isam = self._new_isam()
+        isam.update(accepted, guesses)  # raises before anything here has changed
+        self.isam, self._accepted, self._guesses = isam, accepted, guesses
+        self.updates += 1
+        self._smoothed = (-1, None)
+        return renumbering
+
+    def remove(self, indices: list[int], replacement: gtsam.NonlinearFactorGraph) -> None:
+        """Take factors out (by index) and add others."""
+        self.isam.update(replacement, gtsam.Values(), indices)
+        for index in indices:
+            self._accepted.remove(index)
         self._accepted.push_back(replacement)
         self.updates += 1
 
@@ -84,7 +121,8 @@ class Graph:
         params = gtsam.ISAM2Params()
         # Bias random walks (~1e-6) beside metre-level GPS make the Hessian too ill-conditioned
         # for Cholesky (IndeterminateSystem at b0); QR works on the square-root information.
-        params.setFactorization("QR")
+        # Without them Cholesky holds and is faster (Victoria Park's updates: 5.1 s -> 3.3 s).
+        params.setFactorization("QR" if self.with_bias else "CHOLESKY")
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = self.config.relinearize_skip
         # Check for relinearization only where the update reached, not all of a 10k-keyframe

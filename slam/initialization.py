@@ -75,7 +75,7 @@ def initial_state(
 def prior_factors(
     config: SlamConfig, state: InitialState, bias: gtsam.imuBias.ConstantBias
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-    """The first keyframe's priors (pose, velocity, IMU bias) and its values."""
+    """The first keyframe's priors (pose, velocity, and IMU bias with an IMU) and its values."""
     noise = config.imu.noise
     pose_sigmas = [*state.rotation_sigmas, *[state.position_sigma] * 3]
     bias_sigmas = [noise.initial_accel_bias_sigma] * 3 + [noise.initial_gyro_bias_sigma] * 3
@@ -85,12 +85,13 @@ def prior_factors(
     )
     velocity_noise = gtsam.noiseModel.Isotropic.Sigma(3, state.velocity_sigma)
     factors.add(gtsam.PriorFactorVector(V(0), state.velocity, velocity_noise))
-    bias_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(bias_sigmas))
-    factors.add(gtsam.PriorFactorConstantBias(B(0), bias, bias_noise))
     values = gtsam.Values()
     values.insert(X(0), state.pose)
     values.insert(V(0), state.velocity)
-    values.insert(B(0), bias)
+    if config.imu.enabled:
+        bias_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(bias_sigmas))
+        factors.add(gtsam.PriorFactorConstantBias(B(0), bias, bias_noise))
+        values.insert(B(0), bias)
     return factors, values
 
 

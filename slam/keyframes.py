@@ -16,6 +16,12 @@ from slam.placement import PoseEstimate
 from slam.sensors.base import Interval
 
 VIRTUAL_IMU_STEP = 0.1  # s, integration step of the constant-velocity model
+_VIRTUAL_BIAS_NOISE = gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)
+
+
+def VIRTUAL_BIAS(index: int) -> int:  # noqa: N802 (a key, as gtsam.symbol_shorthand's are)
+    """The key of the virtual IMU's bias on the interval from keyframe `index`."""
+    return gtsam.symbol("c", index)
 
 
 @dataclass
@@ -56,12 +62,16 @@ class KeyframeSchedule:
         )
 
 
-def constant_velocity(config: EstimatorConfig, latest: PoseEstimate, interval: Interval) -> None:
+def constant_velocity(
+    config: EstimatorConfig, latest: PoseEstimate, interval: Interval, with_bias: bool
+) -> None:
     """Nothing measured the motion: the vessel keeps its velocity, up to white accelerations
     (`fallback_acceleration_sigma`) and rotation rates (`fallback_rotation_sigma`). Written as
     GTSAM's IMU factor on a still, level virtual IMU, so that position, velocity and rotation
     are one kinematic model (X(j) = X(k) + V(k) dt, V(j) = V(k)) with its exact covariance:
-    fixes then inform the velocity, and a wrong yaw cannot turn the predicted motion."""
+    fixes then inform the velocity, and a wrong yaw cannot turn the predicted motion. Without
+    IMU bias variables (`with_bias` False) the virtual IMU's zero bias is a leaf variable of its
+    own, held at zero: a bias chain would only make every keyframe larger."""
     dt = interval.end_stamp - interval.start_stamp
     gravity = 9.81
     params = gtsam.PreintegrationParams.MakeSharedU(gravity)
@@ -75,4 +85,9 @@ def constant_velocity(config: EstimatorConfig, latest: PoseEstimate, interval: I
     for _ in range(steps):
         motion.integrateMeasurement(force, np.zeros(3), dt / steps)
     k, j = interval.start, interval.end
-    interval.factors.add(gtsam.ImuFactor(X(k), V(k), X(j), V(j), B(k), motion))
+    bias = B(k) if with_bias else VIRTUAL_BIAS(k)
+    if not with_bias:
+        zero = gtsam.imuBias.ConstantBias()
+        interval.values.insert(bias, zero)
+        interval.factors.add(gtsam.PriorFactorConstantBias(bias, zero, _VIRTUAL_BIAS_NOISE))
+    interval.factors.add(gtsam.ImuFactor(X(k), V(k), X(j), V(j), bias, motion))

@@ -8,7 +8,7 @@ from functools import cache
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from frontends.sim.scenario import Leg, Scenario
+from frontends.sim.scenario import Leg, Outage, Scenario, WorldObject
 from frontends.sim.simulator import SimulatedRun, Simulator
 from slam.config import DetectorConfig, FrameTransform, SlamConfig
 from slam.estimator import Estimator
@@ -45,6 +45,26 @@ def with_sensors(config: SlamConfig, **enabled: bool) -> SlamConfig:
         for name, on in enabled.items()
     }
     return config.model_copy(update=update)
+
+
+def gps_lost_at(scn: Scenario, start: float) -> Scenario:
+    """`scn` with GPS lost from `start` (s) to the end."""
+    outage = Outage(start=start, duration=scn.duration)
+    return scn.model_copy(update={"gps": scn.gps.model_copy(update={"outages": [outage]})})
+
+
+def with_leaving_vessel(scn: Scenario) -> Scenario:
+    """`scn` (thesis-manual-L's harbor) with a vessel moored near the route that leaves at 40 s."""
+    leaving = WorldObject(
+        id="leaver",
+        object_class="vessel",
+        position=(92.0, 18.0, 0.5),
+        length=8.0,
+        width=3.0,
+        velocity=(0.0, 1.2, 0.0),
+        moving_from=40.0,
+    )
+    return scn.model_copy(update={"objects": [*scn.objects, leaving]})
 
 
 def simulate(scn: Scenario, config: SlamConfig | None = None) -> SimulatedRun:

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, X
 
-from frontends.sim.scenario import Outage, WorldObject
 from frontends.sim.scoring import LANDMARK_SCENARIOS, association_accuracy, score_map
 from frontends.sim.simulator import Simulator
 from slam.config import EstimatorConfig
@@ -15,7 +14,7 @@ from slam.graph import Graph
 from slam.landmarks import STATIC, Landmark
 from slam.measurements import FeatureArray
 from slam.merging import duplicate_pairs
-from tests.factories import errors
+from tests.factories import errors, gps_lost_at, with_leaving_vessel
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
 
@@ -103,14 +102,7 @@ def test_cluttered_buoys_association_above_99_percent(runs):
 
 @pytest.mark.slow
 def test_reobservation_corrects_pose_without_gps():
-    scenario = load_scenario("thesis-three-docks")
-    denied = scenario.model_copy(
-        update={
-            "gps": scenario.gps.model_copy(
-                update={"outages": [Outage(start=40.0, duration=scenario.duration)]}
-            )
-        }
-    )
+    denied = gps_lost_at(load_scenario("thesis-three-docks"), 40.0)
     run, with_landmarks = _run(denied)
     _, without = _run(
         denied, lambda r: [m for m in r.measurements if not isinstance(m, FeatureArray)]
@@ -150,18 +142,7 @@ def test_late_detection_lands_at_capture_time_and_changes_nothing(runs):
 
 @pytest.mark.slow
 def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
-    scenario = load_scenario("thesis-manual-L")
-    leaving = WorldObject(
-        id="leaver",
-        object_class="vessel",
-        position=(92.0, 18.0, 0.5),
-        length=8.0,
-        width=3.0,
-        velocity=(0.0, 1.2, 0.0),
-        moving_from=40.0,
-    )
-    scenario = scenario.model_copy(update={"objects": [*scenario.objects, leaving]})
-    run, estimator = _run(scenario)
+    run, estimator = _run(with_leaving_vessel(load_scenario("thesis-manual-L")))
     assert estimator.ledger.counts["landmark_factors_removed"] > 0
     tracks = [
         lm

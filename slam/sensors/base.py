@@ -72,6 +72,7 @@ class Interval:
     start_stamp: float
     end_stamp: float
     factors: gtsam.NonlinearFactorGraph
+    values: gtsam.Values  # of the new keyframe's variables
 
 
 @dataclass
@@ -156,6 +157,11 @@ class Sensor:
 
     def update_failed(self) -> None:
         """The update that carried this sensor's factors failed and was dropped."""
+
+    def renumbered(self, renumbering: np.ndarray, summary: dict[int, int]) -> None:
+        """The graph restarted (a rebuild, or old keyframes marginalized): the factor at index i
+        is now at `renumbering[i]` (-1: marginalized), and `summary` gives for each variable the
+        marginalized factors touched the index of the summary factor that holds it now."""
 
     def keyframe_done(self, stamp: float, bias: gtsam.imuBias.ConstantBias) -> None:
         """The update at `stamp` succeeded: start accumulating towards the next keyframe."""

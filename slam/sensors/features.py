@@ -119,7 +119,6 @@ class FeatureSensor(Sensor):
         self._marginals: dict[int, tuple[int, int, np.ndarray]] = {}
         self._query_marginals: dict[int, tuple[int, int, np.ndarray]] = {}
         self._slots: list[tuple[int, Landmark, int]] = []
-        self._positions: dict[int, list[int]] = {}  # landmark id -> positions among accepted
         self._mapped: tuple[int, dict] = (-1, {})
         self._relative: tuple[tuple, dict] = ((), {})  # (update, keyframe) -> offsets, by id
         self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
@@ -220,8 +219,7 @@ class FeatureSensor(Sensor):
         # A weak prior keeps the now factor-less variable determined; it constrains nothing else.
         prior = gtsam.NonlinearFactorGraph()
         prior.add(gtsam.PriorFactorPoint3(key, mean, gtsam.noiseModel.Isotropic.Sigma(3, 1e3)))
-        positions = self._positions.pop(landmark.id, [])
-        self.graph.remove(landmark.factor_indices, positions, prior)
+        self.graph.remove(landmark.factor_indices, prior)
         context.ledger.counts["landmark_factors_removed"] += len(landmark.factor_indices)
         landmark.factor_indices = []
         self.book.start_track(landmark)
@@ -253,7 +251,6 @@ class FeatureSensor(Sensor):
             self._slots.append((keyframe.factors.size(), kept, keyframe.index))
             keyframe.factors.add(same_object_factor(kept, dropped))
             kept.factor_indices.extend(dropped.factor_indices)
-            self._positions.setdefault(kept.id, []).extend(self._positions.pop(dropped.id, []))
             self._marginals.pop(dropped.id, None)
             self.book.merge(kept, dropped)
             context.ledger.counts["landmarks_merged"] += 1
@@ -281,11 +278,22 @@ class FeatureSensor(Sensor):
         for position, landmark, j in self._slots:
             landmark.factor_indices.append(int(indices[position]))
             landmark.keyframes.append(j)
-            self._positions.setdefault(landmark.id, []).append(offset + position)
         self._slots = []
 
     def update_failed(self) -> None:
         self._slots = []
+
+    def renumbered(self, renumbering: np.ndarray, summary: dict[int, int]) -> None:
+        """The graph restarted: each landmark's factors where they are now (the marginalized
+        ones gone, the summary's prior on it in their place)."""
+        for landmark in self.book.landmarks.values():
+            indices = [int(renumbering[i]) for i in landmark.factor_indices]
+            landmark.factor_indices = [i for i in indices if i >= 0]
+            if L(landmark.id) in summary:
+                landmark.factor_indices.append(summary[L(landmark.id)])
+        self._marginals.clear()
+        self._query_marginals.clear()
+        self._mapped = (-1, {})
 
     # ---------------------------------------------------------------- the map
 

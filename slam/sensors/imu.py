@@ -143,19 +143,21 @@ class ImuSensor(Sensor):
             )
             return True
         dt = interval.end_stamp - interval.start_stamp
-        noise = self.config.imu.noise
-        walk = gtsam.noiseModel.Diagonal.Sigmas(
-            np.sqrt(dt)
-            * np.array([noise.accel_bias_random_walk] * 3 + [noise.gyro_bias_random_walk] * 3)
-        )
-        interval.factors.add(
-            gtsam.BetweenFactorConstantBias(B(k), B(j), gtsam.imuBias.ConstantBias(), walk)
-        )
+        if self.config.imu.enabled:
+            interval.factors.add(self._bias_walk(k, j, dt))
         velocity_walk = gtsam.noiseModel.Isotropic.Sigma(
             3, self.config.estimator.fallback_velocity_sigma * np.sqrt(dt)
         )
         interval.factors.add(gtsam.BetweenFactorVector(V(k), V(j), np.zeros(3), velocity_walk))
         return False
+
+    def _bias_walk(self, k: int, j: int, dt: float) -> gtsam.BetweenFactorConstantBias:
+        noise = self.config.imu.noise
+        walk = gtsam.noiseModel.Diagonal.Sigmas(
+            np.sqrt(dt)
+            * np.array([noise.accel_bias_random_walk] * 3 + [noise.gyro_bias_random_walk] * 3)
+        )
+        return gtsam.BetweenFactorConstantBias(B(k), B(j), gtsam.imuBias.ConstantBias(), walk)
 
     def keyframe_done(self, stamp: float, bias: gtsam.imuBias.ConstantBias) -> None:
         self._pim.resetIntegrationAndSetBias(bias)
