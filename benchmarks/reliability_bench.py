@@ -49,7 +49,8 @@ def _start(data_dir: Path, config: Path) -> tuple[DaemonProcess, float]:
 
 def _watchdog_config(folder: Path) -> Path:
     config = vessel()
-    daemon = config.daemon.model_copy(update={"watchdog_timeout": 3.0})
+    # Checkpoints every second: most kills land between two, a few during one.
+    daemon = config.daemon.model_copy(update={"watchdog_timeout": 3.0, "checkpoint_interval": 1.0})
     path = folder / "reliability.toml"
     path.write_text(dump_toml(config.model_copy(update={"daemon": daemon})))
     return path
@@ -60,10 +61,13 @@ def kill_daemon_runs(folder: Path, recording: Path, count: int, kills: int, seed
     rng = np.random.default_rng(seed)
     cuts = np.sort(rng.choice(np.arange(10, count - 10), kills, replace=False))
     data, config = folder / "daemon-kills", _watchdog_config(folder)
-    recoveries, lost, position = [], 0, 0
+    recoveries, replayed, published, lost, position = [], [], [], 0, 0
     for cut in [*cuts, count]:
         daemon, recovery = _start(data, config)
-        recovered = daemon.client.status()["daemon"]["recovered_messages"]
+        status = daemon.client.status()["daemon"]
+        recovered = status["recovered_messages"]
+        replayed.append(status["replayed_messages"])
+        published.append(recovered)
         lost += max(0, _recorded(data) - recovered)  # recorded (acknowledged) but not recovered
         recoveries.append(recovery)
         position = recovered  # the publisher resumes from what the daemon has
@@ -78,7 +82,14 @@ def kill_daemon_runs(folder: Path, recording: Path, count: int, kills: int, seed
             daemon.kill(signal.SIGKILL)  # mid-intake: some of the stretch is not yet recorded
             # A killed daemon takes its estimator process with it (it watches its parent).
             wait_until(lambda pid=estimator: not process_running(pid), 10, "the estimator to end")
-    return {"final": final, "recoveries": recoveries, "lost": lost, "kills": kills}
+    return {
+        "final": final,
+        "recoveries": recoveries,
+        "replayed": replayed[1:],
+        "published": published[1:],
+        "lost": lost,
+        "kills": kills,
+    }  # the first start has nothing to recover
 
 
 def kill_estimator_runs(folder: Path, recording: Path, count: int, kills: int, seed: int) -> dict:
@@ -87,7 +98,7 @@ def kill_estimator_runs(folder: Path, recording: Path, count: int, kills: int, s
     cuts = np.sort(rng.choice(np.arange(10, count - 10), kills, replace=False))
     data, config = folder / "estimator-kills", _watchdog_config(folder)
     daemon, _ = _start(data, config)
-    recoveries, position = [], 0
+    recoveries, replayed, published, position = [], [], [], 0
     with SlamClient([daemon.endpoint], PREFIX) as publisher:
         for number, cut in enumerate([*cuts, count]):
             publisher.publish_recording(recording, speed=0.0, start=position, stop=int(cut))
@@ -102,11 +113,20 @@ def kill_estimator_runs(folder: Path, recording: Path, count: int, kills: int, s
                 "the estimator restarted",
             )
             recoveries.append(time.monotonic() - killed)
+            replayed.append(daemon.client.status()["daemon"]["replayed_messages"])
+            published.append(position)
     daemon.wait_received(count, timeout=300)
     final = np.array(daemon.client.map(trajectory=True, timeout=30)["trajectory"])
     lost = count - daemon.client.status()["daemon"]["counts"].get("accepted", 0)
     daemon.stop()
-    return {"final": final, "recoveries": recoveries, "lost": lost, "kills": kills}
+    return {
+        "final": final,
+        "recoveries": recoveries,
+        "replayed": replayed,
+        "published": published,
+        "lost": lost,
+        "kills": kills,
+    }
 
 
 def _restarts(daemon: DaemonProcess) -> int:
@@ -141,22 +161,26 @@ def report(count: int, runs: dict[str, dict], reference: np.ndarray) -> str:
         "from the daemon's `recovered_messages`. Reference: the uninterrupted replay.",
         "",
         "| kill -9 of | kills | passed (final within 1 mm) | max difference mm | "
-        "acknowledged lost | recovery p50 / max s |",
-        "|---|---|---|---|---|---|",
+        "acknowledged lost | recovery p50 / max s | replayed after the checkpoint p50 / max |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, run in runs.items():
         difference = difference_mm(run["final"], reference)
         p50, top = np.percentile(run["recoveries"], [50, 100])
+        replay_p50, replay_top = np.percentile(run["replayed"], [50, 100])
         lines.append(
             f"| {name} | {run['kills']} | {'yes' if difference < 1.0 else 'NO'} | "
-            f"{difference:.6f} | {run['lost']} | {p50:.1f} / {top:.1f} |"
+            f"{difference:.6f} | {run['lost']} | {p50:.1f} / {top:.1f} | "
+            f"{replay_p50:.0f} / {replay_top:.0f} of {count} |"
         )
     lines += [
         "",
         "Recovery: for the daemon, from the start of the new process to its liveliness token "
         "(Python start, the estimator process's start, the recording replayed); for the "
         "estimator process, from the kill to the daemon's status no longer degraded (the "
-        "watchdog notices a dead process at its status rate, 1 Hz).",
+        "watchdog notices a dead process at its status rate, 1 Hz). The estimator process "
+        "checkpoints itself every second here (`daemon.checkpoint_interval`, 30 s by default); "
+        "a restart loads the newest checkpoint and replays only the messages recorded after it.",
         "",
     ]
     return "\n".join(lines)

@@ -66,6 +66,11 @@ class Estimator:
         self.bias = gtsam.imuBias.ConstantBias()
         self.velocity_covariance = np.eye(3)  # (m/s)^2, of the latest keyframe
 
+    def __setstate__(self, state: dict) -> None:
+        """Unpickled (a checkpoint): the graph closed the holes removals left; say so."""
+        self.__dict__.update(state)
+        self._renumbered(self.graph.restored, {})
+
     # ------------------------------------------------------------------ intake
 
     def add(self, measurement: Measurement, received_at: float | None = None) -> Decision:
@@ -263,7 +268,7 @@ class Estimator:
         if not all(np.isfinite(a).all() for a in (pose.matrix(), covariance, velocity)):
             raise RuntimeError(f"the estimate at keyframe {j} is not finite")
         # Only now, with marginals computed, is this update known to be good.
-        self.graph.commit(keyframe.factors, keyframe.values)
+        self.graph.commit(keyframe.factors, keyframe.values, keyframe.recipes)
         if self.filtered and self.filtered[-1].keyframe == j:
             self.filtered.pop()  # the provisional start-up estimate
         self.filtered.append(PoseEstimate(keyframe.stamp, pose, velocity, covariance, j))

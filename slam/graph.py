@@ -4,6 +4,10 @@ Only the new factors of each update go to `ISAM2.update` (re-adding old ones wou
 information twice); every accepted factor is also kept here, so a failed update can be dropped by
 rebuilding iSAM2 from the factors accepted before it. A factor's index in iSAM2 is its position
 among the accepted ones; a rebuild or a marginalization renumbers both alike and says how.
+
+A graph pickles (a checkpoint): its factors as gtsam serializes them, or for those it cannot (a
+CustomFactor) the recipe they were built from; iSAM2 starts again from them at the same
+linearization point, so the estimate goes on as it would have.
 """
 
 from __future__ import annotations
@@ -26,7 +30,9 @@ class Graph:
         self.config = config
         self.with_bias = with_bias  # whether keyframes carry IMU bias variables
         self.isam = self._new_isam()
+        self._isam_updates = 0  # calls of this iSAM2's update: where its relinearization cycle is
         self._accepted = gtsam.NonlinearFactorGraph()
+        self._recipes: dict[int, tuple] = {}  # position -> (builder, arguments), see Keyframe
         self._guesses = gtsam.Values()
         self.updates = 0  # iSAM2 updates so far: the version of everything derived from it
         self._smoothed: tuple[int, gtsam.Values | None] = (-1, None)
@@ -36,10 +42,19 @@ class Graph:
     ) -> tuple[gtsam.ISAM2Result, int]:
         """One iSAM2 update; returns its result and where its factors will sit among the
         accepted ones once committed. Raises RuntimeError when iSAM2 cannot solve."""
+        self._isam_updates += 1
         return self.isam.update(factors, values), self._accepted.size()
 
-    def commit(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
-        """The last update is known good (its marginals were computed): keep its factors."""
+    def commit(
+        self,
+        factors: gtsam.NonlinearFactorGraph,
+        values: gtsam.Values,
+        recipes: dict[int, tuple] | None = None,
+    ) -> None:
+        """The last update is known good (its marginals were computed): keep its factors (and
+        the recipes of those at `recipes`' positions among them: Keyframe.add_rebuildable)."""
+        offset = self._accepted.size()
+        self._recipes.update({offset + i: recipe for i, recipe in (recipes or {}).items()})
         self._accepted.push_back(factors)
         self._guesses.insert(values)
         self.updates += 1
@@ -76,21 +91,27 @@ class Graph:
         accepted = gtsam.NonlinearFactorGraph()
         accepted.push_back(first)
         renumbering = np.full(self._accepted.size(), -1, dtype=np.int64)
+        recipes = {}
         for i in kept:
             renumbering[i] = accepted.size()
+            if i in self._recipes:
+                recipes[accepted.size()] = self._recipes[i]
             accepted.push_back(self._accepted.at(i))
         isam = self._new_isam()
         isam.update(accepted, guesses)  # raises before anything here has changed
         self.isam, self._accepted, self._guesses = isam, accepted, guesses
+        self._recipes, self._isam_updates = recipes, 1
         self.updates += 1
         self._smoothed = (-1, None)
         return renumbering
 
     def remove(self, indices: list[int], replacement: gtsam.NonlinearFactorGraph) -> None:
         """Take factors out (by index) and add others."""
+        self._isam_updates += 1
         self.isam.update(replacement, gtsam.Values(), indices)
         for index in indices:
             self._accepted.remove(index)
+            self._recipes.pop(index, None)
         self._accepted.push_back(replacement)
         self.updates += 1
 
@@ -116,6 +137,51 @@ class Graph:
         if self._smoothed[0] != self.updates:
             self._smoothed = (self.updates, self.isam.calculateBestEstimate())
         return self._smoothed[1]
+
+    def __getstate__(self) -> dict:
+        factors = [
+            None
+            if not self._accepted.exists(i)
+            else ("recipe", self._recipes[i])
+            if i in self._recipes
+            else ("factor", self._accepted.at(i))
+            for i in range(self._accepted.size())
+        ]
+        return {
+            "config": self.config,
+            "with_bias": self.with_bias,
+            "updates": self.updates,
+            "isam_updates": self._isam_updates,
+            "factors": factors,
+            "guesses": self._guesses,
+            "linearization": self.isam.getLinearizationPoint(),
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        """The graph as pickled, its holes closed up: `restored` says how the factors moved."""
+        self.__init__(state["config"], state["with_bias"])
+        self.restored = np.full(len(state["factors"]), -1, dtype=np.int64)
+        for i, entry in enumerate(state["factors"]):
+            if entry is None:
+                continue
+            self.restored[i] = self._accepted.size()
+            if entry[0] == "recipe":
+                build, args = entry[1]
+                self._recipes[self._accepted.size()] = entry[1]
+                self._accepted.add(build(*args))
+            else:
+                self._accepted.add(entry[1])
+        self._guesses = state["guesses"]
+        self.isam.update(self._accepted, state["linearization"])
+        self._isam_updates = 1
+        # Empty updates up to where the pickled iSAM2 stood in its relinearization cycle (every
+        # `relinearize_skip`-th update relinearizes), so the next updates relinearize as its would.
+        while self._isam_updates % self.config.relinearize_skip != state["isam_updates"] % (
+            self.config.relinearize_skip
+        ):
+            self.isam.update()
+            self._isam_updates += 1
+        self.updates = state["updates"]
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()

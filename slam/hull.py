@@ -16,6 +16,7 @@ from gtsam.symbol_shorthand import V, X
 
 from slam.config import VesselConfig
 from slam.frames import skew
+from slam.sensors.base import Keyframe, rotation_prior
 
 UNOBSERVED = 1e4  # m^2, rad^2: the directions a level prior leaves free
 
@@ -37,19 +38,16 @@ def sideslip_factor(sigma: float, index: int) -> gtsam.CustomFactor:
     return gtsam.CustomFactor(noise, [X(index), V(index)], error)
 
 
-def level_factors(
-    vessel: VesselConfig, index: int, pose: gtsam.Pose3, factors: gtsam.NonlinearFactorGraph
-) -> None:
+def level_factors(vessel: VesselConfig, keyframe: Keyframe) -> None:
     """Roll and pitch near 0 (`level_sigma`) and height near the waterline (`height_sigma`) at
-    keyframe `index`, yaw and x, y left free (`pose` gives the yaw the prior is taken at)."""
-    rotation = pose.rotation()
+    the keyframe, yaw and x, y left free (its predicted pose gives the yaw the prior is at)."""
+    index, factors = keyframe.index, keyframe.factors
+    rotation = keyframe.predicted.pose().rotation()
     level = gtsam.Rot3.Ypr(rotation.yaw(), 0.0, 0.0)
     vertical = rotation.unrotate(np.array([0.0, 0.0, 1.0]))  # in base_link, as the error is
     tilt = vessel.level_sigma**2
     covariance = tilt * np.eye(3) + (UNOBSERVED - tilt) * np.outer(vertical, vertical)
-    factors.add(
-        gtsam.PoseRotationPrior3D(X(index), level, gtsam.noiseModel.Gaussian.Covariance(covariance))
-    )
+    keyframe.add_rebuildable(rotation_prior, X(index), level, covariance)
     height = np.diag([UNOBSERVED, UNOBSERVED, vessel.height_sigma**2])
     factors.add(
         gtsam.PoseTranslationPrior3D(

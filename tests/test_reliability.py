@@ -22,3 +22,10 @@ def test_kill_9_at_random_points_loses_nothing(tmp_path, harbor, target):
     run = runs[target](tmp_path, recording, count, kills=3, seed=7)
     assert run["lost"] == 0
     assert bench.difference_mm(run["final"], reference) < 1.0
+    # Recovery started from a checkpoint, not from the first message.
+    # Each restart after the first kill started from a checkpoint: it replayed only part of
+    # what had been taken (the first kill may come before the first checkpoint).
+    assert all(
+        replayed < taken
+        for replayed, taken in list(zip(run["replayed"], run["published"], strict=True))[1:]
+    )

@@ -9,7 +9,7 @@ from gtsam.symbol_shorthand import X
 
 from slam.config import SlamConfig
 from slam.measurements import Attitude
-from slam.sensors.base import Context, Keyframe, Sensor
+from slam.sensors.base import Context, Keyframe, Sensor, rotation_prior
 from slam.validation import (
     check_covariance,
     check_enabled,
@@ -60,11 +60,6 @@ class AttitudeSensor(Sensor):
         # Covariance is about the sensor axes; the factor's tangent is about base_link axes.
         rotation = self.frames[config.frame_id].rotation().matrix()
         base_covariance = rotation @ covariance @ rotation.T
-        keyframe.factors.add(
-            gtsam.PoseRotationPrior3D(
-                X(keyframe.index),
-                attitude_to_base(attitude, self.frames),
-                gtsam.noiseModel.Gaussian.Covariance(base_covariance),
-            )
-        )
+        rotation = attitude_to_base(attitude, self.frames)
+        keyframe.add_rebuildable(rotation_prior, X(keyframe.index), rotation, base_covariance)
         context.ledger.accept(attitude)

@@ -85,6 +85,22 @@ class Keyframe:
     predicted: gtsam.NavState
     factors: gtsam.NonlinearFactorGraph
     values: gtsam.Values
+    # position among `factors` -> (builder, arguments) of each factor gtsam cannot serialize
+    recipes: dict[int, tuple] = field(default_factory=dict)
+
+    def add_rebuildable(self, build, *args) -> None:
+        """Add the factor `build(*args)` (a module-level function, picklable arguments) for a
+        factor gtsam cannot serialize (a CustomFactor, PoseRotationPrior3D): a checkpoint
+        stores the recipe and builds it again."""
+        self.recipes[self.factors.size()] = (build, args)
+        self.factors.add(build(*args))
+
+
+def rotation_prior(key: int, rotation: gtsam.Rot3, covariance: np.ndarray) -> gtsam.NonlinearFactor:
+    """The orientation of pose `key` near `rotation` (covariance about base_link axes)."""
+    return gtsam.PoseRotationPrior3D(
+        key, rotation, gtsam.noiseModel.Gaussian.Covariance(covariance)
+    )
 
 
 class Context(Protocol):

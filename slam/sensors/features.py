@@ -80,19 +80,23 @@ def _validate_feature(detector: DetectorConfig, name: str, feature: Feature) -> 
 FREE_SIGMA = 1e3  # m: an axis a prior leaves free
 
 
-def _detection_factor(keyframe: int, landmark: int, observation: Observation, kernel):
+def _add_detection_factor(keyframe: Keyframe, landmark: int, observation: Observation, kernel):
     """A 3-D bearing and range from base_link; a planar sensor's in the level plane only."""
     body = observation.body_position
     if observation.height_sigma is not None:
         covariance = observation.body_covariance[:2, :2]
-        return planar_factor(X(keyframe), L(landmark), body[:2], covariance, kernel)
+        pose = X(keyframe.index)
+        keyframe.add_rebuildable(planar_factor, pose, L(landmark), body[:2], covariance, kernel)
+        return
     distance = float(np.linalg.norm(body))
     bearing = gtsam.Unit3(body)
     # Cartesian covariance -> (bearing tangent, range): J = [B^T / r; d^T].
     jacobian = np.vstack([bearing.basis().T / distance, body / distance])
     covariance = jacobian @ observation.body_covariance @ jacobian.T
     noise = gtsam.noiseModel.Robust.Create(kernel, gtsam.noiseModel.Gaussian.Covariance(covariance))
-    return gtsam.BearingRangeFactor3D(X(keyframe), L(landmark), bearing, distance, noise)
+    keyframe.factors.add(
+        gtsam.BearingRangeFactor3D(X(keyframe.index), L(landmark), bearing, distance, noise)
+    )
 
 
 def _height_prior(landmark: int, initial: np.ndarray, observation: Observation):
@@ -262,8 +266,7 @@ class FeatureSensor(Sensor):
         kernel = gtsam.noiseModel.mEstimator.Huber.Create(self.config.landmarks.robust_kernel_width)
         for landmark, observation, new in self._pending:
             position = keyframe.factors.size()
-            factor = _detection_factor(keyframe.index, landmark.id, observation, kernel)
-            keyframe.factors.add(factor)
+            _add_detection_factor(keyframe, landmark.id, observation, kernel)
             self._slots.append((position, landmark, keyframe.index))
             if new:
                 initial, _ = landmark.tentative_estimate()

@@ -105,9 +105,9 @@ class ImuSensor(Sensor):
         AHRS measures the yaw; without an IMU or AHRS, level and at its waterline."""
         vessel, attitude = self.config.vessel, self.config.attitude
         if vessel.sideslip_sigma is not None and not (attitude.enabled and attitude.use_yaw):
-            keyframe.factors.add(sideslip_factor(vessel.sideslip_sigma, keyframe.index))
+            keyframe.add_rebuildable(sideslip_factor, vessel.sideslip_sigma, keyframe.index)
         if not (self.config.imu.enabled or self.config.attitude.enabled):
-            level_factors(vessel, keyframe.index, keyframe.predicted.pose(), keyframe.factors)
+            level_factors(vessel, keyframe)
 
     def break_chain(self) -> None:
         """Leave the motion to the next keyframe unmeasured (a GPS reset frees it)."""

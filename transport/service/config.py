@@ -59,6 +59,11 @@ class DaemonConfig(StrictModel):
     # The estimator process is restarted from the recording when it has made no progress this
     # long with inputs waiting (hung, or its results no longer reach the daemon).
     watchdog_timeout: float = Field(30.0, gt=0)  # s
+    # The estimator process checkpoints itself this often (s), so that a restart replays only
+    # what was recorded after the newest checkpoint (transport.service.checkpoint); None: never,
+    # a restart replays the whole recording.
+    checkpoint_interval: float | None = Field(30.0, gt=0)
+    checkpoints_kept: int = Field(2, ge=1)
 
 
 class ServiceConfig(SlamConfig):

@@ -103,6 +103,7 @@ class Daemon:
             name: deque(maxlen=2000) for name in ("intake", "query_wait", "query_service")
         }
         self.recovered = 0
+        self.replayed = 0  # of the recovered, those replayed after the checkpoint it started from
         self._consumed = 0  # inputs the estimator process has taken in
         self._update_ms: dict = percentiles([])
         self._waiting: dict[int, tuple[zenoh.Query, str, float, float]] = {}
@@ -122,7 +123,7 @@ class Daemon:
         while True:
             for event in self.estimator.events(timeout=0.5):
                 if isinstance(event, Recovered):
-                    self.recovered = event.messages
+                    self.recovered, self.replayed = event.messages, event.replayed
                     self._progress_at = time.monotonic()
                     self.live.resume(event.snapshot, event.pending)
                     log.info(
@@ -302,8 +303,11 @@ class Daemon:
     def _on_estimator_event(self, event: FromEstimator) -> None:
         self._progress_at = time.monotonic()
         match event:
-            case Recovered(messages, snapshot, _):  # a restarted estimator process
-                log.warning("estimator process back: %d messages recovered", messages)
+            case Recovered(messages, snapshot, _, replayed):  # a restarted estimator process
+                log.warning(
+                    "estimator process back: %d messages recovered, %d replayed", messages, replayed
+                )
+                self.replayed = replayed
                 self._degraded = None
                 self.live.update(snapshot)
             case Results(snapshot, consumed, update_ms):
@@ -518,6 +522,7 @@ class Daemon:
                 "dropped": dict(self.dropped),
                 "counts": dict(self.counts),
                 "recovered_messages": self.recovered,
+                "replayed_messages": self.replayed,
                 "update_ms": self._update_ms,
                 **{f"{name}_ms": percentiles(values) for name, values in self.latencies.items()},
                 "recording": str(self._writer.path) if self._writer else None,

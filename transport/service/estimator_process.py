@@ -28,6 +28,7 @@ import numpy as np
 from slam.estimator import Estimator
 from slam.live import MapSender, snapshot_of
 from slam.validation import POISON
+from transport.service.checkpoint import load_checkpoint, write_checkpoint
 from transport.service.config import ServiceConfig
 from transport.service.logs import JsonFormatter, configure_logging
 from transport.service.messages import (
@@ -44,7 +45,7 @@ from transport.service.messages import (
 )
 from transport.service.quarantine import Quarantine
 from transport.service.views import graph, map_snapshot
-from transport.wire.recording import read_messages
+from transport.wire.recording import read_messages, recorded_lines
 
 log = logging.getLogger(__name__)
 
@@ -57,18 +58,34 @@ def segment_paths(data_dir: Path) -> list[Path]:
 
 
 def recover(
-    estimator: Estimator, data_dir: Path, quarantine: Quarantine, limit: int | None = None
+    estimator: Estimator,
+    data_dir: Path,
+    quarantine: Quarantine,
+    limit: int | None = None,
+    start: int = 0,
 ) -> int:
-    """Replay the recorded segments in order into `estimator` (the first `limit` messages, or
-    all), skipping what is quarantined; returns the messages replayed."""
-    recovered = 0
+    """Replay the recorded segments in order into `estimator`, from message `start` (those
+    before it are already in, from a checkpoint) to `limit` (or the end), skipping what is
+    quarantined; returns where it stopped (messages from the first)."""
+    position = 0
     for segment in segment_paths(data_dir):
-        for received, message in read_messages(segment):
-            if limit is not None and recovered >= limit:
-                return recovered
+        lines = recorded_lines(segment)
+        if position + lines <= start:  # all of it in the checkpoint: not even decoded
+            position += lines
+            continue
+        skip = max(0, start - position)
+        position += skip
+        for received, message in read_messages(segment, skip=skip):
+            if limit is not None and position >= limit:
+                return position
             quarantine.feed(estimator, received, message)
-            recovered += 1
-    return recovered
+            position += 1
+    return position
+
+
+def recorded(data_dir: Path) -> int:
+    """The messages recorded in the data folder (whole lines)."""
+    return sum(recorded_lines(segment) for segment in segment_paths(data_dir))
 
 
 def percentiles(values) -> dict:
@@ -98,22 +115,58 @@ class _Worker:
         self.update_ms, self.timed_at = _update_ms(self.estimator), float("-inf")
         self.map_sent: tuple = ()  # map_version of the last snapshot with the map
         self.sender = MapSender()  # the map goes as changes to what the daemon holds
+        self.checkpointed = (time.monotonic(), 0)  # (when, messages taken) of the last checkpoint
 
     def start(self, data_dir: Path, limit: int | None) -> None:
         self.data_dir = data_dir
         self.quarantine = Quarantine(data_dir)
-        self.recovered = recover(self.estimator, data_dir, self.quarantine, limit)
+        start = self._restore(data_dir, limit)
+        self.recovered = recover(self.estimator, data_dir, self.quarantine, limit, start)
+        if self.recovered > start:  # so that the next restart need not replay it again
+            self._checkpoint()
         self.reported = self.estimator.ledger.decided
         log.info(
-            "recovered %d messages (%d quarantined measurements skipped), %d keyframes",
+            "recovered %d messages (%d from a checkpoint; %d quarantined measurements skipped), "
+            "%d keyframes",
             self.recovered,
+            start,
             len(self.quarantine),
             self.estimator.num_keyframes,
         )
         snapshot = snapshot_of(self.estimator, self.sender)
         self.map_sent = self.estimator.map_version
-        self.outbox.put(Recovered(self.recovered, snapshot, self.estimator.pending()))
+        replayed = self.recovered - start
+        self.outbox.put(Recovered(self.recovered, snapshot, self.estimator.pending(), replayed))
         self._mark_sent()
+
+    def _restore(self, data_dir: Path, limit: int | None) -> int:
+        """The newest usable checkpoint as the estimator; returns the messages it had taken."""
+        available = recorded(data_dir) if limit is None else min(limit, recorded(data_dir))
+        checkpoint = load_checkpoint(data_dir, self.config, available)
+        if checkpoint is None:
+            return 0
+        self.estimator = checkpoint.estimator
+        log.info("restored %s: %d messages taken", checkpoint.path.name, checkpoint.taken)
+        return checkpoint.taken
+
+    def _checkpoint(self) -> None:
+        taken = self.recovered + self.consumed
+        self.checkpointed = (time.monotonic(), taken)
+        try:
+            write_checkpoint(
+                self.data_dir, self.estimator, taken, self.config.daemon.checkpoints_kept
+            )
+        except OSError as error:  # a full disk: recovery replays more, nothing else is lost
+            log.error("checkpoint at %d messages not written: %s", taken, error)
+
+    def _checkpoint_due(self) -> bool:
+        interval = self.config.daemon.checkpoint_interval
+        at, taken = self.checkpointed
+        return (
+            interval is not None
+            and time.monotonic() - at >= interval
+            and self.recovered + self.consumed > taken
+        )
 
     def loop(self) -> None:
         while os.getppid() == self.parent:  # a killed daemon takes its estimator with it
@@ -122,6 +175,8 @@ class _Worker:
                 return
             processed = self.estimator.process_ready(limit=1)
             self._report()
+            if self._checkpoint_due():
+                self._checkpoint()
             if not busy and not processed and self._take(block=True) is None:
                 return
         log.warning("daemon process gone; estimator stops")

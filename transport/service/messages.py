@@ -37,11 +37,13 @@ class Stop:
 
 @dataclass(frozen=True)
 class Recovered:
-    """The recording replayed: `messages` of it, the results, what the reorder lag holds."""
+    """The recording replayed: `messages` of it (the last `replayed` of them after the
+    checkpoint it started from), the results, what the reorder lag holds."""
 
     messages: int
     snapshot: EstimatorSnapshot
     pending: list[Measurement]
+    replayed: int
 
 
 @dataclass(frozen=True)

@@ -107,6 +107,13 @@ def write_measurements(
     return lines
 
 
+def recorded_lines(path: Path) -> int:
+    """The whole message lines of a recording (a torn last line is not one)."""
+    with Path(path).open("rb") as file:
+        newlines = sum(chunk.count(b"\n") for chunk in iter(lambda: file.read(1 << 20), b""))
+    return max(0, newlines - 1)  # the header's
+
+
 def read_header(path: Path) -> dict:
     try:
         with Path(path).open(encoding="utf-8") as file:
@@ -120,12 +127,15 @@ def read_header(path: Path) -> dict:
     return header
 
 
-def read_messages(path: Path) -> Iterator[tuple[float, Message]]:
-    """(received time, message) for each line; a torn last line (crash mid-write) is skipped."""
+def read_messages(path: Path, skip: int = 0) -> Iterator[tuple[float, Message]]:
+    """(received time, message) for each line after the first `skip` (not decoded); a torn last
+    line (crash mid-write) is skipped."""
     read_header(path)
     with Path(path).open(encoding="utf-8") as file:
         file.readline()
         for number, line in enumerate(file, start=2):
+            if number - 2 < skip:
+                continue
             if not line.endswith("\n"):
                 return  # the process died while writing this line: it was never acknowledged
             try:
