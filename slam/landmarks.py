@@ -21,6 +21,12 @@ DOCK_CLASSES = ("dock_t", "dock_u", "dock_straight")
 _UNASSIGNABLE = 1e9  # cost of a pair outside the gate
 
 
+def mahalanobis(offsets: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distance of each offset (..., 3) under its covariance (..., 3, 3)."""
+    solved = np.linalg.solve(covariances, offsets[..., None])[..., 0]
+    return np.einsum("...i,...i->...", offsets, solved)
+
+
 def classes_compatible(a: str, b: str) -> bool:
     return a == b or "unknown" in (a, b)
 
@@ -217,31 +223,35 @@ class LandmarkBook:
 
     def _costs(self, observations, candidates, estimates) -> tuple[np.ndarray, np.ndarray]:
         """The assignment's cost matrix, and each detection's distance to each mapped
-        (static or moving) candidate, for the exclusion test."""
+        (static or moving) candidate, for the exclusion test. Every pair's distance in one
+        batched solve: a large map's frame has thousands of pairs."""
         cost = np.full((len(observations), len(candidates)), _UNASSIGNABLE)
         mapped_distance = np.full((len(observations), len(candidates)), np.inf)
-        for j, landmark in enumerate(candidates):
-            if estimates[j] is None:
-                continue
-            mean, covariance = estimates[j]
+        known = [j for j, estimate in enumerate(estimates) if estimate is not None]
+        if not known:
+            return cost, mapped_distance
+        means = np.array([estimates[j][0] for j in known])
+        covariances = np.array([estimates[j][1] for j in known])
+        # A static landmark's covariance already holds the pose's part (relative).
+        static = np.array([candidates[j].state == STATIC for j in known])
+        own = np.array([[o.sensor_covariance, o.covariance] for o in observations])
+        own = np.where(static[None, :, None, None], own[:, None, 0], own[:, None, 1])
+        innovation = np.array([o.position for o in observations])[:, None, :] - means[None]
+        innovation_covariance = own + covariances[None]
+        distance = mahalanobis(innovation, innovation_covariance)
+        _, log_det = np.linalg.slogdet(innovation_covariance)
+        for column, j in enumerate(known):
+            landmark = candidates[j]
             for i, observation in enumerate(observations):
                 if not classes_compatible(observation.object_class, landmark.object_class):
                     continue
-                innovation = observation.position - mean
-                if innovation @ innovation > 400.0 + 25 * np.trace(covariance):
-                    continue  # far beyond any gate: skip the solve
-                # A static landmark's covariance already holds the pose's part (relative).
-                static = landmark.state == STATIC
-                own = observation.sensor_covariance if static else observation.covariance
-                innovation_covariance = own + covariance
-                distance = float(innovation @ np.linalg.solve(innovation_covariance, innovation))
                 if landmark.state != TENTATIVE:
-                    mapped_distance[i, j] = distance
-                if distance > self.gate:
+                    mapped_distance[i, j] = distance[i, column]
+                if distance[i, column] > self.gate:
                     continue
                 # Negative log-likelihood, not bare Mahalanobis distance: otherwise a vague
                 # tentative (large covariance) steals detections from a well-known landmark.
-                likelihood_cost = distance + float(np.linalg.slogdet(innovation_covariance)[1])
+                likelihood_cost = distance[i, column] + log_det[i, column]
                 if observation.track_id is not None and observation.track_id in landmark.track_ids:
                     likelihood_cost += 2.0 * np.log(self.config.track_id_bonus)
                 cost[i, j] = likelihood_cost

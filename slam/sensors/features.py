@@ -13,7 +13,15 @@ from gtsam.symbol_shorthand import L, X
 from slam.config import DetectorConfig, SlamConfig
 from slam.frames import skew
 from slam.hull import planar_factor
-from slam.landmarks import AMBIGUOUS, MOVING, STATIC, Landmark, LandmarkBook, Observation
+from slam.landmarks import (
+    AMBIGUOUS,
+    MOVING,
+    STATIC,
+    Landmark,
+    LandmarkBook,
+    Observation,
+    mahalanobis,
+)
 from slam.measurements import Feature, FeatureArray
 from slam.merging import duplicate_pairs, same_object_factor
 from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
@@ -348,17 +356,26 @@ class FeatureSensor(Sensor):
         """The landmarks some observation could be, by the cheap conservative test (cached
         marginals, the pose's uncertainty counted on both sides) with a wide margin: only
         these are worth a joint marginal."""
-        reach = 4.0 * self.book.gate
-        kept = []
-        for landmark in landmarks:
-            mean, covariance = self._static_estimate(landmark)
-            for observation in observations:
-                offset = observation.position - mean
-                bound = covariance + observation.covariance
-                if offset @ np.linalg.solve(bound, offset) <= reach:
-                    kept.append(landmark)
-                    break
-        return kept
+        if not landmarks:
+            return []
+        bounds = [self._bounding_estimate(landmark) for landmark in landmarks]
+        means = np.array([mean for mean, _ in bounds])
+        covariances = np.array([covariance for _, covariance in bounds])
+        positions = np.array([o.position for o in observations])
+        observed = np.array([o.covariance for o in observations])
+        offsets = positions[None, :, :] - means[:, None, :]
+        distance = mahalanobis(offsets, covariances[:, None] + observed[None])
+        near = (distance <= 4.0 * self.book.gate).any(axis=1)
+        return [landmark for landmark, keep in zip(landmarks, near, strict=True) if keep]
+
+    def _bounding_estimate(self, landmark: Landmark) -> tuple[np.ndarray, np.ndarray]:
+        """The landmark's position and a covariance no smaller than its marginal: the cached
+        one however old (information only grows; a summary keeps its marginal). A landmark
+        seen long ago sits deep in the Bayes tree, where a fresh marginal costs tens of ms."""
+        cached = self._marginals.get(landmark.id)
+        if cached is None:
+            return self._static_estimate(landmark)
+        return self.graph.isam.calculateEstimatePoint3(L(landmark.id)), cached[2]
 
     def _relative_estimates(self, landmarks: list[Landmark], context: Context) -> dict:
         """Each landmark's position and the covariance of its offset from the vessel: from the
@@ -390,7 +407,14 @@ class FeatureSensor(Sensor):
             jacobian = np.hstack([rotation @ skew(rotation.T @ (mean - origin)), -rotation])
             cross = jacobian @ joint.at(pose_key, key)
             covariance = jacobian @ pose_covariance @ jacobian.T + cross + cross.T
-            covariance = covariance + joint.at(key, key)
+            marginal = joint.at(key, key)
+            # The joint holds each landmark's fresh marginal: the bound for reach tests.
+            self._marginals[landmark.id] = (
+                self.graph.updates,
+                len(landmark.factor_indices),
+                marginal,
+            )
+            covariance = covariance + marginal
             out[landmark.id] = (mean, 0.5 * (covariance + covariance.T))
         return out
 
