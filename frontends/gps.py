@@ -7,13 +7,15 @@ import logging
 from collections.abc import Callable, Iterator
 
 from frontends.nmea import NmeaAssembler
-from slam.measurements import GpsFix
+from slam.measurements import Attitude, GpsFix
 
 log = logging.getLogger(__name__)
 
 
 def run_gps(
-    lines: Iterator[str], sink: Callable[[GpsFix], None], assembler: NmeaAssembler | None = None
+    lines: Iterator[str],
+    sink: Callable[[GpsFix | Attitude], None],
+    assembler: NmeaAssembler | None = None,
 ) -> NmeaAssembler:
     """Parse `lines` until they end, handing each complete fix to `sink`."""
     assembler = assembler or NmeaAssembler()

@@ -30,8 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pynmea2
 from pynmea2.types.proprietary.ash import ASHRATT
+from scipy.spatial.transform import Rotation
 
-from slam.measurements import GpsFix
+from slam.measurements import Attitude, GpsFix
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,7 @@ class _Epoch:
     speed_mps: float | None = None
     course_deg: float | None = None
     ground_from_vtg: bool = False
+    attitude: pynmea2.ProprietarySentence | None = None  # PASHR: an INS's roll and pitch too
 
 
 @dataclass
@@ -75,6 +77,9 @@ class NmeaAssembler:
     uere: float = 3.0  # m, user equivalent range error for the HDOP fallback
     date: dt.date | None = None  # for receivers that send no RMC or ZDA
     declination_deg: float | None = None  # magnetic variation, east positive, for HDG
+    # The frame PASHR's roll, pitch and heading describe (an INS's): with one, each epoch's
+    # PASHR also comes out as an Attitude of it; None: PASHR gives the heading only.
+    attitude_frame_id: str | None = None
     counts: Counter = field(default_factory=Counter)
     sources: Counter = field(default_factory=Counter)  # covariance from "gst", "hdop", "fix_type"
     _date: dt.date | None = None
@@ -82,7 +87,7 @@ class NmeaAssembler:
     _last_time: dt.time | None = None
     _epoch: _Epoch | None = None
 
-    def feed(self, line: str) -> list[GpsFix]:
+    def feed(self, line: str) -> list[GpsFix | Attitude]:
         line = line.strip()
         if not line or line.startswith("#"):
             return []
@@ -104,7 +109,7 @@ class NmeaAssembler:
             self.counts["unparsable"] += 1
             return []
 
-    def flush(self) -> list[GpsFix]:
+    def flush(self) -> list[GpsFix | Attitude]:
         epoch, self._epoch = self._epoch, None
         try:
             return self._emit(epoch)
@@ -112,7 +117,7 @@ class NmeaAssembler:
             self.counts["unparsable"] += 1
             return []
 
-    def _take(self, sentence) -> list[GpsFix]:
+    def _take(self, sentence) -> list[GpsFix | Attitude]:
         if isinstance(sentence, pynmea2.ZDA) and sentence.year:
             self._dated(dt.date(int(sentence.year), int(sentence.month), int(sentence.day)))
         if isinstance(sentence, (pynmea2.VTG, pynmea2.HDT, THS, pynmea2.HDG, ASHRATT)):
@@ -154,6 +159,7 @@ class NmeaAssembler:
                 epoch.heading_deg = float(sentence.true_heading) % 360.0
                 accuracy = sentence.heading_accuracy
                 epoch.heading_sigma_deg = float(accuracy) if accuracy else None
+                epoch.attitude = sentence
         elif isinstance(sentence, pynmea2.HDG):
             self._take_magnetic(sentence, epoch)
         elif sentence.heading not in (None, ""):
@@ -174,7 +180,7 @@ class NmeaAssembler:
         epoch.speed_mps = float(knots) * KNOT
         epoch.course_deg = None if course in (None, "") else float(course) % 360.0
 
-    def _emit(self, epoch: _Epoch | None) -> list[GpsFix]:
+    def _emit(self, epoch: _Epoch | None) -> list[GpsFix | Attitude]:
         if epoch is None or epoch.gga is None:
             return []
         gga = epoch.gga
@@ -193,7 +199,9 @@ class NmeaAssembler:
         if epoch.magnetic is not None and epoch.heading_deg is None:
             epoch.heading_deg = self._true_heading(epoch.magnetic, gga, when)
         self.counts["fixes"] += 1
+        attitude = self._attitude(epoch.attitude, when.timestamp())
         return [
+            *attitude,
             GpsFix(
                 when.timestamp(),
                 self.frame_id,
@@ -207,8 +215,28 @@ class NmeaAssembler:
                 heading_sigma_deg=epoch.heading_sigma_deg,
                 speed_mps=epoch.speed_mps,
                 course_deg=epoch.course_deg,
-            )
+            ),
         ]
+
+    def _attitude(self, sentence, stamp: float) -> list[Attitude]:
+        """PASHR's attitude as an Attitude of `attitude_frame_id` (ENU, x forward, y left):
+        heading clockwise from true north, roll positive with port up, pitch with bow up (an
+        INS's forward-right-down axes), each with its accuracy (deg, 1 sigma)."""
+        if self.attitude_frame_id is None or sentence is None:
+            return []
+        if sentence.roll is None or sentence.pitch is None:
+            return []
+        rotation = Rotation.from_euler(
+            "ZYX",
+            [90.0 - float(sentence.true_heading), -float(sentence.pitch), float(sentence.roll)],
+            degrees=True,
+        )
+        sigmas = [sentence.roll_accuracy, sentence.pitch_accuracy, sentence.heading_accuracy]
+        covariance = None
+        if all(sigma for sigma in sigmas):
+            covariance = np.diag(np.radians([float(sigma) for sigma in sigmas]) ** 2)
+        self.counts["attitudes"] += 1
+        return [Attitude(stamp, self.attitude_frame_id, rotation.as_quat(), covariance)]
 
     def _covariance(self, epoch: _Epoch) -> np.ndarray:
         gst = epoch.gst

@@ -14,10 +14,12 @@ from functools import reduce
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from frontends.gps import run_gps
 from frontends.nmea import NmeaAssembler
 from frontends.sources import open_source
+from slam.measurements import Attitude, GpsFix
 from tests.daemon_harness import DaemonProcess, run_cli, wait_until
 from tests.shared_data import shared_file
 
@@ -250,3 +252,23 @@ def test_a_source_without_any_fix_is_an_error(tmp_path):
     assert done.returncode == 2
     assert "gave no GPS fix" in done.stderr and "unknown:GPGLC" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_pashr_attitude_is_the_ins_orientation(lines):
+    """PASHR's roll and pitch were dropped: with an attitude frame they come out as an Attitude
+    (heading 90 deg: bow east; roll +1 deg: port up; pitch -2 deg: bow down)."""
+    rmc, gga, gst = _epoch(lines)
+    pashr = _sentence("PASHR,003956.00,090.00,T,+01.00,-02.00,+00.00,0.100,0.100,0.200,2,1")
+    out = []
+    run_gps(iter([rmc, gga, pashr, gst]), out.append, NmeaAssembler(attitude_frame_id="imu_link"))
+    (attitude,) = [m for m in out if isinstance(m, Attitude)]
+    (fix,) = [m for m in out if isinstance(m, GpsFix)]
+    assert attitude.stamp == fix.stamp and attitude.frame_id == "imu_link"
+    rotation = Rotation.from_quat(attitude.quaternion_xyzw).as_matrix()  # base_link -> ENU
+    bow, port = rotation @ [1.0, 0.0, 0.0], rotation @ [0.0, 1.0, 0.0]
+    assert bow[0] > 0.99 and bow[2] == pytest.approx(-np.sin(np.radians(2.0)), abs=1e-9)
+    assert port[1] > 0.99 and port[2] == pytest.approx(np.sin(np.radians(1.0)), abs=1e-3)
+    sigmas = np.degrees(np.sqrt(np.diag(attitude.covariance)))
+    np.testing.assert_allclose(sigmas, [0.1, 0.1, 0.2])
+    # Without an attitude frame PASHR gives the heading only, as before.
+    assert all(isinstance(m, GpsFix) for m in _fixes([rmc, gga, pashr, gst])[0])

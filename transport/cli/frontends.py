@@ -38,7 +38,9 @@ def _stream(args: argparse.Namespace, key: str) -> RawStream:
 
 def gps_command(args: argparse.Namespace) -> None:
     config, lines, output = load_vessel(args.config), _lines(args), _output(args)
-    counts = gps_frontend(config, lines, output, args.uere, args.date, args.declination)
+    counts = gps_frontend(
+        config, lines, output, args.uere, args.date, args.declination, args.pashr_attitude
+    )
     print(json.dumps(counts))
 
 
@@ -123,6 +125,12 @@ def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
         "--declination",
         type=float,
         help="deg east, for a compass (HDG) without variation (default: WMM2025)",
+    )
+    gps.add_argument(
+        "--pashr-attitude",
+        action="store_true",
+        help="also send PASHR's roll, pitch and heading as the attitude of the config's "
+        "attitude frame (an INS in the receiver; default: PASHR gives the heading only)",
     )
     gps.set_defaults(run=gps_command)
 

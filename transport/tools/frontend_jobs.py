@@ -78,11 +78,17 @@ def gps_frontend(
     uere: float,
     date: dt.date | None = None,
     declination_deg: float | None = None,
+    pashr_attitude: bool = False,
 ) -> dict:
-    """NMEA 0183 -> GPS fixes (and heading). A source that gave no fix at all is an error, with
-    what it did give."""
+    """NMEA 0183 -> GPS fixes (and heading; with `pashr_attitude`, PASHR's attitude of the
+    config's attitude frame). A source that gave no fix at all is an error, with what it did
+    give."""
     assembler = NmeaAssembler(
-        frame_id=config.gps.frame_id, uere=uere, date=date, declination_deg=declination_deg
+        frame_id=config.gps.frame_id,
+        uere=uere,
+        date=date,
+        declination_deg=declination_deg,
+        attitude_frame_id=config.attitude.frame_id if pashr_attitude else None,
     )
     source = open_source(lines.source, timeout=lines.idle_timeout)
     pacer = Pacer(lines.pace)
