@@ -233,13 +233,16 @@ def _field_section(fields: list[dict]) -> list[str]:
         "every 10th detection frame): the whole map as before, or its changes since the last "
         "snapshot (`slam.live.MapSender`: new, moved over 1 cm, gone), as it is now sent.",
         "",
-        "Not measured: a 1,000-buoy field (`buoy_field(1000)`). Before the association "
-        "changes of docs/landmarks.md it had not finished after 35 CPU-minutes (py-spy: "
-        "landmark marginal refreshes for association, iSAM2 updates on a landmark-dense Bayes "
-        "tree). A sampled 150-buoy run since spent half its time in the simulator's detection "
-        "generation and a fifth in association's joint marginals, which are now taken for the "
-        "candidates in reach only and kept per update; a bounded graph (fixed-lag) is open "
-        "work.",
+        "Not measured whole: a 1,000-buoy field (`buoy_field(1000)`, a 1,580 s survey). "
+        "Profiled over its first 200 s of replay (cProfile, one core): before the batched "
+        "association it reached 189 s of the mission, 47 s of it in single landmark marginals "
+        "for the reach test and 72 s in joint marginals; with the reach test on cached "
+        "marginals and every pair's distance in one solve, 224 s of the mission, 161 of the "
+        "206 s in `jointMarginalCovariance` (117 ms a call: landmarks seen on the previous "
+        "survey line sit deep in a landmark-dense Bayes tree, and any marginal there costs "
+        "tens of ms; a pose-pose joint to carry an older one forward cost 37 ms, no saving). "
+        "With a 120 s window it reached 341 s. Open: marginals that do not walk the tree per "
+        "frame.",
         "",
     ]
     return lines
