@@ -66,9 +66,21 @@ class DaemonConfig(StrictModel):
     checkpoints_kept: int = Field(2, ge=1)
 
 
+class Ros2Config(StrictModel):
+    """ROS 2 topics the daemon takes as inputs, as zenoh-bridge-ros2dds routes them: each on the
+    key of its name without the leading slash, under the bridge's `namespace` if it has one, as
+    plain CDR (docs/ros2.md). Example: `topics = {"/fix" = "gps", "/imu/data" = "imu"}`."""
+
+    namespace: str = ""  # the bridge's --namespace
+    topics: dict[str, Literal["gps", "imu", "odometry"]] = Field(default_factory=dict)
+    # ROS frame_id -> the vessel's frame (a frame_id not listed is taken as the vessel's own)
+    frames: dict[str, str] = Field(default_factory=dict)
+
+
 class ServiceConfig(SlamConfig):
     """Everything one vessel's daemon or replay needs: the estimator's sections and the
     service's."""
 
     zenoh: ZenohConfig = ZenohConfig()
     daemon: DaemonConfig = DaemonConfig()
+    ros2: Ros2Config = Ros2Config()

@@ -28,6 +28,7 @@ from slam.live import LiveMap
 from slam.measurements import Decision
 from slam.sensors import KINDS
 from slam.validation import DUPLICATE
+from transport.ros2 import messages as ros2
 from transport.service.config import ServiceConfig
 from transport.service.duplicates import RecentMessages
 from transport.service.estimator_process import EstimatorProcess, percentiles, segment_paths
@@ -82,6 +83,12 @@ class Daemon:
     def __init__(self, config: ServiceConfig, data_dir: Path | None = None) -> None:
         self.config = config
         self.prefix = config.daemon.prefix.rstrip("/")
+        # ROS 2 topics as zenoh-bridge-ros2dds routes them: key -> input kind (transport.ros2)
+        self._ros_topics = {
+            ros2.bridge_key(topic, config.ros2.namespace): kind
+            for topic, kind in config.ros2.topics.items()
+        }
+        self._ros_frames = config.ros2.frames
         self.data_dir = Path(data_dir or config.daemon.data_dir)
         self.live = LiveMap(config)
         self.entries = EntryCache()  # static landmarks' entries, made again when they change
@@ -197,6 +204,7 @@ class Daemon:
             subscribers = [
                 session.declare_subscriber(f"{self.prefix}/{root}/**", on_sample) for root in roots
             ]
+            subscribers += [session.declare_subscriber(key, on_sample) for key in self._ros_topics]
             queryables = [
                 session.declare_queryable(f"{key}/{kind}", self._on_query(kind))
                 for kind in ("pose", "map", "obstacles", "graph", "status")
@@ -352,10 +360,18 @@ class Daemon:
         self.max_depth = max(self.max_depth, self.inputs.qsize() + 1)
         self.counts["received"] += 1
         try:
-            message = self._decode(item)
+            if item.key in self._ros_topics:
+                messages = ros2.decode(item.payload, self._ros_topics[item.key], self._ros_frames)
+            else:
+                messages = [self._decode(item)]
         except SchemaError as error:
             self._diagnose(item.key, item.received, "invalid_message", str(error), error.field)
             return
+        for message in messages:
+            self._take(item, message)
+
+    def _take(self, item: Input, message: Message) -> None:
+        """One decoded input message: deduplicated, recorded, admitted, sent on."""
         encoded, stamp = encode(message), capture_stamp(message)  # once: dedup and recording
         if self._recent.seen_before(item.key, encoded, stamp):
             detail = f"the same {message.schema_} message at {stamp:.6f} came before"

@@ -1,0 +1,159 @@
+"""ROS 2 driver messages over Zenoh (zenoh-bridge-ros2dds keys, plain CDR) as daemon inputs:
+NavSatFix, Imu and Odometry decoded with rosbags' typestore, bad CDR diagnosed as bad JSON is."""
+
+import numpy as np
+import pytest
+
+from slam.measurements import Attitude, GpsFix, ImuSample, Odometry
+from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
+from tests.factories import vessel
+from transport.ros2.messages import bridge_key, decode, encode, typestore
+from transport.service.client import SlamClient
+from transport.service.configfile import dump_toml
+from transport.wire.schema import SchemaError, to_measurements
+
+STAMP = 1_760_000_000
+
+
+def _types():
+    return typestore().types
+
+
+def _header(seconds: float, frame: str):
+    types = _types()
+    time = types["builtin_interfaces/msg/Time"](
+        sec=int(seconds), nanosec=round((seconds % 1) * 1e9)
+    )
+    return types["std_msgs/msg/Header"](stamp=time, frame_id=frame)
+
+
+def navsatfix(seconds: float, frame="gps", covariance_type=2, altitude=12.5, status=0):
+    types = _types()
+    return types["sensor_msgs/msg/NavSatFix"](
+        header=_header(seconds, frame),
+        status=types["sensor_msgs/msg/NavSatStatus"](status=status, service=1),
+        latitude=59.9,
+        longitude=10.7,
+        altitude=altitude,
+        position_covariance=np.array([0.04, 0.01, 0.0, 0.01, 0.09, 0.0, 0.0, 0.0, 0.25]),
+        position_covariance_type=covariance_type,
+    )
+
+
+def imu(seconds: float, orientation_covariance=None):
+    types = _types()
+    vector, quaternion = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Quaternion"]
+    covariance = np.diag([1e-4, 1e-4, 4e-4]).ravel()
+    return types["sensor_msgs/msg/Imu"](
+        header=_header(seconds, "imu"),
+        orientation=quaternion(x=0.0, y=0.0, z=np.sin(0.25), w=np.cos(0.25)),
+        orientation_covariance=covariance
+        if orientation_covariance is None
+        else orientation_covariance,
+        angular_velocity=vector(x=0.01, y=0.0, z=0.1),
+        angular_velocity_covariance=np.zeros(9),
+        linear_acceleration=vector(x=0.2, y=0.0, z=9.81),
+        linear_acceleration_covariance=np.zeros(9),
+    )
+
+
+def odometry(seconds: float):
+    types = _types()
+    point, quaternion = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Quaternion"]
+    vector = types["geometry_msgs/msg/Vector3"]
+    pose = types["geometry_msgs/msg/Pose"](
+        position=point(x=1.0, y=2.0, z=0.0), orientation=quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+    )
+    twist = types["geometry_msgs/msg/Twist"](
+        linear=vector(x=1.5, y=0.0, z=0.0), angular=vector(x=0.0, y=0.0, z=0.05)
+    )
+    covariance = np.diag([0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-3]).ravel()
+    return types["nav_msgs/msg/Odometry"](
+        header=_header(seconds, "odom"),
+        child_frame_id="base_link",
+        pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=covariance),
+        twist=types["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=covariance),
+    )
+
+
+def _measurements(ros, kind: str, frames=None):
+    messages = decode(encode(ros, kind), kind, frames or {})
+    return [m for message in messages for m in to_measurements(message)]
+
+
+def test_navsatfix_its_covariance_types_and_frames():
+    (fix,) = _measurements(navsatfix(STAMP + 0.25), "gps", {"gps": "gps_antenna"})
+    assert isinstance(fix, GpsFix) and fix.frame_id == "gps_antenna"
+    assert fix.stamp == pytest.approx(STAMP + 0.25, abs=1e-6)  # header.stamp: capture time
+    assert (fix.latitude_deg, fix.longitude_deg, fix.altitude_m) == (59.9, 10.7, 12.5)
+    np.testing.assert_allclose(fix.covariance, np.diag([0.04, 0.09, 0.25]))  # diagonal known
+    (known,) = _measurements(navsatfix(STAMP, covariance_type=3), "gps")
+    assert known.covariance[0, 1] == pytest.approx(0.01)  # known: taken whole
+    (unknown,) = _measurements(navsatfix(STAMP, covariance_type=0), "gps")
+    assert unknown.covariance is None  # unknown: the estimator's default, not zeros
+    (no_altitude,) = _measurements(navsatfix(STAMP, altitude=float("nan")), "gps")
+    assert no_altitude.altitude_m == 0.0 and no_altitude.covariance[2, 2] == 100.0
+    (no_fix,) = _measurements(navsatfix(STAMP, status=-1), "gps")
+    assert no_fix.fix_type == 0
+
+
+def test_imu_orientation_is_an_attitude_when_its_covariance_says_so():
+    sample, attitude = _measurements(imu(STAMP), "imu")
+    assert isinstance(sample, ImuSample) and isinstance(attitude, Attitude)
+    np.testing.assert_allclose(sample.accel, [0.2, 0.0, 9.81])
+    np.testing.assert_allclose(attitude.quaternion_xyzw, [0, 0, np.sin(0.25), np.cos(0.25)])
+    no_orientation = np.array([-1.0, *np.zeros(8)])
+    assert [type(m) for m in _measurements(imu(STAMP, no_orientation), "imu")] == [ImuSample]
+
+
+def test_odometry_pose_and_twist():
+    (odom,) = _measurements(odometry(STAMP), "odometry")
+    assert isinstance(odom, Odometry) and (odom.frame_id, odom.child_frame_id) == (
+        "odom",
+        "base_link",
+    )
+    np.testing.assert_allclose(odom.position, [1.0, 2.0, 0.0])
+    np.testing.assert_allclose(odom.linear_velocity, [1.5, 0.0, 0.0])
+    assert odom.pose_covariance[5, 5] == pytest.approx(1e-3)
+
+
+def test_bad_cdr_is_a_schema_error():
+    with pytest.raises(SchemaError, match="not a CDR sensor_msgs/msg/NavSatFix"):
+        decode(b"\x00\x01\x00\x00garbage", "gps", {})
+    assert bridge_key("/imu/data") == "imu/data" and bridge_key("/fix", "/boat") == "boat/fix"
+
+
+@pytest.mark.slow
+def test_daemon_takes_ros2_topics_from_the_bridge(tmp_path):
+    """NavSatFix on `fix` and Imu on `imu/data`, published as zenoh-bridge-ros2dds does: both
+    taken (and recorded as asv-slam messages); a payload that is no CDR is diagnosed."""
+    config = vessel()
+    ros = config.ros2.model_copy(
+        update={
+            "topics": {"/fix": "gps", "/imu/data": "imu"},
+            "frames": {"gps": "gps_antenna", "imu": "imu_link"},
+        }
+    )
+    path = tmp_path / "ros2.toml"
+    path.write_text(dump_toml(config.model_copy(update={"ros2": ros})))
+    with (
+        DaemonProcess(tmp_path / "data", config=str(path)).start() as daemon,
+        SlamClient([daemon.endpoint], "asv/nautilus") as publisher,
+    ):
+        diagnostics, subscription = listen_diagnostics(daemon, publisher)
+        before = daemon.client.status()["daemon"]["counts"].get("accepted", 0)
+        for step in range(20):
+            publisher.session.put("imu/data", encode(imu(STAMP + 0.01 * step), "imu"))
+        publisher.session.put("fix", encode(navsatfix(STAMP + 0.2), "gps"))
+        publisher.session.put("fix", b"\x00\x01\x00\x00garbage")
+        wait_until(
+            lambda: daemon.client.status()["daemon"]["counts"].get("accepted", 0) >= before + 41,
+            30,
+            "20 IMU samples with their attitude and one fix taken",
+        )
+        wait_until(lambda: any(d["key"] == "fix" for d in diagnostics), 10, "the bad CDR diagnosed")
+        (bad,) = [d for d in diagnostics if d["key"] == "fix"]
+        assert bad["reason"] == "invalid_message" and "not a CDR" in bad["detail"]
+        subscription.undeclare()
+    recorded = "".join(p.read_text() for p in (tmp_path / "data").glob("recording-*.jsonl"))
+    assert "asv.gps_fix/1" in recorded and "asv.attitude/1" in recorded

@@ -1,0 +1,140 @@
+"""ROS 2 driver messages as asv-slam inputs: CDR payloads (as zenoh-bridge-ros2dds carries them:
+plain CDR with its 4-byte encapsulation header) decoded with rosbags' typestore, no ROS install.
+
+sensor_msgs/NavSatFix becomes a GPS fix, sensor_msgs/Imu an IMU sample (and an attitude when its
+orientation covariance says the orientation is valid), nav_msgs/Odometry an odometry message.
+`header.stamp` is the capture time; `header.frame_id` maps to one of the vessel's frames through
+the config's `ros2.frames` (else it is taken as one). What is not a valid CDR message of the
+topic's type is a `SchemaError`, as bad JSON is: an `invalid_message` diagnostic.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from functools import cache
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+
+from slam.measurements import Attitude, GpsFix, ImuSample, Measurement, Odometry
+from transport.wire.schema import Message, SchemaError, from_measurement
+
+# sensor_msgs/NavSatStatus -> NMEA fix quality: no fix, single, SBAS, ground-based augmentation.
+FIX_TYPES = {-1: 0, 0: 1, 1: 2, 2: 2}
+UNKNOWN_ALTITUDE_SIGMA = 10.0  # m, for a NavSatFix without altitude (NaN)
+
+
+@cache
+def typestore():
+    """The ROS 2 Humble message definitions (rosbags ships them; no ROS install)."""
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def decode(payload: bytes, kind: str, frames: Mapping[str, str]) -> list[Message]:
+    """One CDR payload of the topic's `kind` (gps, imu, odometry) -> asv-slam input messages."""
+    type_name = TYPES[kind]
+    try:
+        ros = typestore().deserialize_cdr(payload, type_name)
+    except Exception as error:  # rosbags raises what its parser meets: a short or bad buffer
+        raise SchemaError("payload", f"not a CDR {type_name}: {error}") from None
+    measurements = CONVERTERS[kind](ros, frames)
+    try:
+        return [from_measurement(measurement) for measurement in measurements]
+    except ValueError as error:
+        raise SchemaError(type_name, str(error)) from None
+
+
+def encode(message, kind: str) -> bytes:
+    """A rosbags message object of `kind`'s type as CDR (for tests and tools)."""
+    return bytes(typestore().serialize_cdr(message, TYPES[kind]))
+
+
+def _stamp(header) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _frame(header, frames: Mapping[str, str]) -> str:
+    return frames.get(header.frame_id, header.frame_id)
+
+
+def _fix(ros, frames: Mapping[str, str]) -> list[Measurement]:
+    """NavSatFix: its covariance is ENU (m^2) already; its type says how far to trust it:
+    unknown (None: the estimator's default), approximated or known (taken whole), diagonal known
+    (its diagonal)."""
+    covariance = np.asarray(ros.position_covariance, dtype=float).reshape(3, 3)
+    kind = int(ros.position_covariance_type)
+    if kind == ros.COVARIANCE_TYPE_UNKNOWN:
+        covariance = None
+    elif kind == ros.COVARIANCE_TYPE_DIAGONAL_KNOWN:
+        covariance = np.diag(np.diag(covariance))
+    altitude = float(ros.altitude)
+    if not np.isfinite(altitude):  # no altitude: unknown, not 0
+        altitude = 0.0
+        if covariance is not None:
+            covariance = covariance.copy()
+            covariance[2, 2] = UNKNOWN_ALTITUDE_SIGMA**2
+    fix = GpsFix(
+        _stamp(ros.header),
+        _frame(ros.header, frames),
+        float(ros.latitude),
+        float(ros.longitude),
+        altitude,
+        covariance,
+        FIX_TYPES.get(int(ros.status.status), 0),
+    )
+    return [fix]
+
+
+def _imu(ros, frames: Mapping[str, str]) -> list[Measurement]:
+    """Imu: specific force and rate (REP-145: gravity not removed); its orientation (ENU, as
+    REP-103 has it) as an AHRS attitude unless orientation_covariance[0] is -1 ("no
+    orientation"); an all-zero covariance is "unknown": the configured one."""
+    stamp, frame = _stamp(ros.header), _frame(ros.header, frames)
+    accel = ros.linear_acceleration
+    rate = ros.angular_velocity
+    out: list[Measurement] = [
+        ImuSample(
+            stamp, frame, np.array([accel.x, accel.y, accel.z]), np.array([rate.x, rate.y, rate.z])
+        )
+    ]
+    covariance = np.asarray(ros.orientation_covariance, dtype=float).reshape(3, 3)
+    if covariance[0, 0] != -1.0:
+        q = ros.orientation
+        known = covariance if np.any(covariance) else None
+        out.append(Attitude(stamp, frame, np.array([q.x, q.y, q.z, q.w]), known))
+    return out
+
+
+def _odometry(ros, frames: Mapping[str, str]) -> list[Measurement]:
+    """Odometry: the pose of child_frame_id in header.frame_id and its twist in the child frame,
+    each with its 6x6 covariance (x y z rx ry rz, as ours)."""
+    pose, twist = ros.pose.pose, ros.twist.twist
+    odometry = Odometry(
+        _stamp(ros.header),
+        _frame(ros.header, frames),
+        frames.get(ros.child_frame_id, ros.child_frame_id),
+        position=np.array([pose.position.x, pose.position.y, pose.position.z]),
+        quaternion_xyzw=np.array(
+            [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
+        ),
+        pose_covariance=np.asarray(ros.pose.covariance, dtype=float).reshape(6, 6),
+        linear_velocity=np.array([twist.linear.x, twist.linear.y, twist.linear.z]),
+        angular_velocity=np.array([twist.angular.x, twist.angular.y, twist.angular.z]),
+        twist_covariance=np.asarray(ros.twist.covariance, dtype=float).reshape(6, 6),
+    )
+    return [odometry]
+
+
+TYPES = {
+    "gps": "sensor_msgs/msg/NavSatFix",
+    "imu": "sensor_msgs/msg/Imu",
+    "odometry": "nav_msgs/msg/Odometry",
+}
+CONVERTERS: dict[str, Callable] = {"gps": _fix, "imu": _imu, "odometry": _odometry}
+
+
+def bridge_key(topic: str, namespace: str = "") -> str:
+    """The Zenoh key zenoh-bridge-ros2dds routes a topic on: its name without the leading slash,
+    under the bridge's namespace if it has one (`/fix`, namespace `/boat`: `boat/fix`)."""
+    parts = [namespace.strip("/"), topic.strip("/")]
+    return "/".join(part for part in parts if part)
