@@ -7,7 +7,7 @@ import pytest
 from slam.measurements import Attitude, GpsFix, ImuSample, Odometry
 from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
 from tests.factories import vessel
-from transport.ros2.messages import bridge_key, decode, encode, typestore
+from transport.ros2.messages import bridge_key, decode, encode, rmw_zenoh_key, typestore
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
 from transport.wire.schema import SchemaError, to_measurements
@@ -123,17 +123,37 @@ def test_bad_cdr_is_a_schema_error():
     assert bridge_key("/imu/data") == "imu/data" and bridge_key("/fix", "/boat") == "boat/fix"
 
 
+def test_rmw_zenoh_keys_carry_the_rep_2016_type_hash():
+    """Checked against hashes published in ROS 2 sources: std_msgs/String in rmw_zenoh's design
+    document, sensor_msgs/NavSatFix in the golden-hash checks of ROS 2 message packages."""
+    string = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+    assert typestore().hash_rihs01("std_msgs/msg/String") == string
+    navsatfix_hash = "RIHS01_62223ab3fe210a15976021da7afddc9e200dc9ec75231c1b6a557fc598a65404"
+    assert (
+        rmw_zenoh_key("/fix", "gps") == f"0/fix/sensor_msgs::msg::dds_::NavSatFix_/{navsatfix_hash}"
+    )
+    assert rmw_zenoh_key("/imu/data", "imu", domain_id=3).startswith(
+        "3/imu/data/sensor_msgs::msg::dds_::Imu_/RIHS01_"
+    )
+
+
 @pytest.mark.slow
-def test_daemon_takes_ros2_topics_from_the_bridge(tmp_path):
-    """NavSatFix on `fix` and Imu on `imu/data`, published as zenoh-bridge-ros2dds does: both
-    taken (and recorded as asv-slam messages); a payload that is no CDR is diagnosed."""
+@pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
+def test_daemon_takes_ros2_topics(tmp_path, keys):
+    """NavSatFix on /fix and Imu on /imu/data, published on the keys of zenoh-bridge-ros2dds or
+    rmw_zenoh: both taken (and recorded as asv-slam messages); a payload that is no CDR is
+    diagnosed."""
     config = vessel()
     ros = config.ros2.model_copy(
         update={
+            "keys": keys,
             "topics": {"/fix": "gps", "/imu/data": "imu"},
             "frames": {"gps": "gps_antenna", "imu": "imu_link"},
         }
     )
+    fix_key, imu_key = ("fix", "imu/data")
+    if keys == "rmw_zenoh":
+        fix_key, imu_key = rmw_zenoh_key("/fix", "gps"), rmw_zenoh_key("/imu/data", "imu")
     path = tmp_path / "ros2.toml"
     path.write_text(dump_toml(config.model_copy(update={"ros2": ros})))
     with (
@@ -143,16 +163,18 @@ def test_daemon_takes_ros2_topics_from_the_bridge(tmp_path):
         diagnostics, subscription = listen_diagnostics(daemon, publisher)
         before = daemon.client.status()["daemon"]["counts"].get("accepted", 0)
         for step in range(20):
-            publisher.session.put("imu/data", encode(imu(STAMP + 0.01 * step), "imu"))
-        publisher.session.put("fix", encode(navsatfix(STAMP + 0.2), "gps"))
-        publisher.session.put("fix", b"\x00\x01\x00\x00garbage")
+            publisher.session.put(imu_key, encode(imu(STAMP + 0.01 * step), "imu"))
+        publisher.session.put(fix_key, encode(navsatfix(STAMP + 0.2), "gps"))
+        publisher.session.put(fix_key, b"\x00\x01\x00\x00garbage")
         wait_until(
             lambda: daemon.client.status()["daemon"]["counts"].get("accepted", 0) >= before + 41,
             30,
             "20 IMU samples with their attitude and one fix taken",
         )
-        wait_until(lambda: any(d["key"] == "fix" for d in diagnostics), 10, "the bad CDR diagnosed")
-        (bad,) = [d for d in diagnostics if d["key"] == "fix"]
+        wait_until(
+            lambda: any(d["key"] == fix_key for d in diagnostics), 10, "the bad CDR diagnosed"
+        )
+        (bad,) = [d for d in diagnostics if d["key"] == fix_key]
         assert bad["reason"] == "invalid_message" and "not a CDR" in bad["detail"]
         subscription.undeclare()
     recorded = "".join(p.read_text() for p in (tmp_path / "data").glob("recording-*.jsonl"))

@@ -67,11 +67,14 @@ class DaemonConfig(StrictModel):
 
 
 class Ros2Config(StrictModel):
-    """ROS 2 topics the daemon takes as inputs, as zenoh-bridge-ros2dds routes them: each on the
-    key of its name without the leading slash, under the bridge's `namespace` if it has one, as
-    plain CDR (docs/ros2.md). Example: `topics = {"/fix" = "gps", "/imu/data" = "imu"}`."""
+    """ROS 2 topics the daemon takes as inputs, as CDR (docs/ros2.md), on the keys of one of two
+    conventions: zenoh-bridge-ros2dds (`bridge`: the topic's name without the leading slash,
+    under the bridge's `namespace` if it has one) or rmw_zenoh (`<domain_id>/<topic>/<DDS
+    type>/<type hash>`). Example: `topics = {"/fix" = "gps", "/imu/data" = "imu"}`."""
 
+    keys: Literal["bridge", "rmw_zenoh"] = "bridge"
     namespace: str = ""  # the bridge's --namespace
+    domain_id: int = Field(0, ge=0, le=232)  # ROS_DOMAIN_ID, for rmw_zenoh
     topics: dict[str, Literal["gps", "imu", "odometry"]] = Field(default_factory=dict)
     # ROS frame_id -> the vessel's frame (a frame_id not listed is taken as the vessel's own)
     frames: dict[str, str] = Field(default_factory=dict)

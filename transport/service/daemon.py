@@ -83,11 +83,8 @@ class Daemon:
     def __init__(self, config: ServiceConfig, data_dir: Path | None = None) -> None:
         self.config = config
         self.prefix = config.daemon.prefix.rstrip("/")
-        # ROS 2 topics as zenoh-bridge-ros2dds routes them: key -> input kind (transport.ros2)
-        self._ros_topics = {
-            ros2.bridge_key(topic, config.ros2.namespace): kind
-            for topic, kind in config.ros2.topics.items()
-        }
+        # ROS 2 topics (zenoh-bridge-ros2dds or rmw_zenoh keys): key -> input kind
+        self._ros_topics = ros2.topic_keys(config)
         self._ros_frames = config.ros2.frames
         self.data_dir = Path(data_dir or config.daemon.data_dir)
         self.live = LiveMap(config)
