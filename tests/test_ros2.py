@@ -1,15 +1,22 @@
 """ROS 2 driver messages over Zenoh (zenoh-bridge-ros2dds keys, plain CDR) as daemon inputs:
 NavSatFix, Imu and Odometry decoded with rosbags' typestore, bad CDR diagnosed as bad JSON is."""
 
+import dataclasses
+
 import numpy as np
 import pytest
+from rosbags.rosbag2 import StoragePlugin, Writer
 
+from slam.errors import SlamError
+from slam.estimator import Estimator
 from slam.measurements import Attitude, GpsFix, ImuSample, Odometry
 from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
-from tests.factories import vessel
+from tests.factories import scenario, simulate, vessel, with_sensors
 from transport.ros2.messages import bridge_key, decode, encode, rmw_zenoh_key, typestore
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
+from transport.tools.bag_import import import_bag
+from transport.tools.replay import run_recording
 from transport.wire.schema import SchemaError, to_measurements
 
 STAMP = 1_760_000_000
@@ -179,3 +186,60 @@ def test_daemon_takes_ros2_topics(tmp_path, keys):
         subscription.undeclare()
     recorded = "".join(p.read_text() for p in (tmp_path / "data").glob("recording-*.jsonl"))
     assert "asv.gps_fix/1" in recorded and "asv.attitude/1" in recorded
+
+
+def _bag_of(run, path, storage) -> None:
+    """The run's fixes and IMU samples as a rosbag2 of NavSatFix and Imu (no orientation)."""
+    types, none = _types(), np.array([-1.0, *np.zeros(8)])
+    with Writer(path, version=8, storage_plugin=storage) as writer:
+        fix = writer.add_connection("/fix", "sensor_msgs/msg/NavSatFix", typestore=typestore())
+        imu_topic = writer.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=typestore())
+        vector = types["geometry_msgs/msg/Vector3"]
+        for m in run.measurements:
+            if isinstance(m, GpsFix):
+                ros = navsatfix(m.stamp, m.frame_id, covariance_type=3, altitude=m.altitude_m)
+                ros.latitude, ros.longitude = m.latitude_deg, m.longitude_deg
+                ros.position_covariance = m.covariance.ravel()
+                writer.write(fix, round(m.stamp * 1e9), encode(ros, "gps"))
+            elif isinstance(m, ImuSample):
+                ros = imu(m.stamp, none)
+                ros.header.frame_id = m.frame_id
+                ros.linear_acceleration, ros.angular_velocity = vector(*m.accel), vector(*m.gyro)
+                writer.write(imu_topic, round(m.stamp * 1e9), encode(ros, "imu"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("storage", [StoragePlugin.SQLITE3, StoragePlugin.MCAP], ids=str)
+def test_a_bag_imported_replays_as_its_measurements(tmp_path, storage):
+    """`slam import` on a rosbag2 (sqlite3 or MCAP) of a simulated run's fixes and IMU samples,
+    then `slam replay`: the estimate of the same measurements taken directly, to a millimetre."""
+    run = simulate(scenario(legs=scenario().legs[:2]))
+    config = with_sensors(vessel(), attitude=False)
+    ros = config.ros2.model_copy(update={"topics": {"/fix": "gps", "/imu": "imu"}})
+    config = config.model_copy(update={"ros2": ros})
+    _bag_of(run, tmp_path / "bag", storage)
+    counts = import_bag(tmp_path / "bag", tmp_path / "recording.jsonl", config)
+    fixes = sum(isinstance(m, GpsFix) for m in run.measurements)
+    assert counts["messages"]["/fix"] == fixes and not counts["topics_missing"]
+    imported = run_recording(tmp_path / "recording.jsonl", config).estimator
+    direct = Estimator(config)
+    for m in run.measurements:
+        if isinstance(m, GpsFix):  # what a NavSatFix carries of it
+            m = dataclasses.replace(m, satellites=0, speed_mps=None, course_deg=None)
+        if isinstance(m, GpsFix | ImuSample):
+            direct.add(m)
+    direct.flush()
+    ours = np.array([p.translation() for _, p in imported.trajectory()])
+    theirs = np.array([p.translation() for _, p in direct.trajectory()])
+    assert ours.shape == theirs.shape and len(ours) > 50
+    assert np.abs(ours - theirs).max() < 1e-3
+
+
+def test_import_of_what_is_no_bag_is_a_one_line_error(tmp_path):
+    config = vessel().model_copy(
+        update={"ros2": vessel().ros2.model_copy(update={"topics": {"/fix": "gps"}})}
+    )
+    with pytest.raises(SlamError, match="not a readable ROS bag"):
+        import_bag(tmp_path / "missing", tmp_path / "out.jsonl", config)
+    with pytest.raises(SlamError, match="no topics to import"):
+        import_bag(tmp_path / "missing", tmp_path / "out.jsonl", vessel())

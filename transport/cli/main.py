@@ -24,6 +24,7 @@ from transport.service.config import ServiceConfig
 from transport.service.configfile import dump_toml, load_vessel
 from transport.service.daemon import Daemon
 from transport.service.logs import configure_logging, json_stderr
+from transport.tools.bag_import import import_bag
 from transport.tools.demo import run_demo
 from transport.tools.replay import replay
 from transport.tools.simulate import load_scenario, scenario_names, simulate
@@ -58,6 +59,11 @@ def _replay_command(args: argparse.Namespace) -> None:
         f"{len(result.summary['refusals'])} refusals, "
         f"{timings['speed_vs_real_time']:.1f}x real time -> {args.out}"
     )
+
+
+def _import_command(args: argparse.Namespace) -> None:
+    counts = import_bag(Path(args.bag), Path(args.out), load_vessel(args.config))
+    print(json.dumps(counts))
 
 
 def _demo_command(args: argparse.Namespace) -> None:
@@ -192,6 +198,14 @@ def _add_offline_parsers(verbs) -> None:
         help="also write trajectory_at_fixes.tum: the smoothed trajectory at every used fix",
     )
     rep.set_defaults(run=_replay_command)
+
+    bag = verbs.add_parser(
+        "import", help="a ROS bag (rosbag2 sqlite3 or MCAP, ROS 1) -> a recording, by [ros2] topics"
+    )
+    bag.add_argument("bag", help="the bag (a rosbag2 folder, or a ROS 1 .bag file)")
+    bag.add_argument("--out", required=True, help="the recording to write (.jsonl)")
+    bag.add_argument("--config", required=True, help="vessel config with the [ros2] topic map")
+    bag.set_defaults(run=_import_command)
 
     render = verbs.add_parser("render", help="draw a map.json to PNG and SVG")
     render.add_argument("map")

@@ -37,11 +37,17 @@ def decode(payload: bytes, kind: str, frames: Mapping[str, str]) -> list[Message
         ros = typestore().deserialize_cdr(payload, type_name)
     except Exception as error:  # rosbags raises what its parser meets: a short or bad buffer
         raise SchemaError("payload", f"not a CDR {type_name}: {error}") from None
+    return convert(ros, kind, frames)
+
+
+def convert(ros, kind: str, frames: Mapping[str, str]) -> list[Message]:
+    """A deserialized ROS message of `kind`'s type (from CDR, or from a bag) -> input messages;
+    what the wire schema refuses (a latitude past the pole) is a `SchemaError`."""
     measurements = CONVERTERS[kind](ros, frames)
     try:
         return [from_measurement(measurement) for measurement in measurements]
     except ValueError as error:
-        raise SchemaError(type_name, str(error)) from None
+        raise SchemaError(TYPES[kind], str(error)) from None
 
 
 def encode(message, kind: str) -> bytes:
