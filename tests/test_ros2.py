@@ -7,12 +7,22 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from benchmarks.reliability_bench import harbor_recording
 from slam.errors import SlamError
 from slam.estimator import Estimator
 from slam.measurements import Attitude, GpsFix, ImuSample, Odometry
 from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
 from tests.factories import scenario, simulate, vessel, with_sensors
-from transport.ros2.messages import bridge_key, decode, encode, rmw_zenoh_key, typestore
+from transport.ros2.messages import (
+    TYPES,
+    bridge_key,
+    decode,
+    encode,
+    key_of,
+    rmw_zenoh_key,
+    typestore,
+)
+from transport.ros2.outputs import OUTPUT_TYPES
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
 from transport.tools.bag_import import import_bag
@@ -137,9 +147,10 @@ def test_rmw_zenoh_keys_carry_the_rep_2016_type_hash():
     assert typestore().hash_rihs01("std_msgs/msg/String") == string
     navsatfix_hash = "RIHS01_62223ab3fe210a15976021da7afddc9e200dc9ec75231c1b6a557fc598a65404"
     assert (
-        rmw_zenoh_key("/fix", "gps") == f"0/fix/sensor_msgs::msg::dds_::NavSatFix_/{navsatfix_hash}"
+        rmw_zenoh_key("/fix", TYPES["gps"])
+        == f"0/fix/sensor_msgs::msg::dds_::NavSatFix_/{navsatfix_hash}"
     )
-    assert rmw_zenoh_key("/imu/data", "imu", domain_id=3).startswith(
+    assert rmw_zenoh_key("/imu/data", TYPES["imu"], domain_id=3).startswith(
         "3/imu/data/sensor_msgs::msg::dds_::Imu_/RIHS01_"
     )
 
@@ -160,7 +171,10 @@ def test_daemon_takes_ros2_topics(tmp_path, keys):
     )
     fix_key, imu_key = ("fix", "imu/data")
     if keys == "rmw_zenoh":
-        fix_key, imu_key = rmw_zenoh_key("/fix", "gps"), rmw_zenoh_key("/imu/data", "imu")
+        fix_key, imu_key = (
+            rmw_zenoh_key("/fix", TYPES["gps"]),
+            rmw_zenoh_key("/imu/data", TYPES["imu"]),
+        )
     path = tmp_path / "ros2.toml"
     path.write_text(dump_toml(config.model_copy(update={"ros2": ros})))
     with (
@@ -243,3 +257,55 @@ def test_import_of_what_is_no_bag_is_a_one_line_error(tmp_path):
         import_bag(tmp_path / "missing", tmp_path / "out.jsonl", config)
     with pytest.raises(SlamError, match="no topics to import"):
         import_bag(tmp_path / "missing", tmp_path / "out.jsonl", vessel())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
+def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
+    """Odometry, PoseWithCovarianceStamped and NavSatFix at pose_rate on their topics' keys (with
+    rmw_zenoh's 33-byte attachment under its convention), as ROS 2 tools decode them."""
+    recording, count = harbor_recording(tmp_path / "sim")
+    config = vessel()
+    outputs = {"/asv/odom": "odometry", "/asv/pose": "pose", "/asv/fix": "fix"}
+    config = config.model_copy(
+        update={"ros2": config.ros2.model_copy(update={"keys": keys, "outputs": outputs})}
+    )
+    path = tmp_path / "outputs.toml"
+    path.write_text(dump_toml(config))
+    received: dict[str, list] = {kind: [] for kind in outputs.values()}
+    with (
+        DaemonProcess(tmp_path / "data", config=str(path)).start() as daemon,
+        SlamClient([daemon.endpoint], "asv/nautilus") as client,
+    ):
+        subscribers = [
+            client.session.declare_subscriber(
+                key_of(config, topic, OUTPUT_TYPES[kind]),
+                lambda sample, kind=kind: received[kind].append(sample),
+            )
+            for topic, kind in outputs.items()
+        ]
+        client.publish_recording(recording, speed=0.0)
+        daemon.wait_received(count, timeout=120)
+        wait_until(lambda: all(len(samples) >= 3 for samples in received.values()), 30, "poses")
+        pose = daemon.client.pose()
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    ts = typestore()
+    odometry = ts.deserialize_cdr(
+        received["odometry"][-1].payload.to_bytes(), OUTPUT_TYPES["odometry"]
+    )
+    assert (odometry.header.frame_id, odometry.child_frame_id) == ("map", "base_link")
+    position = odometry.pose.pose.position
+    assert np.linalg.norm(np.array([position.x, position.y]) - np.array(pose.position[:2])) < 5.0
+    assert np.all(np.linalg.eigvalsh(odometry.pose.covariance.reshape(6, 6)) > 0)
+    stamped = ts.deserialize_cdr(received["pose"][-1].payload.to_bytes(), OUTPUT_TYPES["pose"])
+    assert stamped.header.frame_id == "map"
+    fix = ts.deserialize_cdr(received["fix"][-1].payload.to_bytes(), OUTPUT_TYPES["fix"])
+    assert fix.latitude == pytest.approx(pose.wgs84["latitude_deg"], abs=1e-4)
+    if keys == "rmw_zenoh":
+        attachments = [s.attachment.to_bytes() for s in received["odometry"]]
+        assert all(len(a) == 33 and a[16] == 16 for a in attachments)
+        sequences = [int.from_bytes(a[:8], "little") for a in attachments]
+        assert sequences == sorted(sequences) and sequences[0] >= 1
+    else:
+        assert received["odometry"][-1].attachment is None

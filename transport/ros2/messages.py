@@ -146,18 +146,22 @@ def bridge_key(topic: str, namespace: str = "") -> str:
     return "/".join(part for part in parts if part)
 
 
-def rmw_zenoh_key(topic: str, kind: str, domain_id: int = 0) -> str:
+def rmw_zenoh_key(topic: str, type_name: str, domain_id: int = 0) -> str:
     """The key rmw_zenoh publishes a topic on: `<domain>/<topic>/<DDS type>/<type hash>`, the
     hash as REP-2016 defines it (RIHS01, over the type's description; rosbags computes it)."""
-    type_name = TYPES[kind]
     package, _, name = type_name.split("/")
     dds_type = f"{package}::msg::dds_::{name}_"
     return f"{domain_id}/{topic.strip('/')}/{dds_type}/{typestore().hash_rihs01(type_name)}"
 
 
-def topic_keys(config) -> dict[str, str]:
-    """Each mapped topic's Zenoh key (by the config's `ros2.keys` convention) -> input kind."""
+def key_of(config, topic: str, type_name: str) -> str:
+    """A topic's Zenoh key by the config's `ros2.keys` convention."""
     ros = config.ros2
     if ros.keys == "rmw_zenoh":
-        return {rmw_zenoh_key(t, kind, ros.domain_id): kind for t, kind in ros.topics.items()}
-    return {bridge_key(t, ros.namespace): kind for t, kind in ros.topics.items()}
+        return rmw_zenoh_key(topic, type_name, ros.domain_id)
+    return bridge_key(topic, ros.namespace)
+
+
+def topic_keys(config) -> dict[str, str]:
+    """Each mapped input topic's Zenoh key -> input kind."""
+    return {key_of(config, t, TYPES[kind]): kind for t, kind in config.ros2.topics.items()}

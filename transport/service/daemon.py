@@ -29,6 +29,7 @@ from slam.measurements import Decision
 from slam.sensors import KINDS
 from slam.validation import DUPLICATE
 from transport.ros2 import messages as ros2
+from transport.ros2.outputs import RosPublishers
 from transport.service.config import ServiceConfig
 from transport.service.duplicates import RecentMessages
 from transport.service.estimator_process import EstimatorProcess, percentiles, segment_paths
@@ -209,6 +210,7 @@ class Daemon:
             self._pose_pub = session.declare_publisher(
                 f"{key}/pose", encoding=json_encoding("asv.pose/1")
             )
+            self._ros_outputs = RosPublishers(session, self.config)
             self._diag_pub = session.declare_publisher(
                 f"{key}/diagnostics", encoding=json_encoding("asv.diagnostic/1")
             )
@@ -463,6 +465,7 @@ class Daemon:
             self._diagnose(key, time.time(), "non_finite_estimate", str(error).splitlines()[0])
             return
         self._pose_pub.put(encode(message))
+        self._ros_outputs.put(message)
 
     def _publish_live(self, message: FeatureArrayMsg) -> None:
         """A new detection frame, placed on arrival: pushed at once, for an autopilot that
