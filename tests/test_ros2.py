@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from benchmarks.reliability_bench import harbor_recording
@@ -26,8 +27,11 @@ from transport.ros2.outputs import OUTPUT_TYPES
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
 from transport.tools.bag_import import import_bag
+from transport.tools.mcap_export import export_mcap
 from transport.tools.replay import run_recording
-from transport.wire.schema import SchemaError, to_measurements
+from transport.tools.simulate import load_scenario
+from transport.wire.recording import RecordingWriter
+from transport.wire.schema import SchemaError, from_measurement, to_measurements
 
 STAMP = 1_760_000_000
 
@@ -309,3 +313,40 @@ def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
         assert sequences == sorted(sequences) and sequences[0] >= 1
     else:
         assert received["odometry"][-1].attachment is None
+
+
+@pytest.mark.slow
+def test_export_writes_an_mcap_with_schemas_foxglove_reads(tmp_path):
+    """`slam export`: ROS 2 channels with ros2msg schemas and CDR messages (what Foxglove
+    opens), read back with the MCAP reference reader: inputs, poses, path, map, diagnostics."""
+    run = simulate(load_scenario("thesis-manual-L"))
+    recording = tmp_path / "recording.jsonl"
+    with RecordingWriter(recording, "nautilus") as writer:
+        for measurement in run.measurements:
+            writer.write(from_measurement(measurement), received=measurement.stamp)
+    counts = export_mcap(recording, tmp_path / "run.mcap", vessel())
+    estimator = run_recording(recording, vessel()).estimator
+    with (tmp_path / "run.mcap").open("rb") as file:
+        reader = make_reader(file)
+        summary = reader.get_summary()
+        schemas = {
+            channel.topic: summary.schemas[channel.schema_id]
+            for channel in summary.channels.values()
+        }
+        assert all(s.encoding == "ros2msg" and s.data for s in schemas.values())
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        last = {}
+        for _, channel, message in reader.iter_messages():
+            last[channel.topic] = message.data
+    assert counts["/slam/pose"] == estimator.num_keyframes and counts["/gps/fix"] > 100
+    ts = typestore()
+    path = ts.deserialize_cdr(last["/slam/path"], "nav_msgs/msg/Path")
+    assert len(path.poses) == estimator.num_keyframes
+    markers = ts.deserialize_cdr(last["/slam/map"], "visualization_msgs/msg/MarkerArray").markers
+    spheres = {m.id: m for m in markers if m.ns == "landmarks"}
+    mapped = estimator.mapped_landmarks()
+    assert mapped and set(mapped) <= set(spheres)
+    for landmark, (position, _) in mapped.items():
+        shown = spheres[landmark].pose.position
+        # iSAM2's estimate, to its wildfire threshold: the export asked for the full one first
+        assert np.allclose([shown.x, shown.y, shown.z], position, atol=0.01)

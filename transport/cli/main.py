@@ -26,6 +26,7 @@ from transport.service.daemon import Daemon
 from transport.service.logs import configure_logging, json_stderr
 from transport.tools.bag_import import import_bag
 from transport.tools.demo import run_demo
+from transport.tools.mcap_export import export_mcap
 from transport.tools.replay import replay
 from transport.tools.simulate import load_scenario, scenario_names, simulate
 from transport.wire.recording import read_header
@@ -64,6 +65,12 @@ def _replay_command(args: argparse.Namespace) -> None:
 def _import_command(args: argparse.Namespace) -> None:
     counts = import_bag(Path(args.bag), Path(args.out), load_vessel(args.config))
     print(json.dumps(counts))
+
+
+def _export_command(args: argparse.Namespace) -> None:
+    recording = Path(args.recording)
+    config = load_vessel(args.config or read_header(recording)["vessel"])
+    print(json.dumps(export_mcap(recording, Path(args.out), config)))
 
 
 def _demo_command(args: argparse.Namespace) -> None:
@@ -206,6 +213,14 @@ def _add_offline_parsers(verbs) -> None:
     bag.add_argument("--out", required=True, help="the recording to write (.jsonl)")
     bag.add_argument("--config", required=True, help="vessel config with the [ros2] topic map")
     bag.set_defaults(run=_import_command)
+
+    export = verbs.add_parser(
+        "export", help="a recording and its estimate as MCAP (ROS 2 channels, for Foxglove)"
+    )
+    export.add_argument("recording")
+    export.add_argument("--out", required=True, help="the .mcap file to write")
+    export.add_argument("--config", help="vessel config (default: the recording's vessel)")
+    export.set_defaults(run=_export_command)
 
     render = verbs.add_parser("render", help="draw a map.json to PNG and SVG")
     render.add_argument("map")

@@ -165,3 +165,46 @@ def key_of(config, topic: str, type_name: str) -> str:
 def topic_keys(config) -> dict[str, str]:
     """Each mapped input topic's Zenoh key -> input kind."""
     return {key_of(config, t, TYPES[kind]): kind for t, kind in config.ros2.topics.items()}
+
+
+def to_ros(measurement: Measurement):
+    """An input measurement as the ROS 2 message it would have come as (type name, message):
+    GpsFix -> NavSatFix (covariance known, or unknown when it has none), ImuSample -> Imu
+    (no orientation); None for the other kinds."""
+    types = typestore().types
+    header = ros_header(measurement.stamp, measurement.frame_id)
+    if isinstance(measurement, GpsFix):
+        known = measurement.covariance is not None
+        return TYPES["gps"], types["sensor_msgs/msg/NavSatFix"](
+            header=header,
+            status=types["sensor_msgs/msg/NavSatStatus"](
+                status={0: -1, 1: 0, 2: 1}.get(measurement.fix_type, 2), service=1
+            ),
+            latitude=measurement.latitude_deg,
+            longitude=measurement.longitude_deg,
+            altitude=measurement.altitude_m,
+            position_covariance=measurement.covariance.ravel() if known else np.zeros(9),
+            position_covariance_type=3 if known else 0,
+        )
+    vector = types["geometry_msgs/msg/Vector3"]
+    if isinstance(measurement, ImuSample):
+        return TYPES["imu"], types["sensor_msgs/msg/Imu"](
+            header=header,
+            orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.array([-1.0, *np.zeros(8)]),
+            angular_velocity=vector(*measurement.gyro),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=vector(*measurement.accel),
+            linear_acceleration_covariance=np.zeros(9),
+        )
+    return None
+
+
+def ros_header(stamp: float, frame: str):
+    """std_msgs/Header of a stamp (s since epoch) and frame."""
+    types = typestore().types
+    sec = int(np.floor(stamp))
+    time = types["builtin_interfaces/msg/Time"](
+        sec=sec, nanosec=min(round((stamp - sec) * 1e9), 999_999_999)
+    )
+    return types["std_msgs/msg/Header"](stamp=time, frame_id=frame)

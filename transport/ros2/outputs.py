@@ -12,7 +12,7 @@ import numpy as np
 import zenoh
 from scipy.spatial.transform import Rotation
 
-from transport.ros2.messages import key_of, typestore
+from transport.ros2.messages import key_of, ros_header, typestore
 from transport.wire.schema import PoseMsg
 
 OUTPUT_TYPES = {
@@ -68,10 +68,7 @@ def _types():
 
 
 def _header(pose: PoseMsg, frame: str = "map"):
-    types = _types()
-    sec = int(np.floor(pose.stamp))
-    time = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((pose.stamp - sec) * 1e9))
-    return types["std_msgs/msg/Header"](stamp=time, frame_id=frame)
+    return ros_header(pose.stamp, frame)
 
 
 def _pose_with_covariance(pose: PoseMsg):
