@@ -138,6 +138,15 @@ def test_odometry_pose_and_twist():
     assert odom.pose_covariance[5, 5] == pytest.approx(1e-3)
 
 
+def test_a_twist_is_odometry_of_its_frame():
+    stamped = _types()["geometry_msgs/msg/TwistWithCovarianceStamped"](
+        header=_header(STAMP, "dvl"), twist=odometry(STAMP).twist
+    )
+    (odom,) = _measurements(stamped, "twist", {"dvl": "base_link"})
+    assert (odom.frame_id, odom.child_frame_id) == ("odom", "base_link")
+    assert odom.position is None and odom.linear_velocity[0] == 1.5
+
+
 def test_bad_cdr_is_a_schema_error():
     with pytest.raises(SchemaError, match="not a CDR sensor_msgs/msg/NavSatFix"):
         decode(b"\x00\x01\x00\x00garbage", "gps", {})

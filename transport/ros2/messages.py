@@ -2,7 +2,8 @@
 plain CDR with its 4-byte encapsulation header) decoded with rosbags' typestore, no ROS install.
 
 sensor_msgs/NavSatFix becomes a GPS fix, sensor_msgs/Imu an IMU sample (and an attitude when its
-orientation covariance says the orientation is valid), nav_msgs/Odometry an odometry message.
+orientation covariance says the orientation is valid), nav_msgs/Odometry an odometry message and
+geometry_msgs/TwistWithCovarianceStamped one with its twist only.
 `header.stamp` is the capture time; `header.frame_id` maps to one of the vessel's frames through
 the config's `ros2.frames` (else it is taken as one). What is not a valid CDR message of the
 topic's type is a `SchemaError`, as bad JSON is: an `invalid_message` diagnostic.
@@ -131,12 +132,33 @@ def _odometry(ros, frames: Mapping[str, str]) -> list[Measurement]:
     return [odometry]
 
 
+def _twist(ros, frames: Mapping[str, str]) -> list[Measurement]:
+    """TwistWithCovarianceStamped (a Doppler log, a visual odometry's velocity): the twist of
+    its header's frame (the child, base_link), as odometry in the frame `odom` maps to."""
+    twist = ros.twist.twist
+    odometry = Odometry(
+        _stamp(ros.header),
+        frames.get("odom", "odom"),
+        _frame(ros.header, frames),
+        linear_velocity=np.array([twist.linear.x, twist.linear.y, twist.linear.z]),
+        angular_velocity=np.array([twist.angular.x, twist.angular.y, twist.angular.z]),
+        twist_covariance=np.asarray(ros.twist.covariance, dtype=float).reshape(6, 6),
+    )
+    return [odometry]
+
+
 TYPES = {
     "gps": "sensor_msgs/msg/NavSatFix",
     "imu": "sensor_msgs/msg/Imu",
     "odometry": "nav_msgs/msg/Odometry",
+    "twist": "geometry_msgs/msg/TwistWithCovarianceStamped",
 }
-CONVERTERS: dict[str, Callable] = {"gps": _fix, "imu": _imu, "odometry": _odometry}
+CONVERTERS: dict[str, Callable] = {
+    "gps": _fix,
+    "imu": _imu,
+    "odometry": _odometry,
+    "twist": _twist,
+}
 
 
 def bridge_key(topic: str, namespace: str = "") -> str:

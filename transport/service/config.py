@@ -75,7 +75,7 @@ class Ros2Config(StrictModel):
     keys: Literal["bridge", "rmw_zenoh"] = "bridge"
     namespace: str = ""  # the bridge's --namespace
     domain_id: int = Field(0, ge=0, le=232)  # ROS_DOMAIN_ID, for rmw_zenoh
-    topics: dict[str, Literal["gps", "imu", "odometry"]] = Field(default_factory=dict)
+    topics: dict[str, Literal["gps", "imu", "odometry", "twist"]] = Field(default_factory=dict)
     # Topics the daemon publishes the fused pose on, at `pose_rate`: nav_msgs/Odometry,
     # geometry_msgs/PoseWithCovarianceStamped, sensor_msgs/NavSatFix (transport.ros2.outputs)
     outputs: dict[str, Literal["odometry", "pose", "fix"]] = Field(default_factory=dict)
