@@ -209,8 +209,14 @@ def test_daemon_takes_ros2_topics(tmp_path, keys):
             lambda: any(d["key"] == fix_key for d in diagnostics), 10, "the bad CDR diagnosed"
         )
         (bad,) = [d for d in diagnostics if d["key"] == fix_key]
+        tokens = [str(r.ok.key_expr) for r in publisher.session.liveliness().get("@ros2_lv/**")]
         assert bad["reason"] == "invalid_message" and "not a CDR" in bad["detail"]
         subscription.undeclare()
+    if keys == "rmw_zenoh":  # its subscriptions, as `ros2 topic list` finds them
+        (fix_token,) = [t for t in tokens if "/MS/" in t and "/%fix/" in t]
+        assert fix_token.split("/")[-3:-1] == fix_key.split("/")[-2:]  # DDS type, type hash
+    else:
+        assert not tokens
     recorded = "".join(p.read_text() for p in (tmp_path / "data").glob("recording-*.jsonl"))
     assert "asv.gps_fix/1" in recorded and "asv.attitude/1" in recorded
 
@@ -301,6 +307,7 @@ def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
         daemon.wait_received(count, timeout=120)
         wait_until(lambda: all(len(samples) >= 3 for samples in received.values()), 30, "poses")
         pose = daemon.client.pose()
+        tokens = [str(r.ok.key_expr) for r in client.session.liveliness().get("@ros2_lv/**")]
         for subscriber in subscribers:
             subscriber.undeclare()
     ts = typestore()
@@ -316,6 +323,11 @@ def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
     fix = ts.deserialize_cdr(received["fix"][-1].payload.to_bytes(), OUTPUT_TYPES["fix"])
     assert fix.latitude == pytest.approx(pose.wgs84["latitude_deg"], abs=1e-4)
     if keys == "rmw_zenoh":
+        # The daemon as a ROS 2 node with its publishers, as `ros2 topic list` finds them.
+        assert any("/NN/%/%/asv_slam" in token for token in tokens)
+        (odom_token,) = [t for t in tokens if "/MP/" in t and "%asv%odom/" in t]
+        hash_ = typestore().hash_rihs01(OUTPUT_TYPES["odometry"])
+        assert odom_token.endswith(f"/nav_msgs::msg::dds_::Odometry_/{hash_}/::,10:,:,:,,")
         attachments = [s.attachment.to_bytes() for s in received["odometry"]]
         assert all(len(a) == 33 and a[16] == 16 for a in attachments)
         sequences = [int.from_bytes(a[:8], "little") for a in attachments]

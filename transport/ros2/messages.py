@@ -230,3 +230,28 @@ def ros_header(stamp: float, frame: str):
         sec=sec, nanosec=min(round((stamp - sec) * 1e9), 999_999_999)
     )
     return types["std_msgs/msg/Header"](stamp=time, frame_id=frame)
+
+
+NODE_NAME = "asv_slam"
+DEFAULT_QOS = "::,10:,:,:,,"  # rmw_zenoh's QoS in a token: reliable, volatile, keep-last 10
+
+
+def liveliness_tokens(config, zid: str, outputs: dict[str, str]) -> list[str]:
+    """The liveliness tokens rmw_zenoh declares for a node, its subscriptions (MS: the mapped
+    input topics) and its publishers (MP: `outputs`, topic -> ROS type), which make them visible
+    to `ros2 node list` and `ros2 topic list`: `@ros2_lv/<domain>/<zid>/<node id>/<entity
+    id>/<kind>/<enclave>/<namespace>/<node>[/<topic>/<DDS type>/<hash>/<qos>]`, names with their
+    slashes as `%`."""
+    domain = config.ros2.domain_id
+    node = f"@ros2_lv/{domain}/{zid}/0/0/NN/%/%/{NODE_NAME}"
+    entities = [("MS", t, TYPES[kind]) for t, kind in config.ros2.topics.items()]
+    entities += [("MP", topic, type_name) for topic, type_name in outputs.items()]
+    tokens = [node]
+    for entity_id, (kind, topic, type_name) in enumerate(entities, start=1):
+        package, _, name = type_name.split("/")
+        mangled = "%" + topic.strip("/").replace("/", "%")
+        tokens.append(
+            f"@ros2_lv/{domain}/{zid}/0/{entity_id}/{kind}/%/%/{NODE_NAME}/{mangled}/"
+            f"{package}::msg::dds_::{name}_/{typestore().hash_rihs01(type_name)}/{DEFAULT_QOS}"
+        )
+    return tokens

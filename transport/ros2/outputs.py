@@ -12,7 +12,7 @@ import numpy as np
 import zenoh
 from scipy.spatial.transform import Rotation
 
-from transport.ros2.messages import key_of, ros_header, typestore
+from transport.ros2.messages import key_of, liveliness_tokens, ros_header, typestore
 from transport.wire.schema import PoseMsg
 
 OUTPUT_TYPES = {
@@ -39,6 +39,13 @@ class RosPublishers:
     def __init__(self, session: zenoh.Session, config) -> None:
         self.rmw = config.ros2.keys == "rmw_zenoh"
         self.publishers = []
+        self.tokens = []  # rmw_zenoh's liveliness tokens: the daemon as a ROS 2 node
+        if self.rmw:
+            outputs = {t: OUTPUT_TYPES[kind] for t, kind in config.ros2.outputs.items()}
+            self.tokens = [
+                session.liveliness().declare_token(token)
+                for token in liveliness_tokens(config, str(session.info.zid()), outputs)
+            ]
         for topic, kind in config.ros2.outputs.items():
             key = key_of(config, topic, OUTPUT_TYPES[kind])
             gid = hashlib.sha256(f"{session.info.zid()}/{key}".encode()).digest()[:16]
