@@ -11,7 +11,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from benchmarks.reliability_bench import harbor_recording
 from slam.errors import SlamError
 from slam.estimator import Estimator
-from slam.measurements import Attitude, GpsFix, ImuSample, Odometry
+from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Odometry
 from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
 from tests.factories import scenario, simulate, vessel, with_sensors
 from transport.ros2.messages import (
@@ -145,6 +145,54 @@ def test_a_twist_is_odometry_of_its_frame():
     (odom,) = _measurements(stamped, "twist", {"dvl": "base_link"})
     assert (odom.frame_id, odom.child_frame_id) == ("odom", "base_link")
     assert odom.position is None and odom.linear_velocity[0] == 1.5
+
+
+def target_list(seconds: float):
+    """A radar's two targets: a buoy at (40, 5) m with its pose, a vessel given by its box."""
+    types = _types()
+    point, quaternion = types["geometry_msgs/msg/Point"], types["geometry_msgs/msg/Quaternion"]
+    vector, pose = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Pose"]
+    level = quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+    covariance = np.diag([0.25, 0.25, 1.0, 0.0, 0.0, 0.0]).ravel()
+
+    def detection(class_id, score, at, box_at, size, track):
+        hypothesis = types["vision_msgs/msg/ObjectHypothesisWithPose"](
+            hypothesis=types["vision_msgs/msg/ObjectHypothesis"](class_id=class_id, score=score),
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](
+                pose=pose(position=point(*at), orientation=level), covariance=covariance
+            ),
+        )
+        box = types["vision_msgs/msg/BoundingBox3D"](
+            center=pose(position=point(*box_at), orientation=level), size=vector(*size)
+        )
+        return types["vision_msgs/msg/Detection3D"](
+            header=_header(seconds, "radar"), results=[hypothesis], bbox=box, id=track
+        )
+
+    return types["vision_msgs/msg/Detection3DArray"](
+        header=_header(seconds, "radar"),
+        detections=[
+            detection("buoy", 0.9, (40.0, 5.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), ""),
+            detection("vessel", 0.7, (0.0, 0.0, 0.0), (80.0, -10.0, 1.0), (12.0, 4.0, 3.0), "t7"),
+        ],
+    )
+
+
+def test_a_target_list_is_a_feature_array_of_its_detector():
+    (array,) = _measurements(target_list(STAMP), "detections:radar")
+    assert isinstance(array, FeatureArray) and (array.detector, array.frame_id) == (
+        "radar",
+        "radar",
+    )
+    buoy, vessel_target = array.features
+    np.testing.assert_allclose(buoy.position, [40.0, 5.0, 0.0])
+    np.testing.assert_allclose(np.diag(buoy.covariance), [0.25, 0.25, 1.0])
+    assert buoy.track_id is None and buoy.extent is None
+    np.testing.assert_allclose(vessel_target.position, [80.0, -10.0, 1.0])  # the box centre
+    assert vessel_target.track_id == "t7" and vessel_target.object_class == "vessel"
+    with pytest.raises(ValueError, match="detector 'sonar' is not among detectors"):
+        ros = vessel().ros2.model_copy(update={"detections": {"/targets": "sonar"}})
+        type(vessel()).model_validate({**vessel().model_dump(), "ros2": ros.model_dump()})
 
 
 def test_bad_cdr_is_a_schema_error():

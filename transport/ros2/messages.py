@@ -15,9 +15,17 @@ from collections.abc import Callable, Mapping
 from functools import cache
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from slam.measurements import Attitude, GpsFix, ImuSample, Measurement, Odometry
+from slam.measurements import (
+    Attitude,
+    Feature,
+    FeatureArray,
+    GpsFix,
+    ImuSample,
+    Measurement,
+    Odometry,
+)
 from transport.wire.schema import Message, SchemaError, from_measurement
 
 # sensor_msgs/NavSatStatus -> NMEA fix quality: no fix, single, SBAS, ground-based augmentation.
@@ -25,15 +33,40 @@ FIX_TYPES = {-1: 0, 0: 1, 1: 2, 2: 2}
 UNKNOWN_ALTITUDE_SIGMA = 10.0  # m, for a NavSatFix without altitude (NaN)
 
 
+# vision_msgs (4.x, as in Humble and later), which rosbags does not ship: registered from its
+# .msg definitions.
+VISION_MSGS = {
+    "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
+    "vision_msgs/msg/ObjectHypothesisWithPose": (
+        "vision_msgs/ObjectHypothesis hypothesis\ngeometry_msgs/PoseWithCovariance pose\n"
+    ),
+    "vision_msgs/msg/BoundingBox3D": "geometry_msgs/Pose center\ngeometry_msgs/Vector3 size\n",
+    "vision_msgs/msg/Detection3D": (
+        "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\n"
+        "vision_msgs/BoundingBox3D bbox\nstring id\n"
+    ),
+    "vision_msgs/msg/Detection3DArray": (
+        "std_msgs/Header header\nvision_msgs/Detection3D[] detections\n"
+    ),
+}
+
+
 @cache
 def typestore():
-    """The ROS 2 Humble message definitions (rosbags ships them; no ROS install)."""
-    return get_typestore(Stores.ROS2_HUMBLE)
+    """The ROS 2 Humble message definitions (rosbags ships them; no ROS install), and
+    vision_msgs' target lists."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types = {}
+    for name, text in VISION_MSGS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
 
 
 def decode(payload: bytes, kind: str, frames: Mapping[str, str]) -> list[Message]:
-    """One CDR payload of the topic's `kind` (gps, imu, odometry) -> asv-slam input messages."""
-    type_name = TYPES[kind]
+    """One CDR payload of the topic's `kind` (gps, imu, odometry, twist, or `detections:<the
+    detector>`) -> asv-slam input messages."""
+    type_name = type_of(kind)
     try:
         ros = typestore().deserialize_cdr(payload, type_name)
     except Exception as error:  # rosbags raises what its parser meets: a short or bad buffer
@@ -44,16 +77,23 @@ def decode(payload: bytes, kind: str, frames: Mapping[str, str]) -> list[Message
 def convert(ros, kind: str, frames: Mapping[str, str]) -> list[Message]:
     """A deserialized ROS message of `kind`'s type (from CDR, or from a bag) -> input messages;
     what the wire schema refuses (a latitude past the pole) is a `SchemaError`."""
-    measurements = CONVERTERS[kind](ros, frames)
+    base, _, detector = kind.partition(":")
+    measurements = (
+        _targets(ros, frames, detector) if base == "detections" else CONVERTERS[kind](ros, frames)
+    )
     try:
         return [from_measurement(measurement) for measurement in measurements]
     except ValueError as error:
-        raise SchemaError(TYPES[kind], str(error)) from None
+        raise SchemaError(type_of(kind), str(error)) from None
+
+
+def type_of(kind: str) -> str:
+    return TYPES[kind.partition(":")[0]]
 
 
 def encode(message, kind: str) -> bytes:
     """A rosbags message object of `kind`'s type as CDR (for tests and tools)."""
-    return bytes(typestore().serialize_cdr(message, TYPES[kind]))
+    return bytes(typestore().serialize_cdr(message, type_of(kind)))
 
 
 def _stamp(header) -> float:
@@ -147,11 +187,41 @@ def _twist(ros, frames: Mapping[str, str]) -> list[Measurement]:
     return [odometry]
 
 
+def _targets(ros, frames: Mapping[str, str], detector: str) -> list[Measurement]:
+    """Detection3DArray (a radar's or a LiDAR tracker's target list): each detection's best
+    hypothesis as a feature of `detector` at its pose (the box centre when the pose is zero),
+    with the pose's position covariance, the box size as its extent, its id as a track id."""
+    features = []
+    for detection in ros.detections:
+        if not detection.results:
+            continue
+        best = max(detection.results, key=lambda result: result.hypothesis.score)
+        position = best.pose.pose.position
+        centre = np.array([position.x, position.y, position.z])
+        if not np.any(centre):
+            box = detection.bbox.center.position
+            centre = np.array([box.x, box.y, box.z])
+        size = detection.bbox.size
+        features.append(
+            Feature(
+                object_class=best.hypothesis.class_id,
+                position=centre,
+                covariance=np.asarray(best.pose.covariance, dtype=float).reshape(6, 6)[:3, :3],
+                confidence=float(np.clip(best.hypothesis.score, 0.0, 1.0)),
+                track_id=detection.id or None,
+                extent=np.array([size.x, size.y, size.z]) if size.x > 0 else None,
+            )
+        )
+    stamp, frame = _stamp(ros.header), _frame(ros.header, frames)
+    return [FeatureArray(stamp, detector, frame, tuple(features))]
+
+
 TYPES = {
     "gps": "sensor_msgs/msg/NavSatFix",
     "imu": "sensor_msgs/msg/Imu",
     "odometry": "nav_msgs/msg/Odometry",
     "twist": "geometry_msgs/msg/TwistWithCovarianceStamped",
+    "detections": "vision_msgs/msg/Detection3DArray",
 }
 CONVERTERS: dict[str, Callable] = {
     "gps": _fix,
@@ -186,7 +256,10 @@ def key_of(config, topic: str, type_name: str) -> str:
 
 def topic_keys(config) -> dict[str, str]:
     """Each mapped input topic's Zenoh key -> input kind."""
-    return {key_of(config, t, TYPES[kind]): kind for t, kind in config.ros2.topics.items()}
+    keys = {key_of(config, t, type_of(kind)): kind for t, kind in config.ros2.topics.items()}
+    for topic, detector in config.ros2.detections.items():
+        keys[key_of(config, topic, TYPES["detections"])] = f"detections:{detector}"
+    return keys
 
 
 def to_ros(measurement: Measurement):
@@ -245,6 +318,7 @@ def liveliness_tokens(config, zid: str, outputs: dict[str, str]) -> list[str]:
     domain = config.ros2.domain_id
     node = f"@ros2_lv/{domain}/{zid}/0/0/NN/%/%/{NODE_NAME}"
     entities = [("MS", t, TYPES[kind]) for t, kind in config.ros2.topics.items()]
+    entities += [("MS", t, TYPES["detections"]) for t in config.ros2.detections]
     entities += [("MP", topic, type_name) for topic, type_name in outputs.items()]
     tokens = [node]
     for entity_id, (kind, topic, type_name) in enumerate(entities, start=1):

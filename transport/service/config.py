@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from slam.config import SlamConfig, StrictModel
 
@@ -76,6 +76,8 @@ class Ros2Config(StrictModel):
     namespace: str = ""  # the bridge's --namespace
     domain_id: int = Field(0, ge=0, le=232)  # ROS_DOMAIN_ID, for rmw_zenoh
     topics: dict[str, Literal["gps", "imu", "odometry", "twist"]] = Field(default_factory=dict)
+    # Target lists (vision_msgs/Detection3DArray): topic -> the detector (of [detectors]) they are
+    detections: dict[str, str] = Field(default_factory=dict)
     # Topics the daemon publishes the fused pose on, at `pose_rate`: nav_msgs/Odometry,
     # geometry_msgs/PoseWithCovarianceStamped, sensor_msgs/NavSatFix (transport.ros2.outputs)
     outputs: dict[str, Literal["odometry", "pose", "fix"]] = Field(default_factory=dict)
@@ -90,3 +92,13 @@ class ServiceConfig(SlamConfig):
     zenoh: ZenohConfig = ZenohConfig()
     daemon: DaemonConfig = DaemonConfig()
     ros2: Ros2Config = Ros2Config()
+
+    @model_validator(mode="after")
+    def _target_lists_have_detectors(self) -> ServiceConfig:
+        for topic, detector in self.ros2.detections.items():
+            if detector not in self.detectors:
+                raise ValueError(
+                    f"ros2.detections[{topic!r}]: detector {detector!r} is not among "
+                    f"detectors {sorted(self.detectors)}"
+                )
+        return self
