@@ -9,11 +9,13 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from benchmarks.reliability_bench import harbor_recording
+from frontends.gps import run_gps
 from slam.errors import SlamError
 from slam.estimator import Estimator
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Odometry
 from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
 from tests.factories import scenario, simulate, vessel, with_sensors
+from tests.shared_data import shared_file
 from transport.ros2.messages import (
     TYPES,
     bridge_key,
@@ -21,6 +23,7 @@ from transport.ros2.messages import (
     encode,
     key_of,
     rmw_zenoh_key,
+    to_ros,
     typestore,
 )
 from transport.ros2.outputs import OUTPUT_TYPES
@@ -30,7 +33,7 @@ from transport.tools.bag_import import import_bag
 from transport.tools.mcap_export import export_mcap
 from transport.tools.replay import run_recording
 from transport.tools.simulate import load_scenario
-from transport.wire.recording import RecordingWriter
+from transport.wire.recording import RecordingWriter, read_messages
 from transport.wire.schema import SchemaError, from_measurement, to_measurements
 
 STAMP = 1_760_000_000
@@ -269,24 +272,19 @@ def test_daemon_takes_ros2_topics(tmp_path, keys):
     assert "asv.gps_fix/1" in recorded and "asv.attitude/1" in recorded
 
 
-def _bag_of(run, path, storage) -> None:
-    """The run's fixes and IMU samples as a rosbag2 of NavSatFix and Imu (no orientation)."""
-    types, none = _types(), np.array([-1.0, *np.zeros(8)])
+def _bag_of(measurements, path, storage) -> None:
+    """Fixes and IMU samples as a rosbag2 of NavSatFix and Imu (no orientation)."""
     with Writer(path, version=8, storage_plugin=storage) as writer:
-        fix = writer.add_connection("/fix", "sensor_msgs/msg/NavSatFix", typestore=typestore())
-        imu_topic = writer.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=typestore())
-        vector = types["geometry_msgs/msg/Vector3"]
-        for m in run.measurements:
-            if isinstance(m, GpsFix):
-                ros = navsatfix(m.stamp, m.frame_id, covariance_type=3, altitude=m.altitude_m)
-                ros.latitude, ros.longitude = m.latitude_deg, m.longitude_deg
-                ros.position_covariance = m.covariance.ravel()
-                writer.write(fix, round(m.stamp * 1e9), encode(ros, "gps"))
-            elif isinstance(m, ImuSample):
-                ros = imu(m.stamp, none)
-                ros.header.frame_id = m.frame_id
-                ros.linear_acceleration, ros.angular_velocity = vector(*m.accel), vector(*m.gyro)
-                writer.write(imu_topic, round(m.stamp * 1e9), encode(ros, "imu"))
+        topics = {TYPES["gps"]: "/fix", TYPES["imu"]: "/imu"}
+        channels = {
+            name: writer.add_connection(topic, name, typestore=typestore())
+            for name, topic in topics.items()
+        }
+        for measurement in measurements:
+            ros = to_ros(measurement)
+            if ros is not None:
+                data = typestore().serialize_cdr(ros[1], ros[0])
+                writer.write(channels[ros[0]], round(measurement.stamp * 1e9), data)
 
 
 @pytest.mark.slow
@@ -298,7 +296,7 @@ def test_a_bag_imported_replays_as_its_measurements(tmp_path, storage):
     config = with_sensors(vessel(), attitude=False)
     ros = config.ros2.model_copy(update={"topics": {"/fix": "gps", "/imu": "imu"}})
     config = config.model_copy(update={"ros2": ros})
-    _bag_of(run, tmp_path / "bag", storage)
+    _bag_of(run.measurements, tmp_path / "bag", storage)
     counts = import_bag(tmp_path / "bag", tmp_path / "recording.jsonl", config)
     fixes = sum(isinstance(m, GpsFix) for m in run.measurements)
     assert counts["messages"]["/fix"] == fixes and not counts["topics_missing"]
@@ -419,3 +417,33 @@ def test_export_writes_an_mcap_with_schemas_foxglove_reads(tmp_path):
         shown = spheres[landmark].pose.position
         # iSAM2's estimate, to its wildfire threshold: the export asked for the full one first
         assert np.allclose([shown.x, shown.y, shown.z], position, atol=0.01)
+
+
+def test_a_real_receivers_fixes_through_a_bag(tmp_path):
+    """The u-blox F9P's NMEA log (real, ../shared) parsed, written as a rosbag2 of NavSatFix
+    and imported: the same fixes (stamps to the ns, positions, covariances), and a GPS-only
+    replay of them starts on the first."""
+    lines = shared_file("nmea/ublox-zed-f9p-nmea.log").read_text().splitlines()
+    fixes = []
+    run_gps(iter(lines), fixes.append)
+    _bag_of(fixes, tmp_path / "bag", StoragePlugin.MCAP)
+    config = with_sensors(vessel(), imu=False, attitude=False)
+    config = config.model_copy(
+        update={"ros2": config.ros2.model_copy(update={"topics": {"/fix": "gps"}})}
+    )
+    counts = import_bag(tmp_path / "bag", tmp_path / "recording.jsonl", config)
+    assert counts["messages"] == {"/fix": len(fixes)} and len(fixes) == 29
+    imported = [
+        m
+        for _, message in read_messages(tmp_path / "recording.jsonl")
+        for m in to_measurements(message)
+    ]
+    for given, taken in zip(fixes, imported, strict=True):
+        assert taken.stamp == pytest.approx(given.stamp, abs=1e-6)
+        assert (taken.latitude_deg, taken.longitude_deg) == (
+            given.latitude_deg,
+            given.longitude_deg,
+        )
+        np.testing.assert_allclose(taken.covariance, given.covariance)
+    estimator = run_recording(tmp_path / "recording.jsonl", config).estimator
+    assert estimator.initialized and estimator.keyframe_time(0) == pytest.approx(fixes[0].stamp)
