@@ -74,10 +74,6 @@ def _types():
     return typestore().types
 
 
-def _header(pose: PoseMsg, frame: str = "map"):
-    return ros_header(pose.stamp, frame)
-
-
 def _pose_with_covariance(pose: PoseMsg):
     types = _types()
     x, y, z, w = pose.quaternion_xyzw
@@ -98,7 +94,7 @@ def _odometry(pose: PoseMsg):
     twist = types["geometry_msgs/msg/Twist"](linear=vector(*body), angular=vector(0.0, 0.0, 0.0))
     twist_covariance = np.eye(6).ravel() * UNKNOWN_TWIST_VARIANCE
     return types["nav_msgs/msg/Odometry"](
-        header=_header(pose),
+        header=ros_header(pose.stamp, "map"),
         child_frame_id="base_link",
         pose=_pose_with_covariance(pose),
         twist=types["geometry_msgs/msg/TwistWithCovariance"](
@@ -109,7 +105,7 @@ def _odometry(pose: PoseMsg):
 
 def _pose(pose: PoseMsg):
     return _types()["geometry_msgs/msg/PoseWithCovarianceStamped"](
-        header=_header(pose), pose=_pose_with_covariance(pose)
+        header=ros_header(pose.stamp, "map"), pose=_pose_with_covariance(pose)
     )
 
 
@@ -119,7 +115,7 @@ def _fix(pose: PoseMsg):
     types = _types()
     covariance = np.asarray(pose.covariance, dtype=float)[:3, :3]  # map axes are ENU
     return types["sensor_msgs/msg/NavSatFix"](
-        header=_header(pose, "base_link"),
+        header=ros_header(pose.stamp, "base_link"),
         status=types["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
         latitude=pose.wgs84["latitude_deg"],
         longitude=pose.wgs84["longitude_deg"],

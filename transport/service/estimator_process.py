@@ -28,7 +28,7 @@ import numpy as np
 from slam.estimator import Estimator
 from slam.live import MapSender, snapshot_of
 from slam.validation import POISON
-from transport.service.checkpoint import load_checkpoint, write_checkpoint
+from transport.service.checkpoint import checkpoint_paths, load_checkpoint, write_checkpoint
 from transport.service.config import ServiceConfig
 from transport.service.logs import JsonFormatter, configure_logging
 from transport.service.messages import (
@@ -69,10 +69,11 @@ def recover(
     quarantined; returns where it stopped (messages from the first)."""
     position = 0
     for segment in segment_paths(data_dir):
-        lines = recorded_lines(segment)
-        if position + lines <= start:  # all of it in the checkpoint: not even decoded
-            position += lines
-            continue
+        if position < start:  # in the checkpoint, wholly or in part: counted, not decoded
+            lines = recorded_lines(segment)
+            if position + lines <= start:
+                position += lines
+                continue
         skip = max(0, start - position)
         position += skip
         for received, message in read_messages(segment, skip=skip):
@@ -141,6 +142,8 @@ class _Worker:
 
     def _restore(self, data_dir: Path, limit: int | None) -> int:
         """The newest usable checkpoint as the estimator; returns the messages it had taken."""
+        if not checkpoint_paths(data_dir):  # nothing to restore: the recording is not read twice
+            return 0
         available = recorded(data_dir) if limit is None else min(limit, recorded(data_dir))
         checkpoint = load_checkpoint(data_dir, self.config, available)
         if checkpoint is None:

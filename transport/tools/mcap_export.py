@@ -73,15 +73,17 @@ def _write_inputs(recording: Path, write) -> None:
 
 def _write_estimate(estimator, write) -> None:
     types = typestore().types
-    poses = [
-        types["geometry_msgs/msg/PoseStamped"](header=ros_header(stamp, "map"), pose=_pose(pose))
-        for stamp, pose in estimator.trajectory()
-    ]
-    for stamp, pose in zip((s for s, _ in estimator.trajectory()), poses, strict=True):
-        write("/slam/pose", stamp, pose)
-    if not poses:
+    trajectory = estimator.trajectory()
+    if not trajectory:
         return
-    end = estimator.trajectory()[-1][0]
+    poses = []
+    for stamp, pose in trajectory:
+        stamped = types["geometry_msgs/msg/PoseStamped"](
+            header=ros_header(stamp, "map"), pose=_pose(pose)
+        )
+        poses.append(stamped)
+        write("/slam/pose", stamp, stamped)
+    end = trajectory[-1][0]
     write("/slam/path", end, types["nav_msgs/msg/Path"](header=ros_header(end, "map"), poses=poses))
     write("/slam/map", end, _markers(estimator, end))
     for decision in estimator.ledger.since(0):
