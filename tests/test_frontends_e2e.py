@@ -16,6 +16,8 @@ from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
 from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
 from tests.factories import scenario, vessel
+from tests.ros_factories import cdr, compressed_image, point_cloud2
+from transport.ros2.sensors import CLOUD_TYPE, COMPRESSED_TYPE
 from transport.service.client import SlamClient
 from transport.tools.simulate import simulate
 from transport.wire.raw import encode_cloud, encode_image
@@ -116,21 +118,24 @@ def _assert_one_near(snapshot, run, object_class, true_position, tolerance, part
     assert np.linalg.norm(where[:2] - np.array(true_position[:2])) < tolerance
 
 
-def _cloud_driver(folder, key="raw/lidar"):
-    """A LiDAR driver: the scans of `folder`, as raw clouds over Zenoh."""
+def _cloud_driver(folder, ros: bool):
+    """A LiDAR driver: the scans of `folder` as asv-slam's raw clouds over Zenoh, or as a ROS 2
+    driver's PointCloud2 on /points through zenoh-bridge-ros2dds (key `points`)."""
 
     def send(session):
-        publisher = session.declare_publisher(
-            f"{PREFIX}/{key}", congestion_control=zenoh.CongestionControl.BLOCK
-        )
+        key = "points" if ros else f"{PREFIX}/raw/lidar"
+        publisher = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         for stamp, points in read_pcd_folder(folder):
-            payload, attachment = encode_cloud(stamp, "lidar", points)
-            publisher.put(payload, attachment=attachment)
+            if ros:
+                publisher.put(cdr(point_cloud2(stamp, "os_sensor", points), CLOUD_TYPE))
+            else:
+                payload, attachment = encode_cloud(stamp, "lidar", points)
+                publisher.put(payload, attachment=attachment)
 
     return send
 
 
-@pytest.mark.parametrize("source", ["files", "zenoh"])
+@pytest.mark.parametrize("source", ["files", "zenoh", "ros2"])
 def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path, source):
     run, recording, split = _mission(tmp_path, PIER)
     mount = vessel().vessel.frames["lidar"]
@@ -146,10 +151,12 @@ def test_dock_frontend_process_puts_the_pier_on_the_map(tmp_path, source):
 
     frontend = ["frontend", "docks", "--clouds", str(tmp_path / "scans")]
     driver = None
-    if source == "zenoh":
-        frontend = ["frontend", "docks", "--zenoh-clouds", "raw/lidar", "--max-frames", "8"]
-        frontend += ["--keep", "50"]
-        driver = _cloud_driver(tmp_path / "scans")
+    if source != "files":
+        stream = (
+            ["--ros-clouds", "/points"] if source == "ros2" else ["--zenoh-clouds", "raw/lidar"]
+        )
+        frontend = ["frontend", "docks", *stream, "--max-frames", "8", "--keep", "50"]
+        driver = _cloud_driver(tmp_path / "scans", ros=source == "ros2")
     waiting, snapshot, status = _frontend_mid_run(tmp_path, recording, split, 8, frontend, driver)
     assert status["estimator"]["counts"].get("features_used") == 8
     _assert_one_near(snapshot, run, "dock_straight", PIER.position, 2.0)
@@ -209,7 +216,7 @@ def _buoy_camera_frames(tmp_path, run, stamps) -> str:
     return constant_yolo(tmp_path, np.array([row], dtype=np.float32))
 
 
-@pytest.mark.parametrize("source", ["files", "zenoh"])
+@pytest.mark.parametrize("source", ["files", "zenoh", "ros2"])
 def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path, source):
     import cv2
 
@@ -221,22 +228,30 @@ def test_vessel_frontend_process_puts_the_buoy_on_the_map(tmp_path, source):
         frontend += ["--images", str(tmp_path / "images"), "--clouds", str(tmp_path / "clouds")]
         driver = None
     else:
-        frontend += ["--zenoh-images", "raw/camera", "--zenoh-clouds", "raw/lidar"]
+        ros = source == "ros2"
+        if ros:  # a ROS 2 camera through image_transport's compressed topic, and the LiDAR
+            frontend += ["--ros-images", "/camera/compressed", "--ros-clouds", "/points"]
+        else:
+            frontend += ["--zenoh-images", "raw/camera", "--zenoh-clouds", "raw/lidar"]
         frontend += ["--max-frames", "6", "--keep", "50"]
 
         def driver(session):
             """Camera and LiDAR drivers: each image right after the cloud captured before it."""
-            images = session.declare_publisher(
-                f"{PREFIX}/raw/camera", congestion_control=zenoh.CongestionControl.BLOCK
-            )
+            block = zenoh.CongestionControl.BLOCK
+            keys = ("camera/compressed", "points") if ros else (f"{PREFIX}/raw/camera", None)
+            images = session.declare_publisher(keys[0], congestion_control=block)
             clouds = session.declare_publisher(
-                f"{PREFIX}/raw/lidar", congestion_control=zenoh.CongestionControl.BLOCK
+                keys[1] or f"{PREFIX}/raw/lidar", congestion_control=block
             )
             for cloud_stamp, points in read_pcd_folder(tmp_path / "clouds"):
-                payload, attachment = encode_cloud(cloud_stamp, "lidar", points)
-                clouds.put(payload, attachment=attachment)
                 stamp = cloud_stamp + 0.05
                 image = cv2.imread(str(tmp_path / "images" / f"{stamp:.6f}.png"))
+                if ros:
+                    clouds.put(cdr(point_cloud2(cloud_stamp, "os_sensor", points), CLOUD_TYPE))
+                    images.put(cdr(compressed_image(stamp, "camera", image), COMPRESSED_TYPE))
+                    continue
+                payload, attachment = encode_cloud(cloud_stamp, "lidar", points)
+                clouds.put(payload, attachment=attachment)
                 payload, attachment = encode_image(stamp, "camera", image)
                 images.put(payload, attachment=attachment)
 

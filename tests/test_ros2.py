@@ -8,8 +8,8 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from benchmarks.reliability_bench import harbor_recording
 from frontends.gps import run_gps
+from frontends.sim.scenario import Scenario, WorldObject
 from slam.errors import SlamError
 from slam.estimator import Estimator
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Odometry
@@ -33,7 +33,8 @@ from transport.tools.bag_import import import_bag
 from transport.tools.mcap_export import export_mcap
 from transport.tools.replay import run_recording
 from transport.tools.simulate import load_scenario
-from transport.wire.recording import RecordingWriter, read_messages
+from transport.tools.simulate import simulate as simulate_to
+from transport.wire.recording import RECORDING_NAME, RecordingWriter, read_messages
 from transport.wire.schema import SchemaError, from_measurement, to_measurements
 
 STAMP = 1_760_000_000
@@ -314,6 +315,29 @@ def test_a_bag_imported_replays_as_its_measurements(tmp_path, storage):
     assert np.abs(ours - theirs).max() < 1e-3
 
 
+def test_a_bag_with_a_target_list_imports_it_as_the_detectors_features(tmp_path):
+    config = vessel()
+    ros = config.ros2.model_copy(
+        update={"topics": {"/fix": "gps"}, "detections": {"/radar/targets": "lidar_docks"}}
+    )
+    config = config.model_copy(update={"ros2": ros})
+    with Writer(tmp_path / "bag", version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        channel = writer.add_connection(
+            "/radar/targets", TYPES["detections"], typestore=typestore()
+        )
+        for k in range(3):
+            data = encode(target_list(STAMP + k), "detections:lidar_docks")
+            writer.write(channel, round((STAMP + k + 0.05) * 1e9), data)
+    counts = import_bag(tmp_path / "bag", tmp_path / "recording.jsonl", config)
+    assert counts == {"messages": {"/radar/targets": 3}, "topics_missing": ["/fix"]}
+    imported = [(r, m) for r, m in read_messages(tmp_path / "recording.jsonl")]
+    arrays = [to_measurements(m)[0] for _, m in imported]
+    assert [a.stamp for a in arrays] == [STAMP, STAMP + 1, STAMP + 2]
+    assert [r for r, _ in imported] == pytest.approx([STAMP + k + 0.05 for k in range(3)])
+    assert all(isinstance(a, FeatureArray) and a.detector == "lidar_docks" for a in arrays)
+    assert [f.object_class for f in arrays[0].features] == ["buoy", "vessel"]
+
+
 def test_import_of_what_is_no_bag_is_a_one_line_error(tmp_path):
     config = vessel().model_copy(
         update={"ros2": vessel().ros2.model_copy(update={"topics": {"/fix": "gps"}})}
@@ -324,14 +348,38 @@ def test_import_of_what_is_no_bag_is_a_one_line_error(tmp_path):
         import_bag(tmp_path / "missing", tmp_path / "out.jsonl", vessel())
 
 
+def _harbor_with_landmarks(folder):
+    """The harbor run past a buoy and a pier that the simulated camera and LiDAR detect."""
+    objects = [
+        WorldObject(id="buoy", object_class="buoy", position=(55.7, 22.4, 0.3)),
+        WorldObject(
+            id="pier", object_class="dock_straight", position=(32.5, 27.8, 0.5), length=24.0
+        ),
+    ]
+    run = scenario(
+        legs=scenario().legs[:3],
+        objects=objects,
+        detectors=Scenario.model_fields["detectors"].default_factory(),
+    )
+    simulate_to(run, vessel(), folder)
+    path = folder / RECORDING_NAME
+    return path, sum(1 for _ in read_messages(path))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
 def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
     """Odometry, PoseWithCovarianceStamped and NavSatFix at pose_rate on their topics' keys (with
     rmw_zenoh's 33-byte attachment under its convention), as ROS 2 tools decode them."""
-    recording, count = harbor_recording(tmp_path / "sim")
+    recording, count = _harbor_with_landmarks(tmp_path / "sim")
     config = vessel()
-    outputs = {"/asv/odom": "odometry", "/asv/pose": "pose", "/asv/fix": "fix"}
+    outputs = {
+        "/asv/odom": "odometry",
+        "/asv/pose": "pose",
+        "/asv/fix": "fix",
+        "/tf": "tf",
+        "/asv/map_markers": "markers",
+    }
     config = config.model_copy(
         update={"ros2": config.ros2.model_copy(update={"keys": keys, "outputs": outputs})}
     )
@@ -353,6 +401,15 @@ def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
         daemon.wait_received(count, timeout=120)
         wait_until(lambda: all(len(samples) >= 3 for samples in received.values()), 30, "poses")
         pose = daemon.client.pose()
+        daemon_map = daemon.client.map()
+        wait_until(
+            lambda: (
+                received["markers"]
+                and _marker_keyframes(received["markers"][-1]) == daemon_map["keyframes"]
+            ),
+            30,
+            "markers of the final map",
+        )
         tokens = [str(r.ok.key_expr) for r in client.session.liveliness().get("@ros2_lv/**")]
         for subscriber in subscribers:
             subscriber.undeclare()
@@ -368,6 +425,8 @@ def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
     assert stamped.header.frame_id == "map"
     fix = ts.deserialize_cdr(received["fix"][-1].payload.to_bytes(), OUTPUT_TYPES["fix"])
     assert fix.latitude == pytest.approx(pose.wgs84["latitude_deg"], abs=1e-4)
+    _assert_tf_composes_to_the_odometry(received["tf"], received["odometry"])
+    _assert_markers_show_the_map(received["markers"][-1], daemon_map)
     if keys == "rmw_zenoh":
         # The daemon as a ROS 2 node with its publishers, as `ros2 topic list` finds them.
         assert any("/NN/%/%/asv_slam" in token for token in tokens)
@@ -380,6 +439,60 @@ def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
         assert sequences == sorted(sequences) and sequences[0] >= 1
     else:
         assert received["odometry"][-1].attachment is None
+
+
+def _assert_tf_composes_to_the_odometry(tf_samples, odometry_samples) -> None:
+    """map -> odom -> base_link lands where an Odometry message of the same stamp says (a
+    stamp can have several: the pose at the newest input moves as the estimator catches up)."""
+    ts = typestore()
+    odometry: dict[tuple, list] = {}
+    for sample in odometry_samples:
+        message = ts.deserialize_cdr(sample.payload.to_bytes(), OUTPUT_TYPES["odometry"])
+        position = message.pose.pose.position
+        stamp = (message.header.stamp.sec, message.header.stamp.nanosec)
+        odometry.setdefault(stamp, []).append([position.x, position.y, position.z])
+    matched = 0
+    for sample in tf_samples:
+        map_odom, odom_base = ts.deserialize_cdr(
+            sample.payload.to_bytes(), OUTPUT_TYPES["tf"]
+        ).transforms
+        assert (map_odom.header.frame_id, map_odom.child_frame_id) == ("map", "odom")
+        assert (odom_base.header.frame_id, odom_base.child_frame_id) == ("odom", "base_link")
+        stamp = (odom_base.header.stamp.sec, odom_base.header.stamp.nanosec)
+        if stamp in odometry:
+            matched += 1
+            composed = np.array(
+                [
+                    getattr(map_odom.transform.translation, axis)
+                    + getattr(odom_base.transform.translation, axis)
+                    for axis in "xyz"
+                ]
+            )
+            gaps = np.linalg.norm(np.array(odometry[stamp]) - composed, axis=1)
+            assert gaps.min() < 1e-9
+    assert matched >= 3
+
+
+def _markers(sample):
+    return typestore().deserialize_cdr(sample.payload.to_bytes(), OUTPUT_TYPES["markers"])
+
+
+def _marker_keyframes(sample) -> int:
+    edges = [m for m in _markers(sample).markers if m.ns == "odometry_edges"]
+    return len(edges[0].points) if edges else 0
+
+
+def _assert_markers_show_the_map(sample, snapshot) -> None:
+    markers = _markers(sample)
+    assert markers.markers[0].action == 3  # DELETEALL: removed landmarks leave the view
+    by_ns: dict[str, list] = {}
+    for marker in markers.markers[1:]:
+        by_ns.setdefault(marker.ns, []).append(marker)
+    spheres = by_ns.get("static_landmarks", []) + by_ns.get("moving_landmarks", [])
+    assert sorted(m.id for m in spheres) == sorted(lm["id"] for lm in snapshot["landmarks"])
+    assert len(by_ns["covariance"]) == len(by_ns["labels"]) == len(spheres)
+    assert 0 < len(by_ns["odometry_nodes"]) <= 500
+    assert spheres and by_ns["odometry-static_edges"]
 
 
 @pytest.mark.slow
@@ -410,7 +523,7 @@ def test_export_writes_an_mcap_with_schemas_foxglove_reads(tmp_path):
     path = ts.deserialize_cdr(last["/slam/path"], "nav_msgs/msg/Path")
     assert len(path.poses) == estimator.num_keyframes
     markers = ts.deserialize_cdr(last["/slam/map"], "visualization_msgs/msg/MarkerArray").markers
-    spheres = {m.id: m for m in markers if m.ns == "landmarks"}
+    spheres = {m.id: m for m in markers if m.ns in ("static_landmarks", "moving_landmarks")}
     mapped = estimator.mapped_landmarks()
     assert mapped and set(mapped) <= set(spheres)
     for landmark, (position, _) in mapped.items():

@@ -36,6 +36,24 @@ def _stream(args: argparse.Namespace, key: str) -> RawStream:
     return RawStream(key, args.keep, args.max_frames, args.idle_timeout)
 
 
+def _ros_stream(args: argparse.Namespace, config, topic: str, type_name: str) -> RawStream:
+    """A ROS 2 driver's topic, on its key by the config's `ros2.keys` convention."""
+    from transport.ros2.messages import key_of
+
+    key = key_of(config, topic, type_name)
+    frames = tuple(config.ros2.frames.items())
+    return RawStream(key, args.keep, args.max_frames, args.idle_timeout, type_name, frames)
+
+
+def _clouds(args: argparse.Namespace, config) -> RawStream | None:
+    """The cloud stream of --zenoh-clouds or --ros-clouds, if either is given."""
+    from transport.ros2.sensors import CLOUD_TYPE
+
+    if args.ros_clouds:
+        return _ros_stream(args, config, args.ros_clouds, CLOUD_TYPE)
+    return _stream(args, args.zenoh_clouds) if args.zenoh_clouds else None
+
+
 def gps_command(args: argparse.Namespace) -> None:
     config, lines, output = load_vessel(args.config), _lines(args), _output(args)
     counts = gps_frontend(
@@ -53,9 +71,9 @@ def imu_command(args: argparse.Namespace) -> None:
 def docks_command(args: argparse.Namespace) -> None:
     from frontends.docks import DockDetectorConfig  # open3d: only in this front-end
 
-    clouds = _stream(args, args.zenoh_clouds) if args.zenoh_clouds else Path(args.clouds)
-    detector = DockDetectorConfig(noise_sigma=args.noise_sigma, classifier_model=args.classifier)
     config = load_vessel(args.config)
+    clouds = _clouds(args, config) or Path(args.clouds)
+    detector = DockDetectorConfig(noise_sigma=args.noise_sigma, classifier_model=args.classifier)
     fallback = (args.roll, args.pitch)
     counts = dock_frontend(config, clouds, _output(args), args.detector, detector, fallback)
     print(json.dumps(counts))
@@ -63,17 +81,24 @@ def docks_command(args: argparse.Namespace) -> None:
 
 def vessels_command(args: argparse.Namespace) -> None:
     from frontends.vessels import VesselDetectorConfig  # onnxruntime: only in this front-end
+    from transport.ros2.sensors import image_type
 
-    if args.zenoh_images and args.zenoh_clouds:
-        camera = CameraInput(
-            _stream(args, args.zenoh_images), _stream(args, args.zenoh_clouds), args.cloud_wait
-        )
+    config = load_vessel(args.config)
+    clouds = _clouds(args, config)
+    if args.ros_images:
+        images = _ros_stream(args, config, args.ros_images, image_type(args.ros_images))
+    else:
+        images = _stream(args, args.zenoh_images) if args.zenoh_images else None
+    if images and clouds:
+        camera = CameraInput(images, clouds, args.cloud_wait)
     elif args.images and args.clouds:
         camera = CameraInput(Path(args.images), Path(args.clouds))
     else:
-        raise SlamError("give --images with --clouds, or --zenoh-images with --zenoh-clouds")
+        raise SlamError(
+            "give --images with --clouds, or a stream of each: --zenoh-images or --ros-images "
+            "with --zenoh-clouds or --ros-clouds"
+        )
     detector = VesselDetectorConfig(class_names=args.classes.split(","))
-    config = load_vessel(args.config)
     counts = vessel_frontend(config, camera, _output(args), args.model, args.detector, detector)
     print(json.dumps(counts))
 
@@ -147,6 +172,7 @@ def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
     source = docks.add_mutually_exclusive_group(required=True)
     source.add_argument("--clouds", help="folder of <stamp>.pcd scans")
     source.add_argument("--zenoh-clouds", help="raw cloud key under the prefix, e.g. raw/lidar")
+    source.add_argument("--ros-clouds", help="ROS 2 sensor_msgs/PointCloud2 topic, e.g. /points")
     docks.add_argument("--config", default="nautilus")
     docks.add_argument("--detector", default="lidar_docks", help="detector name in the config")
     docks.add_argument("--noise-sigma", type=float, default=0.05, help="m, LiDAR point noise")
@@ -163,8 +189,14 @@ def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
     images = vessels.add_mutually_exclusive_group(required=True)
     images.add_argument("--images", help="folder of <stamp>.png images (with --clouds)")
     images.add_argument("--zenoh-images", help="raw image key, e.g. raw/camera")
-    vessels.add_argument("--clouds", help="folder of <stamp>.pcd LiDAR scans")
-    vessels.add_argument("--zenoh-clouds", help="raw cloud key, e.g. raw/lidar")
+    images.add_argument(
+        "--ros-images",
+        help="ROS 2 sensor_msgs/Image topic (CompressedImage when it ends in /compressed)",
+    )
+    clouds = vessels.add_mutually_exclusive_group()
+    clouds.add_argument("--clouds", help="folder of <stamp>.pcd LiDAR scans")
+    clouds.add_argument("--zenoh-clouds", help="raw cloud key, e.g. raw/lidar")
+    clouds.add_argument("--ros-clouds", help="ROS 2 sensor_msgs/PointCloud2 topic")
     vessels.add_argument(
         "--cloud-wait", type=float, default=0.15, help="s an image waits for a later cloud"
     )

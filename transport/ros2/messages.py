@@ -96,11 +96,13 @@ def encode(message, kind: str) -> bytes:
     return bytes(typestore().serialize_cdr(message, type_of(kind)))
 
 
-def _stamp(header) -> float:
+def stamp_of(header) -> float:
+    """A ROS header's stamp in s since epoch."""
     return header.stamp.sec + header.stamp.nanosec * 1e-9
 
 
-def _frame(header, frames: Mapping[str, str]) -> str:
+def frame_of(header, frames: Mapping[str, str]) -> str:
+    """A ROS header's frame_id as the vessel's frame, through `ros2.frames`."""
     return frames.get(header.frame_id, header.frame_id)
 
 
@@ -121,8 +123,8 @@ def _fix(ros, frames: Mapping[str, str]) -> list[Measurement]:
             covariance = covariance.copy()
             covariance[2, 2] = UNKNOWN_ALTITUDE_SIGMA**2
     fix = GpsFix(
-        _stamp(ros.header),
-        _frame(ros.header, frames),
+        stamp_of(ros.header),
+        frame_of(ros.header, frames),
         float(ros.latitude),
         float(ros.longitude),
         altitude,
@@ -136,7 +138,7 @@ def _imu(ros, frames: Mapping[str, str]) -> list[Measurement]:
     """Imu: specific force and rate (REP-145: gravity not removed); its orientation (ENU, as
     REP-103 has it) as an AHRS attitude unless orientation_covariance[0] is -1 ("no
     orientation"); an all-zero covariance is "unknown": the configured one."""
-    stamp, frame = _stamp(ros.header), _frame(ros.header, frames)
+    stamp, frame = stamp_of(ros.header), frame_of(ros.header, frames)
     accel = ros.linear_acceleration
     rate = ros.angular_velocity
     out: list[Measurement] = [
@@ -157,8 +159,8 @@ def _odometry(ros, frames: Mapping[str, str]) -> list[Measurement]:
     each with its 6x6 covariance (x y z rx ry rz, as ours)."""
     pose, twist = ros.pose.pose, ros.twist.twist
     odometry = Odometry(
-        _stamp(ros.header),
-        _frame(ros.header, frames),
+        stamp_of(ros.header),
+        frame_of(ros.header, frames),
         frames.get(ros.child_frame_id, ros.child_frame_id),
         position=np.array([pose.position.x, pose.position.y, pose.position.z]),
         quaternion_xyzw=np.array(
@@ -177,9 +179,9 @@ def _twist(ros, frames: Mapping[str, str]) -> list[Measurement]:
     its header's frame (the child, base_link), as odometry in the frame `odom` maps to."""
     twist = ros.twist.twist
     odometry = Odometry(
-        _stamp(ros.header),
+        stamp_of(ros.header),
         frames.get("odom", "odom"),
-        _frame(ros.header, frames),
+        frame_of(ros.header, frames),
         linear_velocity=np.array([twist.linear.x, twist.linear.y, twist.linear.z]),
         angular_velocity=np.array([twist.angular.x, twist.angular.y, twist.angular.z]),
         twist_covariance=np.asarray(ros.twist.covariance, dtype=float).reshape(6, 6),
@@ -212,7 +214,7 @@ def _targets(ros, frames: Mapping[str, str], detector: str) -> list[Measurement]
                 extent=np.array([size.x, size.y, size.z]) if size.x > 0 else None,
             )
         )
-    stamp, frame = _stamp(ros.header), _frame(ros.header, frames)
+    stamp, frame = stamp_of(ros.header), frame_of(ros.header, frames)
     return [FeatureArray(stamp, detector, frame, tuple(features))]
 
 
@@ -254,12 +256,17 @@ def key_of(config, topic: str, type_name: str) -> str:
     return bridge_key(topic, ros.namespace)
 
 
+def input_kinds(config) -> dict[str, str]:
+    """Topic -> input kind of `[ros2]`: its topics, and its target lists as `detections:<the
+    detector>`."""
+    kinds = dict(config.ros2.topics)
+    kinds.update({topic: f"detections:{name}" for topic, name in config.ros2.detections.items()})
+    return kinds
+
+
 def topic_keys(config) -> dict[str, str]:
     """Each mapped input topic's Zenoh key -> input kind."""
-    keys = {key_of(config, t, type_of(kind)): kind for t, kind in config.ros2.topics.items()}
-    for topic, detector in config.ros2.detections.items():
-        keys[key_of(config, topic, TYPES["detections"])] = f"detections:{detector}"
-    return keys
+    return {key_of(config, t, type_of(kind)): kind for t, kind in input_kinds(config).items()}
 
 
 def to_ros(measurement: Measurement):

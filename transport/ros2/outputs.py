@@ -1,6 +1,8 @@
-"""The fused pose as ROS 2 messages (CDR): nav_msgs/Odometry and
-geometry_msgs/PoseWithCovarianceStamped of base_link in map, and sensor_msgs/NavSatFix of the
-fused position when the map is tied to WGS84; with rmw_zenoh's attachment for its keys."""
+"""The fused pose and the map as ROS 2 messages (CDR): nav_msgs/Odometry and
+geometry_msgs/PoseWithCovarianceStamped of base_link in map, tf2_msgs/TFMessage of map -> odom ->
+base_link, sensor_msgs/NavSatFix of the fused position when the map is tied to WGS84 (all at
+`pose_rate`), and visualization_msgs/MarkerArray of the topological map (at `map_changes_rate`,
+transport.ros2.markers); with rmw_zenoh's attachment for its keys."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import numpy as np
 import zenoh
 from scipy.spatial.transform import Rotation
 
+from transport.ros2.markers import graph_markers
 from transport.ros2.messages import key_of, liveliness_tokens, ros_header, typestore
 from transport.wire.schema import PoseMsg
 
@@ -19,15 +22,66 @@ OUTPUT_TYPES = {
     "odometry": "nav_msgs/msg/Odometry",
     "pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
     "fix": "sensor_msgs/msg/NavSatFix",
+    "tf": "tf2_msgs/msg/TFMessage",
+    "markers": "visualization_msgs/msg/MarkerArray",
 }
+POSE_OUTPUTS = ("odometry", "pose", "fix", "tf")  # the others follow the map, not the pose
 UNKNOWN_TWIST_VARIANCE = 1e4  # the pose message carries no velocity covariance: "not known"
 
 
-def encode_output(pose: PoseMsg, kind: str) -> bytes | None:
-    """`pose` as CDR of `kind`'s type; None for a fix while the map is not georeferenced."""
-    message = _BUILDERS[kind](pose)
-    return (
-        None if message is None else bytes(typestore().serialize_cdr(message, OUTPUT_TYPES[kind]))
+def encode_output(pose: PoseMsg, kind: str, odom: OdomFrame | None = None) -> bytes | None:
+    """`pose` as CDR of `kind`'s type; None for a fix while the map is not georeferenced. A TF
+    message carries `odom`'s frame, advanced to this pose."""
+    message = (odom or OdomFrame()).tf_message(pose) if kind == "tf" else _BUILDERS[kind](pose)
+    return None if message is None else serialize(message, kind)
+
+
+def serialize(message, kind: str) -> bytes:
+    return bytes(typestore().serialize_cdr(message, OUTPUT_TYPES[kind]))
+
+
+class OdomFrame:
+    """REP-105's odom frame: base_link's position in it is dead-reckoned (the estimated velocity
+    integrated), so it moves continuously; map -> odom is the translation that carries every
+    correction (a GPS fix, a re-observed landmark). Orientation is the estimate's in both (map
+    -> odom has no rotation): a heading correction turns base_link in odom by that small angle.
+    odom coincides with map at the first pose."""
+
+    def __init__(self) -> None:
+        self.position: np.ndarray | None = None  # base_link in odom
+        self.stamp = 0.0
+
+    def advance(self, pose: PoseMsg) -> np.ndarray:
+        """base_link's position in odom at `pose.stamp`."""
+        if self.position is None:
+            self.position = np.array(pose.position, dtype=float)
+        elif pose.stamp > self.stamp:
+            self.position = self.position + np.asarray(pose.velocity) * (pose.stamp - self.stamp)
+        self.stamp = max(self.stamp, pose.stamp)
+        return self.position
+
+    def tf_message(self, pose: PoseMsg):
+        types = _types()
+        in_odom = self.advance(pose)
+        map_to_odom = np.asarray(pose.position) - in_odom
+        return types["tf2_msgs/msg/TFMessage"](
+            transforms=[
+                _transform(pose.stamp, "map", "odom", map_to_odom, (0.0, 0.0, 0.0, 1.0)),
+                _transform(pose.stamp, "odom", "base_link", in_odom, pose.quaternion_xyzw),
+            ]
+        )
+
+
+def _transform(stamp: float, parent: str, child: str, translation, xyzw):
+    types = _types()
+    x, y, z, w = xyzw
+    return types["geometry_msgs/msg/TransformStamped"](
+        header=ros_header(stamp, parent),
+        child_frame_id=child,
+        transform=types["geometry_msgs/msg/Transform"](
+            translation=types["geometry_msgs/msg/Vector3"](*map(float, translation)),
+            rotation=types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+        ),
     )
 
 
@@ -38,6 +92,7 @@ class RosPublishers:
 
     def __init__(self, session: zenoh.Session, config) -> None:
         self.rmw = config.ros2.keys == "rmw_zenoh"
+        self.odom = OdomFrame()
         self.publishers = []
         self.tokens = []  # rmw_zenoh's liveliness tokens: the daemon as a ROS 2 node
         if self.rmw:
@@ -52,15 +107,30 @@ class RosPublishers:
             publisher = session.declare_publisher(key, encoding=zenoh.Encoding("application/cdr"))
             self.publishers.append([publisher, kind, gid, 0])
 
+    @property
+    def wants_markers(self) -> bool:
+        return any(kind == "markers" for _, kind, *_ in self.publishers)
+
     def put(self, pose: PoseMsg) -> None:
+        """The pose outputs."""
         for entry in self.publishers:
-            publisher, kind, gid, sequence = entry
-            payload = encode_output(pose, kind)
-            if payload is None:
-                continue
-            entry[3] = sequence + 1
-            attachment = rmw_attachment(entry[3], time.time_ns(), gid) if self.rmw else None
-            publisher.put(payload, attachment=attachment)
+            if entry[1] in POSE_OUTPUTS:
+                self._send(entry, encode_output(pose, entry[1], self.odom))
+
+    def put_markers(self, graph: dict) -> None:
+        """The topological map (`asv.graph/1`) on the markers outputs."""
+        payload = serialize(graph_markers(graph), "markers")
+        for entry in self.publishers:
+            if entry[1] == "markers":
+                self._send(entry, payload)
+
+    def _send(self, entry: list, payload: bytes | None) -> None:
+        publisher, _, gid, sequence = entry
+        if payload is None:
+            return
+        entry[3] = sequence + 1
+        attachment = rmw_attachment(entry[3], time.time_ns(), gid) if self.rmw else None
+        publisher.put(payload, attachment=attachment)
 
 
 def rmw_attachment(sequence: int, stamp_ns: int, gid: bytes) -> bytes:

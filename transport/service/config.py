@@ -78,9 +78,13 @@ class Ros2Config(StrictModel):
     topics: dict[str, Literal["gps", "imu", "odometry", "twist"]] = Field(default_factory=dict)
     # Target lists (vision_msgs/Detection3DArray): topic -> the detector (of [detectors]) they are
     detections: dict[str, str] = Field(default_factory=dict)
-    # Topics the daemon publishes the fused pose on, at `pose_rate`: nav_msgs/Odometry,
-    # geometry_msgs/PoseWithCovarianceStamped, sensor_msgs/NavSatFix (transport.ros2.outputs)
-    outputs: dict[str, Literal["odometry", "pose", "fix"]] = Field(default_factory=dict)
+    # Topics the daemon publishes on (transport.ros2.outputs): at `pose_rate` the fused pose as
+    # nav_msgs/Odometry, geometry_msgs/PoseWithCovarianceStamped, sensor_msgs/NavSatFix and
+    # tf2_msgs/TFMessage (map -> odom -> base_link, conventionally on /tf); at `map_changes_rate`
+    # the topological map as visualization_msgs/MarkerArray ("markers")
+    outputs: dict[str, Literal["odometry", "pose", "fix", "tf", "markers"]] = Field(
+        default_factory=dict
+    )
     # ROS frame_id -> the vessel's frame (a frame_id not listed is taken as the vessel's own)
     frames: dict[str, str] = Field(default_factory=dict)
 

@@ -112,6 +112,8 @@ class Daemon:
         self._consumed = 0  # inputs the estimator process has taken in
         self._update_ms: dict = percentiles([])
         self._waiting: dict[int, tuple[zenoh.Query, str, float, float]] = {}
+        self._markers_request: int | None = None  # the graph asked for the ROS 2 markers
+        self._markers_version = -1
         self._reported_drops: Counter = Counter()
         self._writer: RecordingWriter | None = None
         self._progress_at = time.monotonic()  # the estimator process's last word
@@ -258,9 +260,11 @@ class Daemon:
                 self._check_estimator()
                 self._publish_status()
                 next_status = now + status_period
-            if now >= next_changes and self.live.updates != self._changes_version:
-                self._publish_landmark_changes()
-                next_changes = now + changes_period
+            if now >= next_changes:
+                # Each at most `map_changes_rate` times a second, when the map has changed.
+                published = self._publish_landmark_changes()
+                asked = self._ask_for_markers()
+                next_changes = now + changes_period if published or asked else now
 
     def _check_estimator(self) -> None:
         """The watchdog: an estimator process that ended, or that has made no progress for
@@ -288,6 +292,7 @@ class Daemon:
             query.reply_err("the estimator restarted; ask again")
             query.drop()
         self._waiting.clear()
+        self._markers_request = None
         recorded = self.recovered + self.counts["accepted"]
         self.estimator = EstimatorProcess(self.config, self.data_dir, limit=recorded)
         self.estimator.start()
@@ -330,6 +335,9 @@ class Daemon:
                         decision.extra.get("field"),
                         capture_stamp=decision.stamp,
                     )
+            case Reply(request, payload) if request == self._markers_request:
+                self._markers_request = None
+                self._ros_outputs.put_markers(json.loads(payload))
             case Reply(request, payload):
                 query, schema, enqueued, started = self._waiting.pop(request)
                 query.reply(query.key_expr, payload, encoding=json_encoding(schema))
@@ -478,9 +486,11 @@ class Daemon:
         if frame:
             self._put_changes(message.stamp, live=live_entries(self.live, frame))
 
-    def _publish_landmark_changes(self) -> None:
+    def _publish_landmark_changes(self) -> bool:
         """Landmarks new, changed (state, class, moved > 1 cm, velocity) or removed since the last
-        change message, at most `map_changes_rate` times a second."""
+        change message; returns whether there was a new map to compare."""
+        if self.live.updates == self._changes_version:
+            return False
         self._changes_version = self.live.updates
         current = {entry["id"]: entry for entry in landmark_entries(self.live, cache=self.entries)}
         changed = [
@@ -492,6 +502,18 @@ class Daemon:
         if changed or removed:
             self._put_changes(self.live.newest_stamp, landmarks=changed, removed=removed)
         self._published_landmarks = current
+        return True
+
+    def _ask_for_markers(self) -> bool:
+        """The topological map for the ROS 2 markers comes from the estimator process (the graph
+        is only there): one request at a time, each for a newer map than the last; returns
+        whether one was sent."""
+        wanted = self._ros_outputs.wants_markers and self._markers_request is None
+        if not wanted or self._markers_version == self.live.updates:
+            return False
+        self._markers_version = self.live.updates
+        self._markers_request = self.estimator.request("graph")
+        return True
 
     def _put_changes(self, stamp: float, landmarks=(), removed=(), live=()) -> None:
         self._changes_pub.put(

@@ -235,7 +235,13 @@ def graph(estimator: Estimator) -> dict:
     """`asv.graph/1`: the topological map, nodes and edges (thesis 3.3)."""
     trajectory = estimator.trajectory()
     nodes = [
-        {"id": f"x{k}", "type": "odometry", "stamp": stamp, "position": pose.translation().tolist()}
+        {
+            "id": f"x{k}",
+            "type": "odometry",
+            "stamp": stamp,
+            "position": pose.translation().tolist(),
+            "quaternion_xyzw": _xyzw(pose),
+        }
         for k, (stamp, pose) in enumerate(trajectory)
     ]
     edges = [
@@ -251,6 +257,7 @@ def graph(estimator: Estimator) -> dict:
                 "type": node_type,
                 "class": entry["class"],
                 "position": entry["position"],
+                "covariance": entry["covariance"],
             }
         )
         edge_type = "odometry-static" if entry["state"] == "static" else "odometry-moving"

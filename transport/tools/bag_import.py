@@ -12,7 +12,7 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 
 from slam.errors import SlamError
-from transport.ros2.messages import TYPES, convert, typestore
+from transport.ros2.messages import convert, input_kinds, type_of, typestore
 from transport.service.config import ServiceConfig
 from transport.wire.recording import RecordingWriter
 from transport.wire.schema import SchemaError
@@ -23,9 +23,9 @@ log = logging.getLogger(__name__)
 def import_bag(bag: Path, out: Path, config: ServiceConfig) -> dict:
     """Write the mapped topics of `bag` as the recording `out`; returns counts per topic and
     what was skipped (type mismatches, messages the schema refuses)."""
-    topics = config.ros2.topics
+    topics = input_kinds(config)
     if not topics:
-        raise SlamError("no topics to import: the config's [ros2] topics map none")
+        raise SlamError("no topics to import: the config's [ros2] topics and detections map none")
     counts: Counter = Counter()
     try:
         reader = AnyReader([Path(bag)], default_typestore=typestore())
@@ -55,6 +55,6 @@ def import_bag(bag: Path, out: Path, config: ServiceConfig) -> dict:
 
 def _check_types(connections, topics: dict[str, str]) -> None:
     for connection in connections:
-        expected = TYPES[topics[connection.topic]]
+        expected = type_of(topics[connection.topic])
         if connection.msgtype != expected:
             raise SlamError(f"{connection.topic} is {connection.msgtype}, not {expected}")

@@ -52,13 +52,30 @@ class Output:
 
 @dataclass(frozen=True)
 class RawStream:
-    """Raw frames over Zenoh under the daemon's prefix: the key, how many newest frames are held
-    when the detector falls behind, and when the stream counts as ended."""
+    """Raw frames over Zenoh: asv-slam's own (`asv.point_cloud/1`, `asv.image/1`) on a key under
+    the daemon's prefix, or a ROS 2 driver's topic (`ros_type` set: PointCloud2, Image or
+    CompressedImage as CDR) on its own key; how many newest frames are held when the detector
+    falls behind, and when the stream counts as ended."""
 
     key: str
     keep: int = 2
     max_frames: int | None = None
     idle_timeout: float | None = None
+    ros_type: str | None = None
+    ros_frames: tuple[tuple[str, str], ...] = ()  # ROS frame_id -> the vessel's frame
+
+    def subscribe(self, client: SlamClient, keep: int | None = None) -> RawSubscriber:
+        keep = self.keep if keep is None else keep
+        if self.ros_type is None:
+            return RawSubscriber(client.session, f"{client.prefix}/{self.key}", keep)
+        from transport.ros2.sensors import decode_frame
+
+        frames = dict(self.ros_frames)
+
+        def decoder(payload: bytes, _attachment: bytes | None) -> RawFrame:
+            return decode_frame(payload, self.ros_type, frames)
+
+        return RawSubscriber(client.session, self.key, keep, decoder)
 
 
 @dataclass(frozen=True)
@@ -223,7 +240,7 @@ def _camera_frames(client, camera: CameraInput, history: CloudHistory, detector_
 def _zenoh_images(client, camera: CameraInput, history: CloudHistory, detector_name: str):
     """Images over Zenoh; clouds collected beside them, so the nearest cloud can come from
     either side of an image."""
-    clouds = RawSubscriber(client.session, f"{client.prefix}/{camera.clouds.key}", keep=20)
+    clouds = camera.clouds.subscribe(client, keep=20)
     try:
         for image in _raw_frames(client, camera.images, detector_name):
             deadline = time.monotonic() + camera.cloud_wait
@@ -278,7 +295,7 @@ def _raw_frames(client: SlamClient | None, stream: RawStream, name: str) -> Iter
     `max_frames`."""
     client = _connected(client)
     stop = _stop_on_signals()
-    subscriber = RawSubscriber(client.session, f"{client.prefix}/{stream.key}", keep=stream.keep)
+    subscriber = stream.subscribe(client)
     # Declared once subscribed: a sensor driver (or a test) may wait on it before sending.
     token = client.session.liveliness().declare_token(f"{client.prefix}/frontends/{name}/alive")
     taken, idle_since = 0, time.monotonic()

@@ -5,8 +5,8 @@ written with rosbags' rosbag2 writer in its MCAP storage.
 - /gps/fix (sensor_msgs/NavSatFix), /imu/data (sensor_msgs/Imu): the recording's inputs;
 - /slam/pose (geometry_msgs/PoseStamped): each keyframe's smoothed pose in `map`;
 - /slam/path (nav_msgs/Path): the whole smoothed trajectory, at the end;
-- /slam/map (visualization_msgs/MarkerArray): static landmarks (turquoise) and tracks
-  (purple), each a sphere as wide as its 3-sigma horizontal extent, labelled class and id;
+- /slam/map (visualization_msgs/MarkerArray): the topological map in the thesis's scheme, as
+  the daemon's markers output draws it (transport.ros2.markers);
 - /slam/diagnostics (diagnostic_msgs/DiagnosticArray): each refusal, at its capture time.
 """
 
@@ -17,11 +17,12 @@ import tempfile
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from slam.config import SlamConfig
+from transport.ros2.markers import graph_markers
 from transport.ros2.messages import ros_header, to_ros, typestore
+from transport.service.views import graph
 from transport.tools.replay import run_recording
 from transport.wire.recording import read_messages
 from transport.wire.schema import to_measurements
@@ -35,7 +36,6 @@ TOPICS = {
     "/slam/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 _INPUT_TOPICS = {"sensor_msgs/msg/NavSatFix": "/gps/fix", "sensor_msgs/msg/Imu": "/imu/data"}
-STATIC_COLOR, MOVING_COLOR = (0.25, 0.88, 0.82, 0.8), (0.63, 0.13, 0.94, 0.8)  # thesis 3.4
 
 
 def export_mcap(recording: Path, out: Path, config: SlamConfig) -> dict:
@@ -85,7 +85,7 @@ def _write_estimate(estimator, write) -> None:
         write("/slam/pose", stamp, stamped)
     end = trajectory[-1][0]
     write("/slam/path", end, types["nav_msgs/msg/Path"](header=ros_header(end, "map"), poses=poses))
-    write("/slam/map", end, _markers(estimator, end))
+    write("/slam/map", end, graph_markers(graph(estimator)))
     for decision in estimator.ledger.since(0):
         if not decision.accepted:
             write("/slam/diagnostics", decision.stamp, _diagnostic(decision))
@@ -98,64 +98,6 @@ def _pose(pose):
         position=types["geometry_msgs/msg/Point"](*pose.translation()),
         orientation=types["geometry_msgs/msg/Quaternion"](x=q.x(), y=q.y(), z=q.z(), w=q.w()),
     )
-
-
-def _markers(estimator, stamp: float):
-    types = typestore().types
-    marker_type, color_type = (
-        types["visualization_msgs/msg/Marker"],
-        types["std_msgs/msg/ColorRGBA"],
-    )
-    vector, point = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Point"]
-    quaternion = types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
-    mapped = estimator.mapped_landmarks()
-    markers = []
-    for landmark in estimator.landmarks.live():
-        if landmark.id in mapped:
-            position, covariance, color = *mapped[landmark.id], STATIC_COLOR
-        elif landmark.state == "moving":
-            state, full = estimator.landmarks.track_at(landmark, stamp)
-            position, covariance, color = state[:3], full[:3, :3], MOVING_COLOR
-        else:
-            continue
-        extent = 6.0 * float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:2, :2]))))
-        pose = types["geometry_msgs/msg/Pose"](position=point(*position), orientation=quaternion)
-        for kind, scale, text in (
-            (marker_type.SPHERE, vector(extent, extent, max(extent / 4, 0.2)), ""),
-            (
-                marker_type.TEXT_VIEW_FACING,
-                vector(0.0, 0.0, 1.5),
-                f"{landmark.object_class} {landmark.id}",
-            ),
-        ):
-            markers.append(
-                marker_type(
-                    header=ros_header(stamp, "map"),
-                    ns="landmarks" if not text else "labels",
-                    id=landmark.id,
-                    type=kind,
-                    action=marker_type.ADD,
-                    pose=pose,
-                    scale=scale,
-                    color=color_type(*color) if not text else color_type(1.0, 1.0, 1.0, 1.0),
-                    lifetime=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
-                    frame_locked=False,
-                    points=[],
-                    colors=[],
-                    texture_resource="",
-                    texture=types["sensor_msgs/msg/CompressedImage"](
-                        header=ros_header(stamp, "map"), format="", data=np.zeros(0, np.uint8)
-                    ),
-                    uv_coordinates=[],
-                    text=text,
-                    mesh_resource="",
-                    mesh_file=types["visualization_msgs/msg/MeshFile"](
-                        filename="", data=np.zeros(0, np.uint8)
-                    ),
-                    mesh_use_embedded_materials=False,
-                )
-            )
-    return types["visualization_msgs/msg/MarkerArray"](markers=markers)
 
 
 def _diagnostic(decision):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -80,12 +81,19 @@ def decode(payload: bytes, attachment: bytes | None) -> RawFrame:
     raise RawDataError(f"unknown schema {schema!r}, expected {CLOUD_SCHEMA} or {IMAGE_SCHEMA}")
 
 
-class RawSubscriber:
-    """Subscribes to a raw key; the callback only enqueues, `get` decodes. Holds at most `keep`
-    samples: when the consumer is slower than the sensor, the oldest are dropped and counted."""
+Decoder = Callable[[bytes, bytes | None], RawFrame]
 
-    def __init__(self, session: zenoh.Session, key: str, keep: int = 2) -> None:
+
+class RawSubscriber:
+    """Subscribes to a raw key; the callback only enqueues, `get` decodes (asv-slam's own raw
+    schemas, or what `decoder` reads: a ROS 2 driver's messages). Holds at most `keep` samples:
+    when the consumer is slower than the sensor, the oldest are dropped and counted."""
+
+    def __init__(
+        self, session: zenoh.Session, key: str, keep: int = 2, decoder: Decoder | None = None
+    ) -> None:
         self.key = key
+        self._decode = decoder or decode
         self.dropped = 0
         self.errors = 0
         self._queue: queue.Queue[tuple[bytes, bytes | None]] = queue.Queue(maxsize=keep)
@@ -114,7 +122,7 @@ class RawSubscriber:
             except queue.Empty:
                 return None
             try:
-                return decode(payload, attachment)
+                return self._decode(payload, attachment)
             except RawDataError as error:
                 self.errors += 1
                 log.warning("skipped a sample on %s: %s", self.key, error)

@@ -1,0 +1,178 @@
+"""The topological map (`asv.graph/1`) as a visualization_msgs/MarkerArray for RViz and
+Foxglove, in the thesis's scheme (3.3.3): odometry nodes as green arrows joined by a yellow line,
+static landmarks as turquoise and moving ones as purple spheres, orange (odometry-static) and red
+(odometry-moving) edges, white 3-sigma covariance ellipses and text labels.
+
+Each array begins with DELETEALL, so a landmark removed from the map (a merged duplicate, a
+vessel that left) leaves the view too. Arrows are thinned to at most `MAX_ARROWS` over a long
+mission; the yellow line keeps every keyframe.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from transport.ros2.messages import ros_header, typestore
+
+MAX_ARROWS = 500
+SIGMAS = 3.0
+LANDMARK_DIAMETER = 1.5  # m
+# The thesis's legend as RGBA, as transport.tools.render draws it.
+GREEN = (0.17, 0.63, 0.17, 1.0)
+TURQUOISE = (0.12, 0.78, 0.78, 1.0)
+PURPLE = (0.56, 0.27, 0.68, 1.0)
+YELLOW = (0.90, 0.76, 0.0, 1.0)
+ORANGE = (1.0, 0.55, 0.0, 0.6)
+RED = (0.84, 0.15, 0.16, 0.6)
+WHITE = (1.0, 1.0, 1.0, 0.5)
+LANDMARK_TYPES = ("static_landmark", "moving_landmark")
+
+
+def graph_markers(graph: dict):
+    """MarkerArray of an `asv.graph/1` reply."""
+    types = typestore().types
+    odometry = [node for node in graph["nodes"] if node["type"] == "odometry"]
+    landmarks = {node["id"]: node for node in graph["nodes"] if node["type"] in LANDMARK_TYPES}
+    stamp = odometry[-1]["stamp"] if odometry else 0.0
+    marker = _MarkerMaker(stamp, graph.get("frame_id", "map"))
+    markers = [marker.delete_all()]
+    step = max(1, -(-len(odometry) // MAX_ARROWS))
+    for number, node in enumerate(odometry[::step]):
+        markers.append(marker.arrow(number, node["position"], node["quaternion_xyzw"]))
+    if len(odometry) > 1:
+        points = [node["position"] for node in odometry]
+        markers.append(marker.lines("odometry_edges", 0, 4, points, YELLOW, 0.15))  # LINE_STRIP
+    for node in landmarks.values():
+        markers += marker.landmark(node)
+    positions = {node["id"]: node["position"] for node in odometry}
+    for edge_type, color in (("odometry-static", ORANGE), ("odometry-moving", RED)):
+        segments = [
+            point
+            for edge in graph["edges"]
+            if edge["type"] == edge_type and edge["from"] in positions and edge["to"] in landmarks
+            for point in (positions[edge["from"]], landmarks[edge["to"]]["position"])
+        ]
+        if segments:
+            markers.append(marker.lines(f"{edge_type}_edges", 0, 5, segments, color, 0.05))
+    return types["visualization_msgs/msg/MarkerArray"](markers=markers)
+
+
+class _MarkerMaker:
+    """Markers of one array: one header, the unused fields empty."""
+
+    def __init__(self, stamp: float, frame: str) -> None:
+        self.types = typestore().types
+        self.stamp, self.frame = stamp, frame
+
+    def make(self, ns: str, marker_id: int, kind: int, **fields):
+        types = self.types
+        defaults = {
+            "action": 0,  # ADD
+            "pose": _pose(types, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+            "scale": types["geometry_msgs/msg/Vector3"](1.0, 1.0, 1.0),
+            "color": _color(types, WHITE),
+            "points": [],
+            "text": "",
+        }
+        defaults.update(fields)
+        return types["visualization_msgs/msg/Marker"](
+            header=ros_header(self.stamp, self.frame),
+            ns=ns,
+            id=marker_id,
+            type=kind,
+            lifetime=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),  # forever
+            frame_locked=False,
+            colors=[],
+            texture_resource="",
+            texture=types["sensor_msgs/msg/CompressedImage"](
+                header=ros_header(0.0, ""), format="", data=np.zeros(0, np.uint8)
+            ),
+            uv_coordinates=[],
+            mesh_resource="",
+            mesh_file=types["visualization_msgs/msg/MeshFile"](
+                filename="", data=np.zeros(0, np.uint8)
+            ),
+            mesh_use_embedded_materials=False,
+            **defaults,
+        )
+
+    def delete_all(self):
+        return self.make("", 0, 0, action=3)  # DELETEALL
+
+    def arrow(self, marker_id: int, position, xyzw):
+        scale = self.types["geometry_msgs/msg/Vector3"](2.0, 0.3, 0.3)  # length, shaft, head
+        return self.make(
+            "odometry_nodes",
+            marker_id,
+            0,  # ARROW, along the pose's x: base_link's forward
+            pose=_pose(self.types, position, xyzw),
+            scale=scale,
+            color=_color(self.types, GREEN),
+        )
+
+    def lines(self, ns: str, marker_id: int, kind: int, points, color, width: float):
+        point = self.types["geometry_msgs/msg/Point"]
+        return self.make(
+            ns,
+            marker_id,
+            kind,
+            scale=self.types["geometry_msgs/msg/Vector3"](width, 0.0, 0.0),
+            color=_color(self.types, color),
+            points=[point(*map(float, p)) for p in points],
+        )
+
+    def landmark(self, node: dict) -> list:
+        """The sphere, the covariance ellipse and the label of one landmark."""
+        vector = self.types["geometry_msgs/msg/Vector3"]
+        number = int(node["id"][1:])
+        static = node["type"] == "static_landmark"
+        position = node["position"]
+        sphere = self.make(
+            "static_landmarks" if static else "moving_landmarks",
+            number,
+            2,  # SPHERE
+            pose=_pose(self.types, position, (0.0, 0.0, 0.0, 1.0)),
+            scale=vector(LANDMARK_DIAMETER, LANDMARK_DIAMETER, LANDMARK_DIAMETER),
+            color=_color(self.types, TURQUOISE if static else PURPLE),
+        )
+        label = self.make(
+            "labels",
+            number,
+            9,  # TEXT_VIEW_FACING
+            pose=_pose(self.types, np.add(position, (0.0, 0.0, 1.5)), (0.0, 0.0, 0.0, 1.0)),
+            scale=vector(0.0, 0.0, 1.0),  # text height
+            text=f"{node.get('class', '')} #{number}",
+        )
+        markers = [sphere, label]
+        if node.get("covariance") is not None:
+            markers.append(self.ellipse(number, position, np.asarray(node["covariance"])))
+        return markers
+
+    def ellipse(self, marker_id: int, position, covariance: np.ndarray):
+        """A flat CYLINDER scaled to the horizontal 3-sigma ellipse, turned to its axes."""
+        values, vectors = np.linalg.eigh(covariance[:2, :2])
+        major = vectors[:, 1]
+        yaw = float(np.arctan2(major[1], major[0]))
+        diameters = 2 * SIGMAS * np.sqrt(np.clip(values[::-1], 0.0, None))
+        xyzw = (0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2))
+        return self.make(
+            "covariance",
+            marker_id,
+            3,  # CYLINDER
+            pose=_pose(self.types, position, xyzw),
+            scale=self.types["geometry_msgs/msg/Vector3"](*map(float, diameters), 0.05),
+            color=_color(self.types, WHITE),
+        )
+
+
+def _pose(types, position, xyzw):
+    x, y, z, w = map(float, xyzw)
+    return types["geometry_msgs/msg/Pose"](
+        position=types["geometry_msgs/msg/Point"](*map(float, position)),
+        orientation=types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+    )
+
+
+def _color(types, rgba):
+    r, g, b, a = rgba
+    return types["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a)
