@@ -43,9 +43,9 @@ READING = [
 ]
 
 
-def start_daemon(data_dir: Path) -> DaemonProcess:
+def start_daemon(data_dir: Path, config: str = "nautilus") -> DaemonProcess:
     """The daemon on core 0 (its estimator process too), as the tests run it."""
-    return DaemonProcess(data_dir, cpus="0", ready_timeout=600).start()
+    return DaemonProcess(data_dir, config=config, cpus="0", ready_timeout=600).start()
 
 
 def cpu_seconds(daemon: DaemonProcess) -> float:
@@ -279,13 +279,15 @@ def _input_rates(messages: list, seconds: float) -> dict[str, float]:
     return {schema: count / seconds for schema, count in counts.items()}
 
 
-def sustained_load(folder: Path, seconds: float = 90.0) -> dict:
+def sustained_load(folder: Path, seconds: float = 90.0, config: str = "nautilus") -> dict:
+    """The sustained load on a daemon of `config` (a vessel name or TOML path)."""
     scenario = _sustained_scenario()
-    simulate(scenario, load_vessel("nautilus"), folder / "sim")
+    if not (folder / "sim" / RECORDING_NAME).exists():
+        simulate(scenario, load_vessel("nautilus"), folder / "sim")
     messages = [(r, m) for r, m in read_messages(folder / "sim" / RECORDING_NAME)]
     start = messages[0][0]
     messages = [(r, m) for r, m in messages if r - start <= seconds]
-    daemon = start_daemon(folder / "daemon")
+    daemon = start_daemon(folder / f"daemon-{Path(config).stem}", config)
     published: dict[tuple[str, float], float] = {}
     # The first half with the autopilot subscribed to map changes only: the input load of the
     # goal. The second half with it also polling the map every 5 ms.

@@ -3,13 +3,14 @@ per-observation folder (image PNG, cloud PCD, navigation as text), within a disk
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 import open3d as o3d
+
+from transport.wire import strict_json
 
 
 class DataLogger:
@@ -40,9 +41,11 @@ class DataLogger:
             points = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(cloud)))
             o3d.io.write_point_cloud(str(folder / "cloud.pcd"), points)
         if navigation is not None:
-            lines = [f"{key} {json.dumps(value)}" for key, value in sorted(navigation.items())]
+            lines = [
+                f"{key} {strict_json.dumps(value)}" for key, value in sorted(navigation.items())
+            ]
             (folder / "navigation.txt").write_text("\n".join(lines) + "\n")
-        (folder / "features.json").write_text(json.dumps(features, indent=1, default=float))
+        (folder / "features.json").write_text(strict_json.dumps(features, indent=1, default=float))
         self._rotate()
         return folder
 

@@ -29,7 +29,7 @@ from slam.keyframes import VIRTUAL_BIAS, KeyframeSchedule, KeyframeTiming, const
 from slam.landmarks import LandmarkBook
 from slam.measurements import Decision, FeatureArray, ImuSample, Measurement
 from slam.placement import LiveDetection, MotionState, PoseEstimate, Propagation
-from slam.reorder import ReorderBuffer
+from slam.reorder import ReorderBuffer, known
 from slam.sensors import KINDS, kind_of
 from slam.sensors import base as sensor_base
 from slam.sensors.base import Georeference, Interval, Keyframe, Sensor, Startup
@@ -435,8 +435,8 @@ class Estimator:
             "keyframes_marginalized": self.history.first_kept,
             "buffered": len(self._buffer),
             "caught_up": not self._buffer.has_ready(),  # everything released is processed
-            "watermark": self._buffer.watermark,
-            "processed_until": self.now,
+            "watermark": known(self._buffer.watermark),
+            "processed_until": known(self.now),
             **self.ledger.summary(),
             "landmarks": dict(Counter(lm.state for lm in self.landmarks.live())),
         }

@@ -31,7 +31,7 @@ from slam.placement import (
     WaitingFrames,
     place_frame,
 )
-from slam.reorder import Watermark
+from slam.reorder import Watermark, known
 from slam.sensors.imu import imu_params
 
 if TYPE_CHECKING:  # the estimator does not import this module; the hint only names it
@@ -287,5 +287,5 @@ class LiveMap:
     def status(self) -> dict:
         """The estimator's status as of the snapshot, with this side's newest capture time."""
         status = {} if self._snapshot is None else dict(self._snapshot.status)
-        status["watermark"] = self.newest_stamp
+        status["watermark"] = known(self.newest_stamp)
         return status

@@ -11,6 +11,11 @@ from slam.measurements import Measurement
 from slam.sensors import kind_of
 
 
+def known(stamp: float) -> float | None:
+    """A clock's stamp, or None before it has one (its -inf): status fields are null then."""
+    return None if stamp == float("-inf") else stamp
+
+
 class Watermark:
     """The newest capture time seen, what is too old to be put in order behind it, and what is
     too far ahead of it to be believed alone.

@@ -121,3 +121,27 @@ def as_radar(array: FeatureArray) -> FeatureArray:
         position = np.array([body[0], body[1], 0.0])
         features.append(dataclasses.replace(feature, position=position, covariance=covariance))
     return FeatureArray(array.stamp, "radar", "radar", tuple(features), planar=True)
+
+
+def simulate_recording(scn: Scenario, folder) -> tuple:
+    """`scn` simulated and recorded in `folder`, as `slam simulate` does: the recording and
+    its message count."""
+    from transport.tools.simulate import simulate as simulate_recorded
+    from transport.wire.recording import RECORDING_NAME, read_messages
+
+    simulate_recorded(scn, vessel(), folder)
+    path = folder / RECORDING_NAME
+    return path, sum(1 for _ in read_messages(path))
+
+
+def harbor_with_landmarks(folder) -> tuple:
+    """The first three legs past a buoy and a pier that the simulated camera and LiDAR detect,
+    recorded in `folder`."""
+    objects = [
+        WorldObject(id="buoy", object_class="buoy", position=(55.7, 22.4, 0.3)),
+        WorldObject(
+            id="pier", object_class="dock_straight", position=(32.5, 27.8, 0.5), length=24.0
+        ),
+    ]
+    detectors = Scenario.model_fields["detectors"].default_factory()
+    return simulate_recording(scenario(legs=LEGS[:3], objects=objects, detectors=detectors), folder)

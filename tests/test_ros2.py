@@ -5,17 +5,18 @@ import dataclasses
 
 import numpy as np
 import pytest
+import zenoh
 from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from frontends.gps import run_gps
-from frontends.sim.scenario import Scenario, WorldObject
 from slam.errors import SlamError
 from slam.estimator import Estimator
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Odometry
 from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
-from tests.factories import scenario, simulate, vessel, with_sensors
+from tests.factories import harbor_with_landmarks, scenario, simulate, vessel, with_sensors
 from tests.shared_data import shared_file
+from transport.ros2 import markers as markers_scheme
 from transport.ros2.messages import (
     TYPES,
     bridge_key,
@@ -26,15 +27,14 @@ from transport.ros2.messages import (
     to_ros,
     typestore,
 )
-from transport.ros2.outputs import OUTPUT_TYPES
+from transport.ros2.outputs import EVERY_OUTPUT, OUTPUT_TYPES
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
 from transport.tools.bag_import import import_bag
 from transport.tools.mcap_export import export_mcap
 from transport.tools.replay import run_recording
 from transport.tools.simulate import load_scenario
-from transport.tools.simulate import simulate as simulate_to
-from transport.wire.recording import RECORDING_NAME, RecordingWriter, read_messages
+from transport.wire.recording import RecordingWriter, read_messages
 from transport.wire.schema import SchemaError, from_measurement, to_measurements
 
 STAMP = 1_760_000_000
@@ -220,13 +220,25 @@ def test_rmw_zenoh_keys_carry_the_rep_2016_type_hash():
     )
 
 
+def _gps_and_imu(run):
+    """A run's fixes and IMU samples as a NavSatFix and an Imu carry them (no satellite count,
+    speed or course in a NavSatFix)."""
+    kept = []
+    for m in run.measurements:
+        if isinstance(m, GpsFix):
+            kept.append(dataclasses.replace(m, satellites=0, speed_mps=None, course_deg=None))
+        elif isinstance(m, ImuSample):
+            kept.append(m)
+    return kept
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
-def test_daemon_takes_ros2_topics(tmp_path, keys):
-    """NavSatFix on /fix and Imu on /imu/data, published on the keys of zenoh-bridge-ros2dds or
-    rmw_zenoh: both taken (and recorded as asv-slam messages); a payload that is no CDR is
-    diagnosed."""
-    config = vessel()
+def test_daemon_takes_ros2_topics_as_it_takes_json(tmp_path, keys):
+    """A simulated run's NavSatFix on /fix and Imu on /imu/data, real CDR on the keys of
+    zenoh-bridge-ros2dds or rmw_zenoh, into a live daemon: the trajectory of the same
+    measurements as asv-slam JSON, to 1e-6 m; a payload that is no CDR is diagnosed."""
+    config = with_sensors(vessel(), attitude=False)
     ros = config.ros2.model_copy(
         update={
             "keys": keys,
@@ -234,43 +246,47 @@ def test_daemon_takes_ros2_topics(tmp_path, keys):
             "frames": {"gps": "gps_antenna", "imu": "imu_link"},
         }
     )
-    fix_key, imu_key = ("fix", "imu/data")
-    if keys == "rmw_zenoh":
-        fix_key, imu_key = (
-            rmw_zenoh_key("/fix", TYPES["gps"]),
-            rmw_zenoh_key("/imu/data", TYPES["imu"]),
-        )
+    config = config.model_copy(update={"ros2": ros})
+    measurements = _gps_and_imu(simulate(scenario(legs=scenario().legs[:2])))
+    as_json = tmp_path / "as_json.jsonl"
+    with RecordingWriter(as_json, "nautilus") as writer:
+        for m in measurements:
+            writer.write(from_measurement(m), received=m.stamp)
+    json_path = run_recording(as_json, config, flush=False).estimator
+    keys_of = {kind: key_of(config, topic, TYPES[kind]) for topic, kind in ros.topics.items()}
     path = tmp_path / "ros2.toml"
-    path.write_text(dump_toml(config.model_copy(update={"ros2": ros})))
+    path.write_text(dump_toml(config))
     with (
         DaemonProcess(tmp_path / "data", config=str(path)).start() as daemon,
         SlamClient([daemon.endpoint], "asv/nautilus") as publisher,
     ):
         diagnostics, subscription = listen_diagnostics(daemon, publisher)
-        before = daemon.client.status()["daemon"]["counts"].get("accepted", 0)
-        for step in range(20):
-            publisher.session.put(imu_key, encode(imu(STAMP + 0.01 * step), "imu"))
-        publisher.session.put(fix_key, encode(navsatfix(STAMP + 0.2), "gps"))
-        publisher.session.put(fix_key, b"\x00\x01\x00\x00garbage")
-        wait_until(
-            lambda: daemon.client.status()["daemon"]["counts"].get("accepted", 0) >= before + 41,
-            30,
-            "20 IMU samples with their attitude and one fix taken",
-        )
-        wait_until(
-            lambda: any(d["key"] == fix_key for d in diagnostics), 10, "the bad CDR diagnosed"
-        )
-        (bad,) = [d for d in diagnostics if d["key"] == fix_key]
+        block = zenoh.CongestionControl.BLOCK
+        topics = {
+            k: publisher.session.declare_publisher(key, congestion_control=block)
+            for k, key in keys_of.items()
+        }
+        for m in measurements:
+            kind = "gps" if isinstance(m, GpsFix) else "imu"
+            type_name, message = to_ros(m)
+            topics[kind].put(bytes(typestore().serialize_cdr(message, type_name)))
+        daemon.wait_received(len(measurements), timeout=120)
+        snapshot = daemon.client.map(trajectory=True)
+        publisher.session.put(keys_of["gps"], b"\x00\x01\x00\x00garbage")
+        wait_until(lambda: any(d["key"] == keys_of["gps"] for d in diagnostics), 10, "the bad CDR")
+        (bad,) = [d for d in diagnostics if d["key"] == keys_of["gps"]]
         tokens = [str(r.ok.key_expr) for r in publisher.session.liveliness().get("@ros2_lv/**")]
         assert bad["reason"] == "invalid_message" and "not a CDR" in bad["detail"]
         subscription.undeclare()
+    live = np.array(snapshot["trajectory"])[:, :4]
+    offline = np.array([[s, *p.translation()] for s, p in json_path.trajectory()])
+    assert live.shape == offline.shape and len(live) > 50
+    assert np.abs(live - offline).max() < 1e-6
     if keys == "rmw_zenoh":  # its subscriptions, as `ros2 topic list` finds them
         (fix_token,) = [t for t in tokens if "/MS/" in t and "/%fix/" in t]
-        assert fix_token.split("/")[-3:-1] == fix_key.split("/")[-2:]  # DDS type, type hash
+        assert fix_token.split("/")[-3:-1] == keys_of["gps"].split("/")[-2:]  # type, hash
     else:
         assert not tokens
-    recorded = "".join(p.read_text() for p in (tmp_path / "data").glob("recording-*.jsonl"))
-    assert "asv.gps_fix/1" in recorded and "asv.attitude/1" in recorded
 
 
 def _bag_of(measurements, path, storage) -> None:
@@ -303,11 +319,8 @@ def test_a_bag_imported_replays_as_its_measurements(tmp_path, storage):
     assert counts["messages"]["/fix"] == fixes and not counts["topics_missing"]
     imported = run_recording(tmp_path / "recording.jsonl", config).estimator
     direct = Estimator(config)
-    for m in run.measurements:
-        if isinstance(m, GpsFix):  # what a NavSatFix carries of it
-            m = dataclasses.replace(m, satellites=0, speed_mps=None, course_deg=None)
-        if isinstance(m, GpsFix | ImuSample):
-            direct.add(m)
+    for m in _gps_and_imu(run):
+        direct.add(m)
     direct.flush()
     ours = np.array([p.translation() for _, p in imported.trajectory()])
     theirs = np.array([p.translation() for _, p in direct.trajectory()])
@@ -348,38 +361,14 @@ def test_import_of_what_is_no_bag_is_a_one_line_error(tmp_path):
         import_bag(tmp_path / "missing", tmp_path / "out.jsonl", vessel())
 
 
-def _harbor_with_landmarks(folder):
-    """The harbor run past a buoy and a pier that the simulated camera and LiDAR detect."""
-    objects = [
-        WorldObject(id="buoy", object_class="buoy", position=(55.7, 22.4, 0.3)),
-        WorldObject(
-            id="pier", object_class="dock_straight", position=(32.5, 27.8, 0.5), length=24.0
-        ),
-    ]
-    run = scenario(
-        legs=scenario().legs[:3],
-        objects=objects,
-        detectors=Scenario.model_fields["detectors"].default_factory(),
-    )
-    simulate_to(run, vessel(), folder)
-    path = folder / RECORDING_NAME
-    return path, sum(1 for _ in read_messages(path))
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
 def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
     """Odometry, PoseWithCovarianceStamped and NavSatFix at pose_rate on their topics' keys (with
     rmw_zenoh's 33-byte attachment under its convention), as ROS 2 tools decode them."""
-    recording, count = _harbor_with_landmarks(tmp_path / "sim")
+    recording, count = harbor_with_landmarks(tmp_path / "sim")
     config = vessel()
-    outputs = {
-        "/asv/odom": "odometry",
-        "/asv/pose": "pose",
-        "/asv/fix": "fix",
-        "/tf": "tf",
-        "/asv/map_markers": "markers",
-    }
+    outputs = EVERY_OUTPUT
     config = config.model_copy(
         update={"ros2": config.ros2.model_copy(update={"keys": keys, "outputs": outputs})}
     )
@@ -491,8 +480,27 @@ def _assert_markers_show_the_map(sample, snapshot) -> None:
     spheres = by_ns.get("static_landmarks", []) + by_ns.get("moving_landmarks", [])
     assert sorted(m.id for m in spheres) == sorted(lm["id"] for lm in snapshot["landmarks"])
     assert len(by_ns["covariance"]) == len(by_ns["labels"]) == len(spheres)
-    assert 0 < len(by_ns["odometry_nodes"]) <= 500
+    assert 0 < len(by_ns["odometry_nodes"][0].points) <= 6 * 500
     assert spheres and by_ns["odometry-static_edges"]
+    # The thesis's scheme: type and colour of each kind (transport.ros2.markers).
+    for marker in spheres:
+        static = marker.ns == "static_landmarks"
+        wanted = markers_scheme.TURQUOISE if static else markers_scheme.PURPLE
+        assert marker.type == 2 and _rgba(marker) == wanted
+        entry = next(lm for lm in snapshot["landmarks"] if lm["id"] == marker.id)
+        where = [marker.pose.position.x, marker.pose.position.y, marker.pose.position.z]
+        # The graph's estimate (the estimator process's) beside the live map's: the same
+        # landmark to iSAM2's wildfire threshold.
+        assert where == pytest.approx(entry["position"], abs=0.01)
+    (orange,) = by_ns["odometry-static_edges"]
+    assert orange.type == 5 and _rgba(orange) == markers_scheme.ORANGE
+    assert by_ns["odometry_edges"][0].type == 4
+    assert _rgba(by_ns["odometry_edges"][0]) == markers_scheme.YELLOW
+    assert {m.type for m in by_ns["covariance"]} == {3} and {m.type for m in by_ns["labels"]} == {9}
+
+
+def _rgba(marker):
+    return pytest.approx((marker.color.r, marker.color.g, marker.color.b, marker.color.a))
 
 
 @pytest.mark.slow

@@ -4,7 +4,7 @@ correction) and the topological map as a MarkerArray in the thesis's colours."""
 import numpy as np
 import pytest
 
-from transport.ros2.markers import MAX_ARROWS, ORANGE, PURPLE, RED, TURQUOISE, graph_markers
+from transport.ros2.markers import GREEN, MAX_ARROWS, ORANGE, PURPLE, RED, TURQUOISE, graph_markers
 from transport.ros2.messages import typestore
 from transport.ros2.outputs import OUTPUT_TYPES, OdomFrame, encode_output, serialize
 from transport.wire.schema import PoseMsg
@@ -104,7 +104,10 @@ def _rgba(marker):
 
 def test_markers_draw_the_topological_map_in_the_thesis_colours():
     markers = _by_ns(_graph())
-    assert len(markers["odometry_nodes"]) == 3
+    (arrows,) = markers["odometry_nodes"]
+    assert arrows.type == 5 and len(arrows.points) == 3 * 6  # LINE_LIST: shaft, two barbs
+    assert (arrows.points[1].x, arrows.points[1].y) == pytest.approx((2.0, 0.0))  # x forward
+    assert _rgba(arrows) == GREEN
     assert len(markers["odometry_edges"][0].points) == 3
     (static,) = markers["static_landmarks"]
     (moving,) = markers["moving_landmarks"]
@@ -126,5 +129,5 @@ def test_a_covariance_ellipse_is_three_sigma_along_its_axes():
 
 def test_a_long_mission_thins_its_arrows_not_its_path():
     markers = _by_ns(_graph(keyframes=1203))
-    assert len(markers["odometry_nodes"]) <= MAX_ARROWS
+    assert len(markers["odometry_nodes"][0].points) <= 6 * MAX_ARROWS
     assert len(markers["odometry_edges"][0].points) == 1203

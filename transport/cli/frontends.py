@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from transport.tools.frontend_jobs import (
     imu_frontend,
     vessel_frontend,
 )
+from transport.wire import strict_json
 
 
 def _output(args: argparse.Namespace) -> Output:
@@ -59,13 +59,13 @@ def gps_command(args: argparse.Namespace) -> None:
     counts = gps_frontend(
         config, lines, output, args.uere, args.date, args.declination, args.pashr_attitude
     )
-    print(json.dumps(counts))
+    print(strict_json.dumps(counts))
 
 
 def imu_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     counts = imu_frontend(config, _lines(args), _output(args), args.batch, args.attitude_rate)
-    print(json.dumps(counts))
+    print(strict_json.dumps(counts))
 
 
 def docks_command(args: argparse.Namespace) -> None:
@@ -76,7 +76,7 @@ def docks_command(args: argparse.Namespace) -> None:
     detector = DockDetectorConfig(noise_sigma=args.noise_sigma, classifier_model=args.classifier)
     fallback = (args.roll, args.pitch)
     counts = dock_frontend(config, clouds, _output(args), args.detector, detector, fallback)
-    print(json.dumps(counts))
+    print(strict_json.dumps(counts))
 
 
 def vessels_command(args: argparse.Namespace) -> None:
@@ -100,7 +100,7 @@ def vessels_command(args: argparse.Namespace) -> None:
         )
     detector = VesselDetectorConfig(class_names=args.classes.split(","))
     counts = vessel_frontend(config, camera, _output(args), args.model, args.detector, detector)
-    print(json.dumps(counts))
+    print(strict_json.dumps(counts))
 
 
 def _add_stream_options(parser: argparse.ArgumentParser, what: str) -> None:

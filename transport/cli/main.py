@@ -29,6 +29,7 @@ from transport.tools.demo import run_demo
 from transport.tools.mcap_export import export_mcap
 from transport.tools.replay import replay
 from transport.tools.simulate import load_scenario, scenario_names, simulate
+from transport.wire import strict_json
 from transport.wire.recording import read_header
 from transport.wire.tum import read_tum
 
@@ -64,18 +65,18 @@ def _replay_command(args: argparse.Namespace) -> None:
 
 def _import_command(args: argparse.Namespace) -> None:
     counts = import_bag(Path(args.bag), Path(args.out), load_vessel(args.config))
-    print(json.dumps(counts))
+    print(strict_json.dumps(counts))
 
 
 def _export_command(args: argparse.Namespace) -> None:
     recording = Path(args.recording)
     config = load_vessel(args.config or read_header(recording)["vessel"])
-    print(json.dumps(export_mcap(recording, Path(args.out), config)))
+    print(strict_json.dumps(export_mcap(recording, Path(args.out), config)))
 
 
 def _demo_command(args: argparse.Namespace) -> None:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}-{args.scenario}")
-    run_demo(args.scenario, out, args.speed)
+    run_demo(args.scenario, out, args.speed, args.foxglove)
 
 
 def _render_command(args: argparse.Namespace) -> None:
@@ -103,6 +104,8 @@ def _run_command(args: argparse.Namespace) -> None:
     config = load_vessel(args.config)
     if args.listen:
         config.zenoh.listen = [args.listen]
+    if args.foxglove is not None:
+        config.daemon.foxglove_port = args.foxglove
     daemon = Daemon(config, Path(args.data_dir) if args.data_dir else None)
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -116,7 +119,7 @@ def _query_command(args: argparse.Namespace) -> None:
         parameters = args.parameters or ""
         result = client.query(args.what, parameters, timeout=args.timeout)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(strict_json.dumps(result, indent=2))
         return
     Console().print(_summary_table(args.what, result))
 
@@ -137,7 +140,7 @@ def _summary_table(what: str, result: dict) -> Table:
             )
     for key, value in result.items():
         if key not in ("pose", "position", "covariance", "wgs84", "utm", "trajectory"):
-            table.add_row(key, json.dumps(value)[:120])
+            table.add_row(key, strict_json.dumps(value)[:120])
     return table
 
 
@@ -234,6 +237,14 @@ def _add_service_parsers(verbs) -> None:
     run.add_argument("--config", default="nautilus", help="vessel config name or TOML path")
     run.add_argument("--data-dir", help="recording and recovery folder (default from config)")
     run.add_argument("--listen", help="override the Zenoh listen endpoint")
+    run.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="serve the live view to Foxglove on ws://127.0.0.1:PORT (default 8765; 0: any)",
+    )
     run.set_defaults(run=_run_command)
 
     query = verbs.add_parser("query", help="query a running daemon like an autopilot would")
@@ -253,6 +264,14 @@ def _add_service_parsers(verbs) -> None:
     demo.add_argument("--scenario", default="thesis-moving-ship")
     demo.add_argument("--out", help="results folder (default: runs/<timestamp>-<scenario>)")
     demo.add_argument("--speed", type=float, default=20.0, help="x real time")
+    demo.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=8765,
+        metavar="PORT",
+        help="watch it in Foxglove: the daemon serves the live view on ws://127.0.0.1:PORT",
+    )
     demo.set_defaults(run=_demo_command)
 
 

@@ -4,13 +4,14 @@ static landmarks as turquoise and moving ones as purple spheres, orange (odometr
 (odometry-moving) edges, white 3-sigma covariance ellipses and text labels.
 
 Each array begins with DELETEALL, so a landmark removed from the map (a merged duplicate, a
-vessel that left) leaves the view too. Arrows are thinned to at most `MAX_ARROWS` over a long
-mission; the yellow line keeps every keyframe.
+vessel that left) leaves the view too. The arrows are one LINE_LIST, thinned to at most
+`MAX_ARROWS` over a long mission; the yellow line keeps every keyframe.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from transport.ros2.messages import ros_header, typestore
 
@@ -37,8 +38,9 @@ def graph_markers(graph: dict):
     marker = _MarkerMaker(stamp, graph.get("frame_id", "map"))
     markers = [marker.delete_all()]
     step = max(1, -(-len(odometry) // MAX_ARROWS))
-    for number, node in enumerate(odometry[::step]):
-        markers.append(marker.arrow(number, node["position"], node["quaternion_xyzw"]))
+    if odometry:
+        arrows = arrow_segments(odometry[::step])
+        markers.append(marker.lines("odometry_nodes", 0, 5, arrows, GREEN, 0.12))  # LINE_LIST
     if len(odometry) > 1:
         points = [node["position"] for node in odometry]
         markers.append(marker.lines("odometry_edges", 0, 4, points, YELLOW, 0.15))  # LINE_STRIP
@@ -55,6 +57,21 @@ def graph_markers(graph: dict):
         if segments:
             markers.append(marker.lines(f"{edge_type}_edges", 0, 5, segments, color, 0.05))
     return types["visualization_msgs/msg/MarkerArray"](markers=markers)
+
+
+def arrow_segments(keyframes: list[dict], length: float = 2.0, head: float = 0.6) -> np.ndarray:
+    """Each keyframe's arrow along base_link's x (forward) as three segments, shaft and two
+    barbs, for one LINE_LIST: one marker for all the arrows, not one each (an array of 500
+    ARROW markers took longer to build than the rest of the map)."""
+    positions = np.array([node["position"] for node in keyframes], dtype=float)
+    rotations = Rotation.from_quat([node["quaternion_xyzw"] for node in keyframes])
+    forward = rotations.apply([1.0, 0.0, 0.0])
+    left = rotations.apply([0.0, 1.0, 0.0])
+    tips = positions + length * forward
+    back = tips - head * np.cos(0.45) * forward
+    barbs = [back + side * head * np.sin(0.45) * left for side in (1.0, -1.0)]
+    segments = np.stack([positions, tips, tips, barbs[0], tips, barbs[1]], axis=1)
+    return segments.reshape(-1, 3)
 
 
 class _MarkerMaker:
@@ -98,17 +115,6 @@ class _MarkerMaker:
 
     def delete_all(self):
         return self.make("", 0, 0, action=3)  # DELETEALL
-
-    def arrow(self, marker_id: int, position, xyzw):
-        scale = self.types["geometry_msgs/msg/Vector3"](2.0, 0.3, 0.3)  # length, shaft, head
-        return self.make(
-            "odometry_nodes",
-            marker_id,
-            0,  # ARROW, along the pose's x: base_link's forward
-            pose=_pose(self.types, position, xyzw),
-            scale=scale,
-            color=_color(self.types, GREEN),
-        )
 
     def lines(self, ns: str, marker_id: int, kind: int, points, color, width: float):
         point = self.types["geometry_msgs/msg/Point"]

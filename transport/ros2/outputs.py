@@ -26,6 +26,15 @@ OUTPUT_TYPES = {
     "markers": "visualization_msgs/msg/MarkerArray",
 }
 POSE_OUTPUTS = ("odometry", "pose", "fix", "tf")  # the others follow the map, not the pose
+# Every output on the topics docs/ros2.md suggests: `[ros2] outputs = ...` of a vessel that wants
+# them all.
+EVERY_OUTPUT = {
+    "/asv/odom": "odometry",
+    "/asv/pose": "pose",
+    "/asv/fix": "fix",
+    "/tf": "tf",
+    "/asv/map_markers": "markers",
+}
 UNKNOWN_TWIST_VARIANCE = 1e4  # the pose message carries no velocity covariance: "not known"
 
 

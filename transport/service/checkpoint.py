@@ -24,6 +24,7 @@ from pathlib import Path
 import slam
 from slam.config import SlamConfig
 from slam.estimator import Estimator
+from transport.wire import strict_json
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +67,7 @@ def write_checkpoint(data_dir: Path, estimator: Estimator, taken: int, keep: int
     path = data_dir / f"checkpoint-{taken:012d}.pkl"
     partial = path.with_suffix(".partial")
     with partial.open("wb") as file:
-        file.write(MAGIC + json.dumps(header).encode() + b"\n" + payload)
+        file.write(MAGIC + strict_json.dumps(header).encode() + b"\n" + payload)
         file.flush()
         os.fsync(file.fileno())
     os.replace(partial, path)

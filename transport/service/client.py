@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -12,6 +11,7 @@ import zenoh
 from slam.errors import SlamError
 from transport.service.pacing import Pacer
 from transport.service.session import client_config, json_encoding
+from transport.wire import strict_json
 from transport.wire.recording import read_messages
 from transport.wire.schema import PoseMsg, encode, key_for
 
@@ -80,7 +80,7 @@ class SlamClient:
         selector = f"{self.prefix}/slam/{what}" + (f"?{parameters}" if parameters else "")
         for reply in self.session.get(selector, timeout=timeout):
             if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
+                return strict_json.loads(reply.ok.payload.to_bytes())
             raise SlamError(f"{selector}: {reply.err.payload.to_string()}")
         raise DaemonUnavailable(f"no reply to {selector} within {timeout} s")
 
@@ -109,7 +109,7 @@ class SlamClient:
 
     def _subscribe_json(self, key: str, callback: Callable[[dict], None]) -> zenoh.Subscriber:
         def on_sample(sample: zenoh.Sample) -> None:
-            callback(json.loads(sample.payload.to_bytes()))
+            callback(strict_json.loads(sample.payload.to_bytes()))
 
         return self.session.declare_subscriber(f"{self.prefix}/{key}", on_sample)
 

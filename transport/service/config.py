@@ -64,6 +64,10 @@ class DaemonConfig(StrictModel):
     # a restart replays the whole recording.
     checkpoint_interval: float | None = Field(30.0, gt=0)
     checkpoints_kept: int = Field(2, ge=1)
+    # The live view (transport.view): a Foxglove WebSocket on this port (0: a free one, logged);
+    # None: off. `slam run --foxglove [PORT]` sets it. Loopback unless the host says otherwise.
+    foxglove_port: int | None = Field(None, ge=0, le=65535)
+    foxglove_host: str = "127.0.0.1"
 
 
 class Ros2Config(StrictModel):

@@ -29,7 +29,6 @@ from slam.measurements import Decision
 from slam.sensors import KINDS
 from slam.validation import DUPLICATE
 from transport.ros2 import messages as ros2
-from transport.ros2.outputs import RosPublishers
 from transport.service.config import ServiceConfig
 from transport.service.duplicates import RecentMessages
 from transport.service.estimator_process import EstimatorProcess, percentiles, segment_paths
@@ -43,6 +42,7 @@ from transport.service.messages import (
     Results,
     Stopped,
 )
+from transport.service.outlets import Outlets
 from transport.service.session import json_encoding, session_config
 from transport.service.views import (
     EntryCache,
@@ -52,6 +52,7 @@ from transport.service.views import (
     obstacles,
     pose_message,
 )
+from transport.wire import strict_json
 from transport.wire.recording import RecordingWriter
 from transport.wire.schema import (
     DiagnosticMsg,
@@ -112,13 +113,14 @@ class Daemon:
         self._consumed = 0  # inputs the estimator process has taken in
         self._update_ms: dict = percentiles([])
         self._waiting: dict[int, tuple[zenoh.Query, str, float, float]] = {}
-        self._markers_request: int | None = None  # the graph asked for the ROS 2 markers
-        self._markers_version = -1
+        self._graph_request: int | None = None  # the graph asked for the markers and the view
+        self._graph_version = -1
         self._reported_drops: Counter = Counter()
         self._writer: RecordingWriter | None = None
         self._progress_at = time.monotonic()  # the estimator process's last word
         self._degraded: str | None = None  # why the estimator is being restarted
         self._session: zenoh.Session | None = None
+        self._live_view: str | None = None  # the Foxglove view's URL, when it runs
 
     # ---------------------------------------------------------------- recovery and recording
 
@@ -212,7 +214,8 @@ class Daemon:
             self._pose_pub = session.declare_publisher(
                 f"{key}/pose", encoding=json_encoding("asv.pose/1")
             )
-            self._ros_outputs = RosPublishers(session, self.config)
+            self._outlets = Outlets(session, self.config)
+            self._live_view = self._outlets.view and self._outlets.view.url
             self._diag_pub = session.declare_publisher(
                 f"{key}/diagnostics", encoding=json_encoding("asv.diagnostic/1")
             )
@@ -236,8 +239,9 @@ class Daemon:
                 for queryable in queryables:
                     queryable.undeclare()
                 self._publish_status()
+                self._outlets.close()
                 self._writer.close()
-                log.info("stopped: %s", json.dumps(self.status()["daemon"]))
+                log.info("stopped: %s", strict_json.dumps(self.status()["daemon"]))
 
     def _loop(self, stop: threading.Event) -> None:
         pose_period = 1.0 / self.config.daemon.pose_rate
@@ -263,7 +267,7 @@ class Daemon:
             if now >= next_changes:
                 # Each at most `map_changes_rate` times a second, when the map has changed.
                 published = self._publish_landmark_changes()
-                asked = self._ask_for_markers()
+                asked = self._ask_for_graph()
                 next_changes = now + changes_period if published or asked else now
 
     def _check_estimator(self) -> None:
@@ -292,7 +296,7 @@ class Daemon:
             query.reply_err("the estimator restarted; ask again")
             query.drop()
         self._waiting.clear()
-        self._markers_request = None
+        self._graph_request = None
         recorded = self.recovered + self.counts["accepted"]
         self.estimator = EstimatorProcess(self.config, self.data_dir, limit=recorded)
         self.estimator.start()
@@ -335,9 +339,14 @@ class Daemon:
                         decision.extra.get("field"),
                         capture_stamp=decision.stamp,
                     )
-            case Reply(request, payload) if request == self._markers_request:
-                self._markers_request = None
-                self._ros_outputs.put_markers(json.loads(payload))
+            case Reply(request, payload) if request == self._graph_request:
+                self._graph_request = None
+                self._outlets.put_graph(
+                    json.loads(payload),
+                    self.live.newest_stamp,
+                    landmark_entries(self.live, cache=self.entries),
+                    live_entries(self.live),
+                )
             case Reply(request, payload):
                 query, schema, enqueued, started = self._waiting.pop(request)
                 query.reply(query.key_expr, payload, encoding=json_encoding(schema))
@@ -441,6 +450,7 @@ class Daemon:
             capture_stamp=capture_stamp,
         )
         self._diag_pub.put(encode(diagnostic))
+        self._outlets.put_diagnostic(diagnostic)
 
     def _input_key(self, decision: Decision) -> str:
         """The key the refused measurement came in on (the estimator's own, for a failure that
@@ -473,7 +483,7 @@ class Daemon:
             self._diagnose(key, time.time(), "non_finite_estimate", str(error).splitlines()[0])
             return
         self._pose_pub.put(encode(message))
-        self._ros_outputs.put(message)
+        self._outlets.put_pose(message)
 
     def _publish_live(self, message: FeatureArrayMsg) -> None:
         """A new detection frame, placed on arrival: pushed at once, for an autopilot that
@@ -502,22 +512,26 @@ class Daemon:
         if changed or removed:
             self._put_changes(self.live.newest_stamp, landmarks=changed, removed=removed)
         self._published_landmarks = current
+        if self._outlets.view is not None:
+            self._outlets.put_map(
+                self.live.newest_stamp, list(current.values()), live_entries(self.live)
+            )
         return True
 
-    def _ask_for_markers(self) -> bool:
+    def _ask_for_graph(self) -> bool:
         """The topological map for the ROS 2 markers comes from the estimator process (the graph
         is only there): one request at a time, each for a newer map than the last; returns
         whether one was sent."""
-        wanted = self._ros_outputs.wants_markers and self._markers_request is None
-        if not wanted or self._markers_version == self.live.updates:
+        wanted = self._outlets.wants_graph and self._graph_request is None
+        if not wanted or self._graph_version == self.live.updates:
             return False
-        self._markers_version = self.live.updates
-        self._markers_request = self.estimator.request("graph")
+        self._graph_version = self.live.updates
+        self._graph_request = self.estimator.request("graph")
         return True
 
     def _put_changes(self, stamp: float, landmarks=(), removed=(), live=()) -> None:
         self._changes_pub.put(
-            json.dumps(
+            strict_json.dumps(
                 {
                     "schema": "asv.map_changes/1",
                     "stamp": stamp,
@@ -531,7 +545,9 @@ class Daemon:
         )
 
     def _publish_status(self) -> None:
-        self._status_pub.put(json.dumps(self.status()))
+        status = self.status()
+        self._status_pub.put(strict_json.dumps(status))
+        self._outlets.put_status(status)
 
     def status(self) -> dict:
         backlog = self.estimator.forwarded - self._consumed
@@ -564,6 +580,7 @@ class Daemon:
                 "update_ms": self._update_ms,
                 **{f"{name}_ms": percentiles(values) for name, values in self.latencies.items()},
                 "recording": str(self._writer.path) if self._writer else None,
+                "live_view": self._live_view,
             },
         }
 
@@ -611,12 +628,15 @@ class Daemon:
                     started,
                 )
                 return True
-            payload, schema = json.dumps(map_snapshot(self.live, cache=self.entries)), "asv.map/1"
+            payload, schema = (
+                strict_json.dumps(map_snapshot(self.live, cache=self.entries)),
+                "asv.map/1",
+            )
         elif kind == "obstacles":
             selection = {name: parameters.get(name) for name in ("radius", "class")}
             selection = {name: value for name, value in selection.items() if value}
             reply = obstacles(self.live, selection, self.entries)
-            payload, schema = json.dumps(reply), "asv.obstacles/1"
+            payload, schema = strict_json.dumps(reply), "asv.obstacles/1"
         elif kind == "graph":
             self._waiting[self.estimator.request("graph")] = (
                 query,
@@ -626,6 +646,6 @@ class Daemon:
             )
             return True
         else:
-            payload, schema = json.dumps(self.status()), "asv.status/1"
+            payload, schema = strict_json.dumps(self.status()), "asv.status/1"
         query.reply(query.key_expr, payload, encoding=json_encoding(schema))
         return False

@@ -13,7 +13,6 @@ What the two processes say to each other: `transport.service.messages`.
 
 from __future__ import annotations
 
-import json
 import logging
 import multiprocessing
 import os
@@ -45,6 +44,7 @@ from transport.service.messages import (
 )
 from transport.service.quarantine import Quarantine
 from transport.service.views import graph, map_snapshot
+from transport.wire import strict_json
 from transport.wire.recording import read_messages, recorded_lines
 
 log = logging.getLogger(__name__)
@@ -263,7 +263,7 @@ class _Worker:
             payload = graph(self.estimator)
         else:
             payload = map_snapshot(self.estimator, **parameters)
-        self.outbox.put(Reply(request, json.dumps(payload)))
+        self.outbox.put(Reply(request, strict_json.dumps(payload)))
 
     def _stop(self) -> None:
         """Everything received is applied before the estimator stops (not flushed: the reorder

@@ -11,6 +11,8 @@ import sys
 import threading
 import time
 
+from transport.wire import strict_json
+
 TEXT_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 # Attributes every LogRecord has: anything else was passed as `extra` and is a field to keep.
 _STANDARD = set(vars(logging.LogRecord("", 0, "", 0, "", (), None))) | {"message", "asctime"}
@@ -30,7 +32,7 @@ class JsonFormatter(logging.Formatter):
         entry.update({k: v for k, v in vars(record).items() if k not in _STANDARD})
         if record.exc_info:
             entry["exception"] = self.formatException(record.exc_info)
-        return json.dumps(entry, default=str)
+        return strict_json.dumps(entry, default=str)
 
 
 def configure_logging(level: int, json_lines: bool = False) -> None:
@@ -87,7 +89,7 @@ def _relay_stderr(read_end: int, real: int) -> None:
                     "message": line.decode("utf-8", "replace"),
                     "process": os.getpid(),
                 }
-                line = json.dumps(record).encode()
+                line = strict_json.dumps(record).encode()
             out.write(line + b"\n")
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from slam.estimator import Estimator
 from slam.measurements import Decision, Measurement
 from slam.sensors import kind_of
+from transport.wire import strict_json
 from transport.wire.schema import Message, to_measurements
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,7 @@ class Quarantine:
             return
         entry = {"key": decision.key, "stamp": decision.stamp, "detail": decision.detail[:500]}
         with self.path.open("a", encoding="utf-8") as file:
-            file.write(json.dumps(entry) + "\n")
+            file.write(strict_json.dumps(entry) + "\n")
             file.flush()
             os.fsync(file.fileno())
         log.warning("quarantined %s at %.6f: %s", decision.key, decision.stamp, decision.detail)

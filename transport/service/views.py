@@ -7,6 +7,7 @@ import numpy as np
 from slam.estimator import Estimator
 from slam.mapview import MapView
 from slam.placement import LiveDetection, PoseEstimate
+from slam.reorder import known
 from transport.wire.schema import PoseMsg
 
 
@@ -223,7 +224,7 @@ def obstacles(estimator: MapView, parameters: dict, cache: EntryCache | None = N
     position = None if pose is None else pose.position
     return {
         "schema": "asv.obstacles/1",
-        "stamp": estimator.newest_stamp,
+        "stamp": known(estimator.newest_stamp),  # null before the first input
         "frame_id": "map",
         "vessel_position": None if pose is None else pose.position.tolist(),
         "obstacles": _selected(landmark_entries(estimator, cache=cache), parameters, position),

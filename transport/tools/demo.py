@@ -3,7 +3,6 @@ harbor scenario faster than real time, and the map queried as an autopilot would
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
 import sys
@@ -21,6 +20,7 @@ from transport.service.client import SlamClient
 from transport.service.configfile import load_vessel
 from transport.service.session import free_port
 from transport.tools.simulate import load_scenario, simulate
+from transport.wire import strict_json
 from transport.wire.recording import RECORDING_NAME, read_messages
 
 
@@ -32,7 +32,8 @@ def _cli(*args: str, log: Path) -> subprocess.Popen:
     )
 
 
-def run_demo(scenario_name: str, out: Path, speed: float) -> dict:
+def run_demo(scenario_name: str, out: Path, speed: float, foxglove: int | None = None) -> dict:
+    """The main job; with `foxglove`, the daemon also serves the live view on that port."""
     scenario = load_scenario(scenario_name)
     vessel = load_vessel(scenario.vessel)
     out.mkdir(parents=True, exist_ok=True)
@@ -48,6 +49,7 @@ def run_demo(scenario_name: str, out: Path, speed: float) -> dict:
         str(out / "daemon"),
         "--listen",
         endpoint,
+        *([] if foxglove is None else ["--foxglove", str(foxglove)]),
         log=out / "daemon.log",
     )
     poses = []
@@ -104,7 +106,7 @@ def _report(scenario, run, snapshot, status, poses, elapsed, out: Path) -> dict:
         truth_objects=truth_objects,
     )
     metrics = _metrics(scenario, snapshot, status, errors, poses, elapsed, pictures)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    (out / "metrics.json").write_text(strict_json.dumps(metrics, indent=2))
     Console().print(_table(scenario, metrics))
     return metrics
 
@@ -154,7 +156,7 @@ def _table(scenario, metrics: dict) -> Table:
             f"{landmarks['static']} static (world: {landmarks['true_static']}), "
             f"{landmarks['moving']} moving",
         ),
-        ("refused measurements", json.dumps(metrics["refusals"])),
+        ("refused measurements", strict_json.dumps(metrics["refusals"])),
         ("iSAM2 update p50 / p99", f"{update['p50']:.2f} / {update['p99']:.2f} ms"),
         ("queue max depth / drops", f"{metrics['queue_max_depth']} / {metrics['dropped'] or 0}"),
         ("pose messages received", str(metrics["poses_received"])),

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
-import json
 import logging
 import signal
 import threading
@@ -26,6 +25,7 @@ from slam.measurements import FeatureArray
 from transport.service.client import SlamClient
 from transport.service.config import ServiceConfig
 from transport.service.pacing import Pacer
+from transport.wire import strict_json
 from transport.wire.raw import RawFrame, RawSubscriber
 from transport.wire.recording import RecordingWriter
 from transport.wire.schema import (
@@ -113,7 +113,7 @@ def gps_frontend(
         run_gps(source, _paced(pacer, emit, assembler.counts), assembler)
     counts = {"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}
     if not assembler.counts["fixes"]:
-        raise SlamError(f"{lines.source} gave no GPS fix: {json.dumps(counts)}")
+        raise SlamError(f"{lines.source} gave no GPS fix: {strict_json.dumps(counts)}")
     return counts
 
 

@@ -3,7 +3,6 @@ daemon's estimator process takes it), results to a folder."""
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ from slam.evaluation import interpolate_poses
 from transport.service.configfile import dump_toml
 from transport.service.quarantine import Quarantine
 from transport.service.views import georeference, map_snapshot
+from transport.wire import strict_json
 from transport.wire.recording import read_messages
 from transport.wire.schema import capture_stamp
 from transport.wire.tum import write_tum
@@ -124,11 +124,13 @@ def replay(
         write_tum(out_dir / "trajectory_at_fixes.tum", trajectory_at_fixes(result.estimator))
     write_tum(out_dir / "filtered.tum", result.estimator.filtered_trajectory())
     snapshot = map_snapshot(result.estimator, include_trajectory=True, include_graph=True)
-    (out_dir / "map.json").write_text(json.dumps(snapshot, indent=1))
+    (out_dir / "map.json").write_text(strict_json.dumps(snapshot, indent=1))
     from transport.tools.render import render_map  # matplotlib, not loaded by the daemon
 
     render_map(snapshot, out_dir / "map", title=f"asv-slam: {recording.parent.name}")
-    (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, default=float))
+    (out_dir / "summary.json").write_text(
+        strict_json.dumps(result.summary, indent=2, default=float)
+    )
     (out_dir / "config.toml").write_text(dump_toml(config))
     log.info("replayed %s: %d keyframes -> %s", recording, result.estimator.num_keyframes, out_dir)
     return result

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from frontends.sim.scenario import Scenario
 from frontends.sim.simulator import SimulatedRun, Simulator
 from slam.config import SlamConfig
 from transport.service.configfile import CONFIG_DIR, dump_toml, load_model
+from transport.wire import strict_json
 from transport.wire.recording import RECORDING_NAME, write_measurements
 from transport.wire.tum import write_tum
 
@@ -28,7 +28,7 @@ def simulate(scenario: Scenario, vessel: SlamConfig, out_dir: Path) -> Simulated
         "frame": "map (ENU at datum)",
         "objects": run.ground_truth_map(),
     }
-    (out_dir / "ground_truth_map.json").write_text(json.dumps(ground_truth_map, indent=2))
+    (out_dir / "ground_truth_map.json").write_text(strict_json.dumps(ground_truth_map, indent=2))
     (out_dir / "scenario.toml").write_text(dump_toml(scenario))
     return run
 

@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 
 from slam.errors import SlamError
+from transport.wire import strict_json
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ def encode_cloud(stamp: float, frame_id: str, points: np.ndarray) -> tuple[bytes
     """(payload, attachment) of a cloud sample."""
     xyz = np.ascontiguousarray(points, dtype="<f4").reshape(-1, 3)
     header = {"schema": CLOUD_SCHEMA, "stamp": stamp, "frame_id": frame_id, "points": len(xyz)}
-    return xyz.tobytes(), json.dumps(header).encode()
+    return xyz.tobytes(), strict_json.dumps(header).encode()
 
 
 def encode_image(stamp: float, frame_id: str, image_bgr: np.ndarray) -> tuple[bytes, bytes]:
@@ -52,7 +53,7 @@ def encode_image(stamp: float, frame_id: str, image_bgr: np.ndarray) -> tuple[by
     if not ok:
         raise RawDataError("image could not be encoded as PNG")
     header = {"schema": IMAGE_SCHEMA, "stamp": stamp, "frame_id": frame_id, "format": "png"}
-    return png.tobytes(), json.dumps(header).encode()
+    return png.tobytes(), strict_json.dumps(header).encode()
 
 
 def decode(payload: bytes, attachment: bytes | None) -> RawFrame:

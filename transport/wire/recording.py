@@ -14,6 +14,7 @@ from pathlib import Path
 
 from slam.errors import RecordingError
 from slam.measurements import ImuSample, Measurement
+from transport.wire import strict_json
 from transport.wire.schema import (
     Message,
     SchemaError,
@@ -41,7 +42,7 @@ class RecordingWriter:
         self.size = self.path.stat().st_size  # bytes, kept up to date by each write
         if new:
             header = {"schema": RECORDING_SCHEMA, "vessel": vessel, "created": time.time()}
-            self._write_line(json.dumps(header))
+            self._write_line(strict_json.dumps(header))
 
     def write(
         self, message: Message, received: float | None = None, encoded: str | None = None

@@ -1,0 +1,1 @@
+"""The live view: the map, pose and diagnostics served to Foxglove over its WebSocket."""
