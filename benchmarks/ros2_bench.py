@@ -202,13 +202,17 @@ def report(inputs, raws, outputs, off: dict, on: dict, seconds: float) -> str:
         "MarkerArray at `map_changes_rate`, and the Foxglove view serving (no client connected: "
         "what the daemon pays to offer it). The daemon pinned to core 0, the load on core 1.",
         "",
-        "| | CPU (% of a core) | RSS max (MB) | queue depth max | keyframes |",
-        "|---|---|---|---|---|",
+        "CPU is that of both daemon processes, in % of one core: over the first half with "
+        "the autopilot subscribed to map changes only, and over the second with it also "
+        "polling the map every 5 ms (as daemon_bench does).",
+        "",
+        "| | CPU, pushed only | CPU, polled | RSS max (MB) | queue depth max | keyframes |",
+        "|---|---|---|---|---|---|",
     ]
     for name, load in (("off", off), ("on", on)):
         lines.append(
-            f"| {name} | {load['cpu_percent']:.1f} | {load['rss_mb_max']:.0f} | "
-            f"{load['queue_depth_max']} | {load['keyframes']} |"
+            f"| {name} | {load['cpu_percent_push_only']:.1f} | {load['cpu_percent_polled']:.1f} "
+            f"| {load['rss_mb_max']:.0f} | {load['queue_depth_max']} | {load['keyframes']} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -169,6 +169,10 @@ class DaemonProcess:
             self.kill(signal.SIGTERM)
 
     def __enter__(self) -> DaemonProcess:
+        # `DaemonProcess(...).start()` in a with statement is started already: a second start
+        # would spawn another daemon on the same port and orphan the first.
+        if self.process is not None and self.process.poll() is None:
+            return self
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
 from websockets.sync.client import connect
 
 from tests.daemon_harness import DaemonProcess, wait_until
@@ -79,7 +80,7 @@ def test_foxglove_client_sees_the_map_and_the_pose_of_a_running_daemon(tmp_path)
     recording, count = harbor_with_landmarks(tmp_path / "sim")
     config = vessel()
     config = config.model_copy(
-        update={"daemon": config.daemon.model_copy(update={"foxglove_port": 0})}  # a free one
+        update={"daemon": config.daemon.model_copy(update={"foxglove_port": 0, "view_mcap": True})}
     )
     path = tmp_path / "view.toml"
     path.write_text(dump_toml(config))
@@ -111,6 +112,27 @@ def test_foxglove_client_sees_the_map_and_the_pose_of_a_running_daemon(tmp_path)
     assert fix.latitude == pytest.approx(pose.wgs84["latitude_deg"], abs=1e-9)
     assert received["/slam/status"][-1]["schema"] == "asv.status/1"
     _assert_scene_is_the_map(received["/slam/scene"][-1], snapshot)
+    # The same channels, recorded by the daemon as MCAP, as Foxglove would open the file.
+    (recorded,) = (tmp_path / "data").glob("view-*.mcap")
+    last = _last_messages(recorded)
+    assert set(TOPICS) <= set(last)
+    _assert_scene_is_the_map(last["/slam/scene"], snapshot)
+
+
+def _last_messages(path) -> dict:
+    """Each channel's last message of an MCAP file, decoded with the schema recorded with it."""
+    last = {}
+    with path.open("rb") as file:
+        reader = make_reader(file)
+        for schema, channel, message in reader.iter_messages():
+            description = {
+                "encoding": channel.message_encoding,
+                "schemaEncoding": schema.encoding if schema else "",
+                "schemaName": schema.name if schema else "",
+                "schema": base64.b64encode(schema.data).decode() if schema else "",
+            }
+            last[channel.topic] = _decoder(description)(message.data)
+    return last
 
 
 def _view_url(daemon) -> str:

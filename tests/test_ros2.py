@@ -2,6 +2,7 @@
 NavSatFix, Imu and Odometry decoded with rosbags' typestore, bad CDR diagnosed as bad JSON is."""
 
 import dataclasses
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from frontends.gps import run_gps
+from frontends.sim.scenario import OdometrySim
 from slam.errors import SlamError
 from slam.estimator import Estimator
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Odometry
@@ -31,7 +33,7 @@ from transport.ros2.outputs import EVERY_OUTPUT, OUTPUT_TYPES
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
 from transport.tools.bag_import import import_bag
-from transport.tools.mcap_export import export_mcap
+from transport.tools.mcap_export import SCENE_TOPIC, export_mcap
 from transport.tools.replay import run_recording
 from transport.tools.simulate import load_scenario
 from transport.wire.recording import RecordingWriter, read_messages
@@ -220,14 +222,15 @@ def test_rmw_zenoh_keys_carry_the_rep_2016_type_hash():
     )
 
 
-def _gps_and_imu(run):
-    """A run's fixes and IMU samples as a NavSatFix and an Imu carry them (no satellite count,
-    speed or course in a NavSatFix)."""
+def _as_ros_carries_them(run):
+    """A run's fixes, IMU samples and twists as a NavSatFix, an Imu and a
+    TwistWithCovarianceStamped carry them (no satellite count, speed or course in a
+    NavSatFix)."""
     kept = []
     for m in run.measurements:
         if isinstance(m, GpsFix):
             kept.append(dataclasses.replace(m, satellites=0, speed_mps=None, course_deg=None))
-        elif isinstance(m, ImuSample):
+        elif isinstance(m, ImuSample | Odometry):
             kept.append(m)
     return kept
 
@@ -235,19 +238,22 @@ def _gps_and_imu(run):
 @pytest.mark.slow
 @pytest.mark.parametrize("keys", ["bridge", "rmw_zenoh"])
 def test_daemon_takes_ros2_topics_as_it_takes_json(tmp_path, keys):
-    """A simulated run's NavSatFix on /fix and Imu on /imu/data, real CDR on the keys of
-    zenoh-bridge-ros2dds or rmw_zenoh, into a live daemon: the trajectory of the same
-    measurements as asv-slam JSON, to 1e-6 m; a payload that is no CDR is diagnosed."""
-    config = with_sensors(vessel(), attitude=False)
+    """A simulated run's NavSatFix on /fix, Imu on /imu/data and a DVL's twist on /dvl/twist,
+    real CDR on the keys of zenoh-bridge-ros2dds or rmw_zenoh, into a live daemon: the
+    trajectory of the same measurements as asv-slam JSON, to 1e-6 m; a payload that is no CDR
+    is diagnosed."""
+    config = with_sensors(vessel(), attitude=False, odometry=True)
     ros = config.ros2.model_copy(
         update={
             "keys": keys,
-            "topics": {"/fix": "gps", "/imu/data": "imu"},
+            "topics": {"/fix": "gps", "/imu/data": "imu", "/dvl/twist": "twist"},
             "frames": {"gps": "gps_antenna", "imu": "imu_link"},
         }
     )
     config = config.model_copy(update={"ros2": ros})
-    measurements = _gps_and_imu(simulate(scenario(legs=scenario().legs[:2])))
+    with_dvl = scenario(legs=scenario().legs[:2], odometry=OdometrySim(enabled=True))
+    measurements = _as_ros_carries_them(simulate(with_dvl))
+    assert {type(m) for m in measurements} == {GpsFix, ImuSample, Odometry}
     as_json = tmp_path / "as_json.jsonl"
     with RecordingWriter(as_json, "nautilus") as writer:
         for m in measurements:
@@ -267,7 +273,7 @@ def test_daemon_takes_ros2_topics_as_it_takes_json(tmp_path, keys):
             for k, key in keys_of.items()
         }
         for m in measurements:
-            kind = "gps" if isinstance(m, GpsFix) else "imu"
+            kind = {GpsFix: "gps", ImuSample: "imu", Odometry: "twist"}[type(m)]
             type_name, message = to_ros(m)
             topics[kind].put(bytes(typestore().serialize_cdr(message, type_name)))
         daemon.wait_received(len(measurements), timeout=120)
@@ -319,7 +325,7 @@ def test_a_bag_imported_replays_as_its_measurements(tmp_path, storage):
     assert counts["messages"]["/fix"] == fixes and not counts["topics_missing"]
     imported = run_recording(tmp_path / "recording.jsonl", config).estimator
     direct = Estimator(config)
-    for m in _gps_and_imu(run):
+    for m in _as_ros_carries_them(run):
         direct.add(m)
     direct.flush()
     ours = np.array([p.translation() for _, p in imported.trajectory()])
@@ -521,11 +527,18 @@ def test_export_writes_an_mcap_with_schemas_foxglove_reads(tmp_path):
             channel.topic: summary.schemas[channel.schema_id]
             for channel in summary.channels.values()
         }
+        scene = schemas.pop(SCENE_TOPIC)
+        assert (scene.name, scene.encoding) == ("foxglove.SceneUpdate", "protobuf")
         assert all(s.encoding == "ros2msg" and s.data for s in schemas.values())
-        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
-        last = {}
-        for _, channel, message in reader.iter_messages():
+        encodings = {c.topic: c.message_encoding for c in summary.channels.values()}
+        assert encodings.pop(SCENE_TOPIC) == "protobuf" and set(encodings.values()) == {"cdr"}
+        last, read = {}, Counter()
+        for schema, channel, message in reader.iter_messages():
+            if channel.topic != SCENE_TOPIC:  # every ROS message decodes with its schema's type
+                typestore().deserialize_cdr(message.data, schema.name)
             last[channel.topic] = message.data
+            read[channel.topic] += 1
+    assert read == counts
     assert counts["/slam/pose"] == estimator.num_keyframes and counts["/gps/fix"] > 100
     ts = typestore()
     path = ts.deserialize_cdr(last["/slam/path"], "nav_msgs/msg/Path")

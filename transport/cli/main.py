@@ -106,6 +106,8 @@ def _run_command(args: argparse.Namespace) -> None:
         config.zenoh.listen = [args.listen]
     if args.foxglove is not None:
         config.daemon.foxglove_port = args.foxglove
+    if args.view_mcap:
+        config.daemon.view_mcap = True
     daemon = Daemon(config, Path(args.data_dir) if args.data_dir else None)
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -244,6 +246,11 @@ def _add_service_parsers(verbs) -> None:
         const=8765,
         metavar="PORT",
         help="serve the live view to Foxglove on ws://127.0.0.1:PORT (default 8765; 0: any)",
+    )
+    run.add_argument(
+        "--view-mcap",
+        action="store_true",
+        help="record the live view's channels as MCAP in the data folder as the daemon runs",
     )
     run.set_defaults(run=_run_command)
 

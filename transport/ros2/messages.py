@@ -272,7 +272,8 @@ def topic_keys(config) -> dict[str, str]:
 def to_ros(measurement: Measurement):
     """An input measurement as the ROS 2 message it would have come as (type name, message):
     GpsFix -> NavSatFix (covariance known, or unknown when it has none), ImuSample -> Imu
-    (no orientation); None for the other kinds."""
+    (no orientation), a twist-only Odometry -> TwistWithCovarianceStamped; None for the other
+    kinds."""
     types = typestore().types
     header = ros_header(measurement.stamp, measurement.frame_id)
     if isinstance(measurement, GpsFix):
@@ -299,7 +300,24 @@ def to_ros(measurement: Measurement):
             linear_acceleration=vector(*measurement.accel),
             linear_acceleration_covariance=np.zeros(9),
         )
+    if isinstance(measurement, Odometry) and measurement.position is None:
+        return TYPES["twist"], _twist_message(types, measurement)
     return None
+
+
+def _twist_message(types, odometry: Odometry):
+    """A twist-only odometry (a DVL's, a log's speed) as TwistWithCovarianceStamped of its child
+    frame, as `_twist` reads it back."""
+    vector = types["geometry_msgs/msg/Vector3"]
+    twist = types["geometry_msgs/msg/Twist"](
+        linear=vector(*odometry.linear_velocity), angular=vector(*odometry.angular_velocity)
+    )
+    return types["geometry_msgs/msg/TwistWithCovarianceStamped"](
+        header=ros_header(odometry.stamp, odometry.child_frame_id),
+        twist=types["geometry_msgs/msg/TwistWithCovariance"](
+            twist=twist, covariance=np.asarray(odometry.twist_covariance, dtype=float).ravel()
+        ),
+    )
 
 
 def ros_header(stamp: float, frame: str):

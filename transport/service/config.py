@@ -68,6 +68,9 @@ class DaemonConfig(StrictModel):
     # None: off. `slam run --foxglove [PORT]` sets it. Loopback unless the host says otherwise.
     foxglove_port: int | None = Field(None, ge=0, le=65535)
     foxglove_host: str = "127.0.0.1"
+    # The live view's channels also recorded as MCAP in the data folder as the daemon runs
+    # (`view-<start time>-<pid>.mcap`; `slam run --view-mcap`), served or not.
+    view_mcap: bool = False
 
 
 class Ros2Config(StrictModel):

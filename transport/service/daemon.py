@@ -214,7 +214,7 @@ class Daemon:
             self._pose_pub = session.declare_publisher(
                 f"{key}/pose", encoding=json_encoding("asv.pose/1")
             )
-            self._outlets = Outlets(session, self.config)
+            self._outlets = Outlets(session, self.config, self.data_dir)
             self._live_view = self._outlets.view and self._outlets.view.url
             self._diag_pub = session.declare_publisher(
                 f"{key}/diagnostics", encoding=json_encoding("asv.diagnostic/1")

@@ -1,13 +1,17 @@
 """What the daemon shows beyond its own Zenoh keys: the ROS 2 outputs (`[ros2].outputs`) and the
-Foxglove live view (`daemon.foxglove_port`), fed from one place in the daemon's worker."""
+Foxglove live view (`daemon.foxglove_port`, served; `daemon.view_mcap`, recorded in the data
+folder), fed from one place in the daemon's worker."""
 
 from __future__ import annotations
 
 import contextlib
 import logging
 import math
+import os
 import threading
+import time
 from collections.abc import Callable
+from pathlib import Path
 
 import zenoh
 
@@ -19,15 +23,19 @@ log = logging.getLogger(__name__)
 
 
 class Outlets:
-    def __init__(self, session: zenoh.Session, config: ServiceConfig) -> None:
+    def __init__(self, session: zenoh.Session, config: ServiceConfig, data_dir: Path) -> None:
         self.ros = RosPublishers(session, config)
         self.view = None
         daemon = config.daemon
-        if daemon.foxglove_port is not None:
+        if daemon.foxglove_port is not None or daemon.view_mcap:
             from transport.view.live_view import LiveView  # the SDK's server: only when asked
 
             name = f"asv-slam {daemon.prefix}"
-            self.view = LiveView(daemon.foxglove_host, daemon.foxglove_port, name)
+            mcap = None
+            if daemon.view_mcap:
+                data_dir.mkdir(parents=True, exist_ok=True)
+                mcap = data_dir / f"view-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.mcap"
+            self.view = LiveView(daemon.foxglove_host, daemon.foxglove_port, name, mcap)
         self.graph: dict | None = None  # the newest topological map from the estimator
         self.drawer = Drawer()
         self.drawer.start()

@@ -1,5 +1,6 @@
 """The live view: a Foxglove WebSocket server (foxglove-sdk) beside the daemon, which Foxglove
-opens at `ws://HOST:PORT` ("Open connection" -> Foxglove WebSocket).
+opens at `ws://HOST:PORT` ("Open connection" -> Foxglove WebSocket), and/or the same channels
+recorded as MCAP by the daemon as it runs (which Foxglove opens as a file).
 
 Channels, all in the `map` frame (ENU at the datum) unless said:
 - /slam/scene (foxglove.SceneUpdate): the map in the thesis's colours: static landmarks
@@ -20,6 +21,7 @@ thread, and the SDK's server runs on its own threads.
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import foxglove
 import numpy as np
@@ -47,21 +49,26 @@ LOG_LEVELS = {"warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
 
 
 class LiveView:
-    """A running Foxglove WebSocket server and its channels; `close` stops it."""
+    """The view's channels, served on a Foxglove WebSocket (`port`, 0 for a free one) and/or
+    recorded as MCAP (`mcap`, a file that must not exist yet); `close` stops both."""
 
-    def __init__(self, host: str, port: int, name: str) -> None:
+    def __init__(self, host: str, port: int | None, name: str, mcap: Path | None = None) -> None:
         self.context = foxglove.Context()  # its own: nothing else in the process logs into it
-        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
-        self.port = self.server.port
-        self.url = f"ws://{host}:{self.port}"
         context = self.context
+        self.server = self.url = self.recorder = None
+        if port is not None:
+            self.server = foxglove.start_server(name=name, host=host, port=port, context=context)
+            self.url = f"ws://{host}:{self.server.port}"
+            log.info("Foxglove live view on %s", self.url)
+        if mcap is not None:
+            self.recorder = foxglove.open_mcap(mcap, context=context)
+            log.info("recording the live view to %s", mcap)
         self.scene = channels.SceneUpdateChannel("/slam/scene", context=context)
         self.pose = channels.PoseInFrameChannel("/slam/pose", context=context)
         self.transforms = channels.FrameTransformsChannel("/tf", context=context)
         self.fix = channels.LocationFixChannel("/slam/fix", context=context)
         self.diagnostics = channels.LogChannel("/slam/diagnostics", context=context)
         self.status = foxglove.Channel("/slam/status", message_encoding="json", context=context)
-        log.info("Foxglove live view on %s", self.url)
 
     def put_pose(self, pose: PoseMsg) -> None:
         stamp = _timestamp(pose.stamp)
@@ -92,15 +99,7 @@ class LiveView:
             self.fix.log(fix, log_time=log_time)
 
     def put_scene(self, stamp: float, graph: dict | None, landmarks: list, live: list) -> None:
-        """The whole scene: the graph's path (when there is one), the landmarks (map entries:
-        id, class, state, position, covariance, velocity) and the live detections."""
-        timestamp = _timestamp(stamp)
-        entities = [_landmark(timestamp, entry) for entry in landmarks]
-        entities += [_live(timestamp, number, entry) for number, entry in enumerate(live)]
-        if graph is not None:
-            entities.append(_path(timestamp, graph))
-        deletion = fm.SceneEntityDeletion(timestamp=timestamp, type=fm.SceneEntityDeletionType.All)
-        update = fm.SceneUpdate(deletions=[deletion], entities=entities)
+        update = scene_update(stamp, graph, landmarks, live)
         self.scene.log(update, log_time=_nanoseconds(stamp))
 
     def put_diagnostic(self, diagnostic: dict) -> None:
@@ -115,7 +114,23 @@ class LiveView:
         self.status.log(strict_json.dumps(status).encode())
 
     def close(self) -> None:
-        self.server.stop()
+        if self.server is not None:
+            self.server.stop()
+        if self.recorder is not None:
+            self.recorder.close()
+
+
+def scene_update(stamp: float, graph: dict | None, landmarks: list, live: list) -> fm.SceneUpdate:
+    """The whole scene: the graph's path (when there is one), the landmarks (map entries: id,
+    class, state, position, covariance, velocity) and the live detections, after a deletion
+    of all that was there."""
+    timestamp = _timestamp(stamp)
+    entities = [_landmark(timestamp, entry) for entry in landmarks]
+    entities += [_live(timestamp, number, entry) for number, entry in enumerate(live)]
+    if graph is not None:
+        entities.append(_path(timestamp, graph))
+    deletion = fm.SceneEntityDeletion(timestamp=timestamp, type=fm.SceneEntityDeletionType.All)
+    return fm.SceneUpdate(deletions=[deletion], entities=entities)
 
 
 def _nanoseconds(stamp: float) -> int:
