@@ -162,17 +162,20 @@ def _output_rows() -> list[tuple[str, float, float]]:
     return rows
 
 
-def _daemon_cpu(folder: Path, seconds: float) -> tuple[dict, dict]:
-    """The sustained load on the daemon as configured by default, then with every ROS 2 output
-    (both conventions' keys: rmw_zenoh) and the Foxglove view on."""
-    off = sustained_load(folder, seconds)
+def _daemon_cpu(folder: Path, seconds: float, repeats: int = 2) -> tuple[list, list]:
+    """The sustained load on the daemon as configured by default and with every ROS 2 output
+    (rmw_zenoh keys, the heavier convention) and the Foxglove view on, alternately `repeats`
+    times: one run each varies by more than the difference."""
     config = vessel()
     outputs = EVERY_OUTPUT
     ros = config.ros2.model_copy(update={"keys": "rmw_zenoh", "outputs": outputs})
     daemon = config.daemon.model_copy(update={"foxglove_port": 0})
     path = folder / "ros2-outputs.toml"
     path.write_text(dump_toml(config.model_copy(update={"ros2": ros, "daemon": daemon})))
-    on = sustained_load(folder, seconds, str(path))
+    off, on = [], []
+    for _ in range(repeats):
+        off.append(sustained_load(folder, seconds))
+        on.append(sustained_load(folder, seconds, str(path)))
     return off, on
 
 
@@ -182,7 +185,7 @@ def _table(title: str, columns: str, rows, number: str) -> list[str]:
     return lines + [f"| {n} | {a:{number}} | {b:{number}} | {a / b:.2f} |" for n, a, b in rows]
 
 
-def report(inputs, raws, outputs, off: dict, on: dict, seconds: float) -> str:
+def report(inputs, raws, outputs, off: list, on: list, seconds: float) -> str:
     lines = [
         "# ROS 2 and the live view: cost",
         "",
@@ -200,7 +203,8 @@ def report(inputs, raws, outputs, off: dict, on: dict, seconds: float) -> str:
         "Off: the default config. On: rmw_zenoh keys with Odometry, PoseWithCovarianceStamped, "
         "NavSatFix and TF at `pose_rate` (10 Hz, with attachments and liveliness tokens), the "
         "MarkerArray at `map_changes_rate`, and the Foxglove view serving (no client connected: "
-        "what the daemon pays to offer it). The daemon pinned to core 0, the load on core 1.",
+        "what the daemon pays to offer it). The daemon pinned to core 0, the load on core 1; "
+        "off and on alternate, twice.",
         "",
         "CPU is that of both daemon processes, in % of one core: over the first half with "
         "the autopilot subscribed to map changes only, and over the second with it also "
@@ -209,15 +213,17 @@ def report(inputs, raws, outputs, off: dict, on: dict, seconds: float) -> str:
         "| | CPU, pushed only | CPU, polled | RSS max (MB) | queue depth max | keyframes |",
         "|---|---|---|---|---|---|",
     ]
-    for name, load in (("off", off), ("on", on)):
-        lines.append(
-            f"| {name} | {load['cpu_percent_push_only']:.1f} | {load['cpu_percent_polled']:.1f} "
-            f"| {load['rss_mb_max']:.0f} | {load['queue_depth_max']} | {load['keyframes']} |"
-        )
+    for name, loads in (("off", off), ("on", on)):
+        for run, load in enumerate(loads, start=1):
+            lines.append(
+                f"| {name}, run {run} | {load['cpu_percent_push_only']:.1f} | "
+                f"{load['cpu_percent_polled']:.1f} | {load['rss_mb_max']:.0f} | "
+                f"{load['queue_depth_max']} | {load['keyframes']} |"
+            )
     return "\n".join(lines) + "\n"
 
 
-def main(seconds: float = 60.0) -> None:
+def main(seconds: float = 50.0) -> None:
     inputs, raws, outputs = _input_rows(), _raw_rows(), _output_rows()
     with tempfile.TemporaryDirectory() as folder:
         off, on = _daemon_cpu(Path(folder), seconds)

@@ -21,7 +21,7 @@ from slam.config import SlamConfig
 from slam.frames import vessel_frames
 from slam.geodesy import Datum, LocalFrame
 from slam.intake import admit, decision_for
-from slam.landmarks import TENTATIVE, Landmark, LandmarkBook
+from slam.landmarks import MOVING, TENTATIVE, Landmark, LandmarkBook
 from slam.measurements import Decision, FeatureArray, ImuSample, Measurement
 from slam.placement import (
     LiveDetection,
@@ -235,6 +235,14 @@ class LiveMap:
     @property
     def updates(self) -> int:
         return -1 if self._snapshot is None else self._snapshot.updates
+
+    def map_version(self) -> tuple:
+        """What the map's reply depends on: the estimator's update, the detection frames
+        waiting for it, and (tracks being predicted to it) the newest capture time while there
+        are tracks. Equal versions, equal maps."""
+        tracking = any(lm.state == MOVING for lm in self.landmarks.landmarks.values())
+        waiting = self._waiting.version(self.processed_until)
+        return self.updates, waiting, self.newest_stamp if tracking else None
 
     @property
     def processed_until(self) -> float:

@@ -89,6 +89,12 @@ class WaitingFrames:
         if waiting is None or array.stamp >= waiting.stamp:
             self._newest[array.detector] = array
 
+    def version(self, processed_until: float) -> tuple:
+        """The frames that `live` would place now: (detector, stamp) of each."""
+        return tuple(
+            sorted((d, a.stamp) for d, a in self._newest.items() if a.stamp > processed_until)
+        )
+
     def live(self, processed_until: float, place) -> list[LiveDetection]:
         """The placed detections of the frames captured after `processed_until`; `place(array)`
         places one."""

@@ -20,6 +20,7 @@ from transport.service.views import (
     obstacles,
 )
 from transport.tools.simulate import load_scenario
+from transport.wire import strict_json
 
 pytestmark = pytest.mark.slow  # real daemon processes
 
@@ -113,3 +114,27 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
         assert abs(np.trace(covariance) - np.trace(b[lid][1])) <= RESIZED * np.trace(b[lid][1])
     assert by_changes.landmarks.landmarks.keys() == by_copies.landmarks.landmarks.keys()
     assert sent["changes"] < 0.5 * sent["copies"]
+
+
+def test_an_equal_map_version_is_an_equal_map_reply():
+    """The daemon answers map queries from a reply cached per `LiveMap.map_version`: wherever
+    two moments of a run have the same version, their maps are the same to the byte (tracks
+    included: a moving ship is predicted to the newest input), and the version does change."""
+    config = load_vessel("nautilus")
+    run = Simulator(load_scenario("thesis-moving-ship"), config).run()
+    estimator, live = Estimator(config), LiveMap(config)
+    replies: dict[tuple, str] = {}
+    samples, tracked = 0, False
+    for number, measurement in enumerate(run.measurements):
+        estimator.add(measurement)
+        live.admit(measurement)
+        if isinstance(measurement, FeatureArray) and estimator.initialized and number % 3 == 0:
+            live.update(pickle.loads(pickle.dumps(snapshot_of(estimator))))
+        if number % 7 or live.updates < 0:
+            continue
+        version, reply = live.map_version(), strict_json.dumps(map_snapshot(live))
+        assert replies.setdefault(version, reply) == reply
+        samples += 1
+        tracked |= version[2] is not None
+    assert tracked, "the ship became a track, whose prediction moves with the newest input"
+    assert 100 < len(replies) < samples  # versions change, and repeat while the map does not

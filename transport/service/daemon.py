@@ -46,6 +46,7 @@ from transport.service.outlets import Outlets
 from transport.service.session import json_encoding, session_config
 from transport.service.views import (
     EntryCache,
+    EntryIndex,
     landmark_entries,
     live_entries,
     map_snapshot,
@@ -121,6 +122,8 @@ class Daemon:
         self._degraded: str | None = None  # why the estimator is being restarted
         self._session: zenoh.Session | None = None
         self._live_view: str | None = None  # the Foxglove view's URL, when it runs
+        self._map_cache: tuple[tuple | None, str] = (None, "")  # (map version, its reply)
+        self._index_cache: tuple[tuple | None, EntryIndex | None] = (None, None)
 
     # ---------------------------------------------------------------- recovery and recording
 
@@ -584,6 +587,23 @@ class Daemon:
             },
         }
 
+    def _map_reply(self) -> str:
+        """The map as JSON, built once per map version: an autopilot polling an unchanged map
+        gets the reply it got before."""
+        version = self.live.map_version()
+        if self._map_cache[0] != version:
+            snapshot = map_snapshot(self.live, cache=self.entries)
+            self._map_cache = (version, strict_json.dumps(snapshot))
+        return self._map_cache[1]
+
+    def _obstacle_index(self) -> EntryIndex:
+        """The landmarks indexed for radius queries, once per map version."""
+        version = self.live.map_version()
+        if self._index_cache[0] != version:
+            entries = landmark_entries(self.live, cache=self.entries)
+            self._index_cache = (version, EntryIndex(entries))
+        return self._index_cache[1]
+
     def _answer_queries(self) -> None:
         while True:
             try:
@@ -628,14 +648,11 @@ class Daemon:
                     started,
                 )
                 return True
-            payload, schema = (
-                strict_json.dumps(map_snapshot(self.live, cache=self.entries)),
-                "asv.map/1",
-            )
+            payload, schema = self._map_reply(), "asv.map/1"
         elif kind == "obstacles":
             selection = {name: parameters.get(name) for name in ("radius", "class")}
             selection = {name: value for name, value in selection.items() if value}
-            reply = obstacles(self.live, selection, self.entries)
+            reply = obstacles(self.live, selection, index=self._obstacle_index())
             payload, schema = strict_json.dumps(reply), "asv.obstacles/1"
         elif kind == "graph":
             self._waiting[self.estimator.request("graph")] = (

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from slam.estimator import Estimator
 from slam.mapview import MapView
@@ -203,32 +204,52 @@ def live_entries(estimator: MapView, detections: list[LiveDetection] | None = No
     ]
 
 
-def _selected(entries: list[dict], parameters: dict, vessel_position) -> list[dict]:
-    if "class" in parameters:
-        wanted = set(parameters["class"].split(","))
-        entries = [e for e in entries if e["class"] in wanted or e["class"].split("_")[0] in wanted]
-    if "radius" in parameters and vessel_position is not None:
-        radius = float(parameters["radius"])
-        entries = [
-            e
-            for e in entries
-            if np.linalg.norm(np.array(e["position"][:2]) - vessel_position[:2]) <= radius
-        ]
-    return entries
+class EntryIndex:
+    """Map entries with a KD-tree on their horizontal positions: a `radius` selection costs in
+    proportion to what it returns (and log of the map), not to the map. Built once per map
+    version by the daemon, for any number of queries."""
+
+    def __init__(self, entries: list[dict]) -> None:
+        self.entries = entries
+        self._tree = None
+        if entries:
+            self._tree = cKDTree(np.array([entry["position"][:2] for entry in entries]))
+
+    def select(self, parameters: dict, vessel_position) -> list[dict]:
+        """The entries within `radius` m of the vessel (horizontally) and of the classes in
+        `class` (comma-separated; `dock` takes dock_t, dock_u, ...), in map order."""
+        chosen: list[int] | range = range(len(self.entries))
+        if "radius" in parameters and vessel_position is not None and self._tree is not None:
+            radius = float(parameters["radius"])
+            chosen = sorted(self._tree.query_ball_point(vessel_position[:2], radius))
+        selected = [self.entries[i] for i in chosen]
+        if "class" in parameters:
+            wanted = set(parameters["class"].split(","))
+            selected = [
+                e for e in selected if e["class"] in wanted or e["class"].split("_")[0] in wanted
+            ]
+        return selected
 
 
-def obstacles(estimator: MapView, parameters: dict, cache: EntryCache | None = None) -> dict:
+def obstacles(
+    estimator: MapView,
+    parameters: dict,
+    cache: EntryCache | None = None,
+    index: EntryIndex | None = None,
+) -> dict:
     """`asv.obstacles/1`: what an obstacle-avoidance method (AVOA) needs, filtered by the selector
-    parameters `radius` (m from the vessel) and `class` (comma-separated)."""
+    parameters `radius` (m from the vessel) and `class` (comma-separated). `index`: the map's
+    landmark entries, indexed already (else made now)."""
     pose = estimator.predict(estimator.newest_stamp)
     position = None if pose is None else pose.position
+    index = index or EntryIndex(landmark_entries(estimator, cache=cache))
     return {
         "schema": "asv.obstacles/1",
         "stamp": known(estimator.newest_stamp),  # null before the first input
         "frame_id": "map",
         "vessel_position": None if pose is None else pose.position.tolist(),
-        "obstacles": _selected(landmark_entries(estimator, cache=cache), parameters, position),
-        "live_detections": _selected(live_entries(estimator), parameters, position),
+        "obstacles": index.select(parameters, position),
+        "live_detections": EntryIndex(live_entries(estimator)).select(parameters, position),
     }
 
 
