@@ -1,6 +1,7 @@
 """Scale benchmark, the query side of a large marina: an obstacles query's selection through the
 map's KD-tree index beside the scan of every entry it replaced, and a map reply served from the
-per-version cache beside building it, at 1,000 and 10,000 objects, in one process.
+per-version cache beside building it, at 1,000 and 10,000 objects, in one process; and the
+association's pre-filter over books of 100 to 10,000 landmarks.
 
 Run: `taskset -c 0 .venv/bin/python -m benchmarks.scale_bench`. Writes
 benchmarks/results/scale.md.
@@ -13,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from slam.config import LandmarkConfig
+from slam.landmarks import LandmarkBook, Observation
 from transport.service.views import EntryIndex
 from transport.wire import strict_json
 
@@ -82,7 +85,45 @@ def row(count: int) -> dict:
     }
 
 
-def report(rows: list[dict]) -> str:
+def prefilter_row(count: int, detections: int = 20) -> dict:
+    """The association's pre-filter (`LandmarkBook._nearby`: landmarks last seen within
+    `association_radius` of a frame's detections), numpy over every landmark, on a book of
+    `count` landmarks spread over the marina."""
+    book = LandmarkBook(LandmarkConfig())
+    rng = np.random.default_rng(count)
+    covariance = np.eye(3) * 0.25
+    for position in rng.uniform(-SIDE / 2, SIDE / 2, (count, 3)):
+        book.new_landmark(
+            Observation(0.0, position, covariance, covariance, position, covariance, "buoy")
+        )
+    centre = rng.uniform(-SIDE / 4, SIDE / 4, 2)
+    frame = [
+        Observation(
+            1.0, np.array([*xy, 0.0]), covariance, covariance, np.zeros(3), covariance, "buoy"
+        )
+        for xy in centre + rng.uniform(-100, 100, (detections, 2))
+    ]
+    assert [lm.id for lm in book._nearby(frame)] == [lm.id for lm in _gathered(book, frame)]
+    return {
+        "count": count,
+        "candidates": len(book._nearby(frame)),
+        "gathered_ms": _ms(lambda: _gathered(book, frame), 20),
+        "prefilter_ms": _ms(lambda: book._nearby(frame), 20),
+    }
+
+
+def _gathered(book: LandmarkBook, frame: list) -> list:
+    """The pre-filter before `LastSeen`: every landmark's last sighting gathered per frame, and
+    a landmarks-by-detections distance matrix."""
+    landmarks = list(book.landmarks.values())
+    last = np.array([lm.history[-1].position[:2] for lm in landmarks])
+    detections = np.array([o.position[:2] for o in frame])
+    gaps = np.linalg.norm(last[:, None, :] - detections[None, :, :], axis=2)
+    near = gaps.min(axis=1) <= book.config.association_radius
+    return [lm for lm, keep in zip(landmarks, near, strict=True) if keep]
+
+
+def report(rows: list[dict], prefilter: list[dict]) -> str:
     lines = [
         "# Scale: queries on a large map",
         "",
@@ -105,6 +146,24 @@ def report(rows: list[dict]) -> str:
         )
     lines += [
         "",
+        "## The association's pre-filter",
+        "",
+        "A frame of 20 detections within 100 m of each other; `LandmarkBook._nearby` keeps the "
+        "landmarks last seen within `association_radius` (25 m) of any: now from the "
+        "last-sighting array the book keeps up as sightings come (`slam.landmarks.LastSeen`) "
+        "and a KD-tree on the frame's detections, beside the way it was (every landmark's "
+        "last sighting gathered per frame, a landmarks-by-detections distance matrix). The "
+        "same candidates either way; only they go on to marginals.",
+        "",
+        "| landmarks | candidates kept | pre-filter, gathered (ms) | pre-filter, now (ms) |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['count']:,} | {r['candidates']} | {r['gathered_ms']:.2f} | {r['prefilter_ms']:.2f} |"
+        for r in prefilter
+    ]
+    lines += [
+        "",
         "Not here yet (issue #12): the estimator side of a 1,000-buoy field (association "
         "marginals deep in the Bayes tree, benchmarks/results/landmarks.md), a 24-hour patrol, "
         "and the daemon's load at 1,000 objects.",
@@ -114,8 +173,9 @@ def report(rows: list[dict]) -> str:
 
 def main() -> None:
     rows = [row(count) for count in (1000, 10000)]
+    prefilter = [prefilter_row(count) for count in (100, 1000, 10000)]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(rows))
+    RESULTS.write_text(report(rows, prefilter))
     print(RESULTS.read_text())
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from slam.config import LandmarkConfig
@@ -126,12 +127,52 @@ def fit_velocity(history) -> tuple[np.ndarray, np.ndarray] | None:
     return velocity, np.eye(2) * velocity_variance * max(scatter, 1.0)
 
 
+class LastSeen:
+    """Every landmark's last sighting (horizontal, map) in one array, kept up as sightings come:
+    the association's pre-filter is then one vectorized distance, with nothing gathered from
+    the landmarks per frame (10,000 of them took 15 ms a frame to gather)."""
+
+    def __init__(self) -> None:
+        self.ids: list[int] = []
+        self._rows: dict[int, int] = {}
+        self._xy = np.empty((64, 2))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self._xy[: len(self.ids)]
+
+    def set(self, landmark_id: int, xy: np.ndarray) -> None:
+        row = self._rows.get(landmark_id)
+        if row is None:
+            row = len(self.ids)
+            if row == len(self._xy):  # doubling: appends cost O(1) amortized
+                self._xy = np.vstack([self._xy, np.empty_like(self._xy)])
+            self.ids.append(landmark_id)
+            self._rows[landmark_id] = row
+        self._xy[row] = xy
+
+    def remove(self, landmark_id: int) -> None:
+        """The last row takes the removed one's place."""
+        row = self._rows.pop(landmark_id, None)
+        if row is None:
+            return
+        last = self.ids.pop()
+        if last != landmark_id:
+            self.ids[row] = last
+            self._rows[last] = row
+            self._xy[row] = self._xy[len(self.ids)]
+
+
 class LandmarkBook:
     """All objects seen so far and the association of new detections to them."""
 
     def __init__(self, config: LandmarkConfig) -> None:
         self.config = config
-        self.landmarks: dict[int, Landmark] = {}
+        self._landmarks: dict[int, Landmark] = {}
+        self._last_seen: LastSeen | None = LastSeen()  # None: rebuilt when next needed
         self.dropped_tracks: list[Landmark] = []
         self.motion = ConstantVelocity(config.track_acceleration_sigma)
         self._next_id = 0
@@ -139,6 +180,28 @@ class LandmarkBook:
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
         self._moving_gate = float(chi2.ppf(config.moving_probability, 2))
+
+    @property
+    def landmarks(self) -> dict[int, Landmark]:
+        return self._landmarks
+
+    @landmarks.setter
+    def landmarks(self, landmarks: dict[int, Landmark]) -> None:
+        """A whole book from elsewhere (the live map's copy of the estimator's)."""
+        self._landmarks = landmarks
+        self._last_seen = None
+
+    def _forget(self, landmark_id: int) -> Landmark:
+        if self._last_seen is not None:
+            self._last_seen.remove(landmark_id)
+        return self._landmarks.pop(landmark_id)
+
+    def last_seen(self) -> LastSeen:
+        if self._last_seen is None:
+            self._last_seen = LastSeen()
+            for landmark in self._landmarks.values():
+                self._last_seen.set(landmark.id, landmark.history[-1].position[:2])
+        return self._last_seen
 
     def new_landmark(self, observation: Observation, state: str = TENTATIVE) -> Landmark:
         landmark = Landmark(
@@ -156,6 +219,8 @@ class LandmarkBook:
 
     def record(self, landmark: Landmark, observation: Observation) -> None:
         landmark.history.append(observation)
+        if self._last_seen is not None:
+            self._last_seen.set(landmark.id, observation.position[:2])
         landmark.observations += 1
         landmark.last_seen = max(landmark.last_seen, observation.stamp)
         if observation.track_id is not None:
@@ -167,7 +232,7 @@ class LandmarkBook:
 
     def merge(self, kept: Landmark, dropped: Landmark) -> None:
         """Two entries of one object: `dropped` leaves the book, its sightings count for `kept`."""
-        del self.landmarks[dropped.id]
+        self._forget(dropped.id)
         kept.observations += dropped.observations
         kept.track_ids |= dropped.track_ids
         kept.first_seen = min(kept.first_seen, dropped.first_seen)
@@ -258,14 +323,19 @@ class LandmarkBook:
         return cost, mapped_distance
 
     def _nearby(self, observations: list[Observation]) -> list[Landmark]:
-        """Landmarks last seen within `association_radius` of any detection: a cheap pre-filter
-        so a frame is not compared with every object of a large map."""
-        landmarks = list(self.landmarks.values())
-        last = np.array([lm.history[-1].position[:2] for lm in landmarks])
-        detections = np.array([o.position[:2] for o in observations])
-        gaps = np.linalg.norm(last[:, None, :] - detections[None, :, :], axis=2)
-        near = gaps.min(axis=1) <= self.config.association_radius
-        return [lm for lm, keep in zip(landmarks, near, strict=True) if keep]
+        """Landmarks last seen within `association_radius` of any detection (in the book's
+        order): a cheap pre-filter so a frame is not compared with every object of a large
+        map."""
+        last, radius = self.last_seen(), self.config.association_radius
+        if not len(last):
+            return []
+        # Each landmark's nearest detection, by a KD-tree on the frame's few detections: no
+        # landmarks-by-detections matrix.
+        gaps, _ = cKDTree([o.position[:2] for o in observations]).query(
+            last.xy, distance_upper_bound=radius * (1 + 1e-12)
+        )
+        kept = {last.ids[row] for row in np.flatnonzero(gaps <= radius)}
+        return [lm for lid, lm in self._landmarks.items() if lid in kept]
 
     def _candidate_estimates(self, candidates: list[Landmark], observations, static_estimates):
         """Each candidate's (position, covariance), None for a static one out of reach."""
@@ -323,6 +393,6 @@ class LandmarkBook:
         for landmark in list(self.landmarks.values()):
             age = stamp - landmark.last_seen
             if landmark.state == TENTATIVE and age > self.config.confirm_window:
-                del self.landmarks[landmark.id]
+                self._forget(landmark.id)
             elif landmark.state == MOVING and age > self.config.track_timeout:
-                self.dropped_tracks.append(self.landmarks.pop(landmark.id))
+                self.dropped_tracks.append(self._forget(landmark.id))

@@ -86,6 +86,9 @@ def _validate_feature(detector: DetectorConfig, name: str, feature: Feature) -> 
 
 
 FREE_SIGMA = 1e3  # m: an axis a prior leaves free
+# The reach test's gate, in multiples of the association gate: its covariance leaves out the
+# pose-landmark correlation, which can make the true offset's covariance smaller or larger.
+REACH_MARGIN = 4.0
 
 
 def _add_detection_factor(keyframe: Keyframe, landmark: int, observation: Observation, kernel):
@@ -365,7 +368,7 @@ class FeatureSensor(Sensor):
         observed = np.array([o.covariance for o in observations])
         offsets = positions[None, :, :] - means[:, None, :]
         distance = mahalanobis(offsets, covariances[:, None] + observed[None])
-        near = (distance <= 4.0 * self.book.gate).any(axis=1)
+        near = (distance <= REACH_MARGIN * self.book.gate).any(axis=1)
         return [landmark for landmark, keep in zip(landmarks, near, strict=True) if keep]
 
     def _bounding_estimate(self, landmark: Landmark) -> tuple[np.ndarray, np.ndarray]:
