@@ -241,8 +241,11 @@ def _field_section(fields: list[dict]) -> list[str]:
         "206 s in `jointMarginalCovariance` (117 ms a call: landmarks seen on the previous "
         "survey line sit deep in a landmark-dense Bayes tree, and any marginal there costs "
         "tens of ms; a pose-pose joint to carry an older one forward cost 37 ms, no saving). "
-        "With a 120 s window it reached 341 s. Open: marginals that do not walk the tree per "
-        "frame.",
+        "With a 120 s window it reached 341 s. The reach test's margin is not what costs: "
+        "120 s of replay on one core reached 208 s of the mission at 4 times the gate (1,216 "
+        "joint marginals, 71 ms each, 87 s) and 205 s at once the gate (1,250, 70 ms, 88 s); "
+        "a joint marginal deep in the tree costs its 70 ms for few keys as for many. Open: "
+        "marginals that do not walk the tree per frame.",
         "",
     ]
     return lines
