@@ -357,6 +357,37 @@ def test_a_bag_with_a_target_list_imports_it_as_the_detectors_features(tmp_path)
     assert [f.object_class for f in arrays[0].features] == ["buoy", "vessel"]
 
 
+def test_a_ros1_bag_imports_as_a_rosbag2_does(tmp_path):
+    """`slam import` on a ROS 1 bag (rosbags' rosbag1 writer, Noetic definitions: the header
+    has a seq) of a run's fixes: the same fixes as from a rosbag2 of them."""
+    from rosbags.rosbag1 import Writer as Ros1Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    noetic = get_typestore(Stores.ROS1_NOETIC)
+    run = simulate(scenario(legs=scenario().legs[:1]))
+    fixes = [m for m in _as_ros_carries_them(run) if isinstance(m, GpsFix)]
+    with Ros1Writer(tmp_path / "run.bag") as writer:
+        channel = writer.add_connection("/fix", TYPES["gps"], typestore=noetic)
+        for seq, fix in enumerate(fixes):
+            _, message = to_ros(fix)
+            header = noetic.types["std_msgs/msg/Header"](
+                seq=seq, stamp=message.header.stamp, frame_id=message.header.frame_id
+            )
+            ros1 = noetic.types[TYPES["gps"]](**{**vars(message), "header": header})
+            data = noetic.serialize_ros1(ros1, TYPES["gps"])
+            writer.write(channel, round(fix.stamp * 1e9), data)
+    _bag_of(fixes, tmp_path / "bag2", StoragePlugin.MCAP)
+    config = vessel().model_copy(
+        update={"ros2": vessel().ros2.model_copy(update={"topics": {"/fix": "gps"}})}
+    )
+    counts = import_bag(tmp_path / "run.bag", tmp_path / "ros1.jsonl", config)
+    assert counts == {"messages": {"/fix": len(fixes)}, "topics_missing": []}
+    import_bag(tmp_path / "bag2", tmp_path / "ros2.jsonl", config)
+    ros1 = [m for _, m in read_messages(tmp_path / "ros1.jsonl")]
+    ros2 = [m for _, m in read_messages(tmp_path / "ros2.jsonl")]
+    assert ros1 == ros2 and len(ros1) > 10
+
+
 def test_import_of_what_is_no_bag_is_a_one_line_error(tmp_path):
     config = vessel().model_copy(
         update={"ros2": vessel().ros2.model_copy(update={"topics": {"/fix": "gps"}})}
