@@ -29,7 +29,7 @@ from transport.ros2.messages import (
     to_ros,
     typestore,
 )
-from transport.ros2.outputs import EVERY_OUTPUT, OUTPUT_TYPES
+from transport.ros2.outputs import EVERY_OUTPUT, OUTPUT_TYPES, POSE_OUTPUTS
 from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
 from transport.tools.bag_import import import_bag
@@ -425,7 +425,13 @@ def test_daemon_publishes_the_fused_pose_to_ros2(tmp_path, keys):
         ]
         client.publish_recording(recording, speed=0.0)
         daemon.wait_received(count, timeout=120)
-        wait_until(lambda: all(len(samples) >= 3 for samples in received.values()), 30, "poses")
+        # The pose outputs come at pose_rate; the markers only when the map changed, which a
+        # recording played at once may do in fewer than three drawings.
+        wait_until(
+            lambda: all(len(received[kind]) >= 3 for kind in POSE_OUTPUTS) and received["markers"],
+            30,
+            "poses and markers",
+        )
         pose = daemon.client.pose()
         daemon_map = daemon.client.map()
         wait_until(
