@@ -18,7 +18,6 @@ from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Odometr
 from tests.daemon_harness import DaemonProcess, listen_diagnostics, wait_until
 from tests.factories import harbor_with_landmarks, scenario, simulate, vessel, with_sensors
 from tests.shared_data import shared_file
-from transport.ros2 import markers as markers_scheme
 from transport.ros2.messages import (
     TYPES,
     bridge_key,
@@ -36,6 +35,7 @@ from transport.tools.bag_import import import_bag
 from transport.tools.mcap_export import SCENE_TOPIC, export_mcap
 from transport.tools.replay import run_recording
 from transport.tools.simulate import load_scenario
+from transport.view import legend
 from transport.wire.recording import RecordingWriter, read_messages
 from transport.wire.schema import SchemaError, from_measurement, to_measurements
 
@@ -528,7 +528,7 @@ def _assert_markers_show_the_map(sample, snapshot) -> None:
     # The thesis's scheme: type and colour of each kind (transport.ros2.markers).
     for marker in spheres:
         static = marker.ns == "static_landmarks"
-        wanted = markers_scheme.TURQUOISE if static else markers_scheme.PURPLE
+        wanted = legend.TURQUOISE if static else legend.PURPLE
         assert marker.type == 2 and _rgba(marker) == wanted
         entry = next(lm for lm in snapshot["landmarks"] if lm["id"] == marker.id)
         where = [marker.pose.position.x, marker.pose.position.y, marker.pose.position.z]
@@ -536,9 +536,9 @@ def _assert_markers_show_the_map(sample, snapshot) -> None:
         # landmark to iSAM2's wildfire threshold.
         assert where == pytest.approx(entry["position"], abs=0.01)
     (orange,) = by_ns["odometry-static_edges"]
-    assert orange.type == 5 and _rgba(orange) == markers_scheme.ORANGE
+    assert orange.type == 5 and _rgba(orange) == legend.ORANGE
     assert by_ns["odometry_edges"][0].type == 4
-    assert _rgba(by_ns["odometry_edges"][0]) == markers_scheme.YELLOW
+    assert _rgba(by_ns["odometry_edges"][0]) == legend.YELLOW
     assert {m.type for m in by_ns["covariance"]} == {3} and {m.type for m in by_ns["labels"]} == {9}
 
 

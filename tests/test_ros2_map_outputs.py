@@ -4,9 +4,11 @@ correction) and the topological map as a MarkerArray in the thesis's colours."""
 import numpy as np
 import pytest
 
-from transport.ros2.markers import GREEN, MAX_ARROWS, ORANGE, PURPLE, RED, TURQUOISE, graph_markers
+from transport.ros2.markers import graph_markers
 from transport.ros2.messages import typestore
 from transport.ros2.outputs import OUTPUT_TYPES, OdomFrame, encode_output, serialize
+from transport.service.views import ellipse
+from transport.view.legend import GREEN, MAX_ARROWS, ORANGE, PURPLE, RED, TURQUOISE
 from transport.wire.schema import PoseMsg
 
 STAMP = 1_760_000_000.0
@@ -67,6 +69,7 @@ def _graph(keyframes: int = 3) -> dict:
             "class": "buoy",
             "position": [5.0, 9.0, 0.0],
             "covariance": covariance,
+            "ellipse": ellipse(covariance),
         },
         {
             "id": "l9",
@@ -74,6 +77,7 @@ def _graph(keyframes: int = 3) -> dict:
             "class": "vessel",
             "position": [1.0, -9.0, 0.0],
             "covariance": covariance,
+            "ellipse": ellipse(covariance),
         },
     ]
     edges = [

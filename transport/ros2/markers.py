@@ -14,18 +14,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from transport.ros2.messages import ros_header, typestore
+from transport.view.legend import (
+    GREEN,
+    ORANGE,
+    PURPLE,
+    RED,
+    TURQUOISE,
+    WHITE,
+    YELLOW,
+    thinned,
+)
 
-MAX_ARROWS = 500
-SIGMAS = 3.0
 LANDMARK_DIAMETER = 1.5  # m
-# The thesis's legend as RGBA, as transport.tools.render draws it.
-GREEN = (0.17, 0.63, 0.17, 1.0)
-TURQUOISE = (0.12, 0.78, 0.78, 1.0)
-PURPLE = (0.56, 0.27, 0.68, 1.0)
-YELLOW = (0.90, 0.76, 0.0, 1.0)
-ORANGE = (1.0, 0.55, 0.0, 0.6)
-RED = (0.84, 0.15, 0.16, 0.6)
-WHITE = (1.0, 1.0, 1.0, 0.5)
 LANDMARK_TYPES = ("static_landmark", "moving_landmark")
 
 
@@ -37,9 +37,8 @@ def graph_markers(graph: dict):
     stamp = odometry[-1]["stamp"] if odometry else 0.0
     marker = _MarkerMaker(stamp, graph.get("frame_id", "map"))
     markers = [marker.delete_all()]
-    step = max(1, -(-len(odometry) // MAX_ARROWS))
     if odometry:
-        arrows = arrow_segments(odometry[::step])
+        arrows = arrow_segments(thinned(odometry))
         markers.append(marker.lines("odometry_nodes", 0, 5, arrows, GREEN, 0.12))  # LINE_LIST
     if len(odometry) > 1:
         points = [node["position"] for node in odometry]
@@ -78,8 +77,23 @@ class _MarkerMaker:
     """Markers of one array: one header, the unused fields empty."""
 
     def __init__(self, stamp: float, frame: str) -> None:
-        self.types = typestore().types
-        self.stamp, self.frame = stamp, frame
+        types = self.types = typestore().types
+        empty = np.zeros(0, np.uint8)
+        # The same for every marker of the array (CDR copies them as it writes).
+        self.shared = {
+            "header": ros_header(stamp, frame),
+            "lifetime": types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),  # forever
+            "frame_locked": False,
+            "colors": [],
+            "texture_resource": "",
+            "texture": types["sensor_msgs/msg/CompressedImage"](
+                header=ros_header(0.0, ""), format="", data=empty
+            ),
+            "uv_coordinates": [],
+            "mesh_resource": "",
+            "mesh_file": types["visualization_msgs/msg/MeshFile"](filename="", data=empty),
+            "mesh_use_embedded_materials": False,
+        }
 
     def make(self, ns: str, marker_id: int, kind: int, **fields):
         types = self.types
@@ -93,24 +107,7 @@ class _MarkerMaker:
         }
         defaults.update(fields)
         return types["visualization_msgs/msg/Marker"](
-            header=ros_header(self.stamp, self.frame),
-            ns=ns,
-            id=marker_id,
-            type=kind,
-            lifetime=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),  # forever
-            frame_locked=False,
-            colors=[],
-            texture_resource="",
-            texture=types["sensor_msgs/msg/CompressedImage"](
-                header=ros_header(0.0, ""), format="", data=np.zeros(0, np.uint8)
-            ),
-            uv_coordinates=[],
-            mesh_resource="",
-            mesh_file=types["visualization_msgs/msg/MeshFile"](
-                filename="", data=np.zeros(0, np.uint8)
-            ),
-            mesh_use_embedded_materials=False,
-            **defaults,
+            ns=ns, id=marker_id, type=kind, **self.shared, **defaults
         )
 
     def delete_all(self):
@@ -150,23 +147,21 @@ class _MarkerMaker:
             text=f"{node.get('class', '')} #{number}",
         )
         markers = [sphere, label]
-        if node.get("covariance") is not None:
-            markers.append(self.ellipse(number, position, np.asarray(node["covariance"])))
+        if node.get("ellipse") is not None:
+            markers.append(self.ellipse(number, position, node["ellipse"]))
         return markers
 
-    def ellipse(self, marker_id: int, position, covariance: np.ndarray):
-        """A flat CYLINDER scaled to the horizontal 3-sigma ellipse, turned to its axes."""
-        values, vectors = np.linalg.eigh(covariance[:2, :2])
-        major = vectors[:, 1]
-        yaw = float(np.arctan2(major[1], major[0]))
-        diameters = 2 * SIGMAS * np.sqrt(np.clip(values[::-1], 0.0, None))
-        xyzw = (0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2))
+    def ellipse(self, marker_id: int, position, ellipse: dict):
+        """A flat CYLINDER on a map entry's horizontal ellipse (`views.ellipse`), turned to its
+        major axis."""
+        yaw = ellipse["angle_rad"]
+        vector = self.types["geometry_msgs/msg/Vector3"]
         return self.make(
             "covariance",
             marker_id,
             3,  # CYLINDER
-            pose=_pose(self.types, position, xyzw),
-            scale=self.types["geometry_msgs/msg/Vector3"](*map(float, diameters), 0.05),
+            pose=_pose(self.types, position, (0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2))),
+            scale=vector(2 * ellipse["semi_major"], 2 * ellipse["semi_minor"], 0.05),
             color=_color(self.types, WHITE),
         )
 

@@ -18,7 +18,9 @@ import queue
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -122,8 +124,7 @@ class Daemon:
         self._degraded: str | None = None  # why the estimator is being restarted
         self._session: zenoh.Session | None = None
         self._live_view: str | None = None  # the Foxglove view's URL, when it runs
-        self._map_cache: tuple[tuple | None, str] = (None, "")  # (map version, its reply)
-        self._index_cache: tuple[tuple | None, EntryIndex | None] = (None, None)
+        self._built: tuple[tuple | None, dict] = (None, {})  # (map version, built from it)
 
     # ---------------------------------------------------------------- recovery and recording
 
@@ -218,7 +219,7 @@ class Daemon:
                 f"{key}/pose", encoding=json_encoding("asv.pose/1")
             )
             self._outlets = Outlets(session, self.config, self.data_dir)
-            self._live_view = self._outlets.view and self._outlets.view.url
+            self._live_view = self._outlets.view_url
             self._diag_pub = session.declare_publisher(
                 f"{key}/diagnostics", encoding=json_encoding("asv.diagnostic/1")
             )
@@ -344,12 +345,8 @@ class Daemon:
                     )
             case Reply(request, payload) if request == self._graph_request:
                 self._graph_request = None
-                self._outlets.put_graph(
-                    json.loads(payload),
-                    self.live.newest_stamp,
-                    landmark_entries(self.live, cache=self.entries),
-                    live_entries(self.live),
-                )
+                self._outlets.put_graph(json.loads(payload))
+                self._show_map()
             case Reply(request, payload):
                 query, schema, enqueued, started = self._waiting.pop(request)
                 query.reply(query.key_expr, payload, encoding=json_encoding(schema))
@@ -515,11 +512,16 @@ class Daemon:
         if changed or removed:
             self._put_changes(self.live.newest_stamp, landmarks=changed, removed=removed)
         self._published_landmarks = current
-        if self._outlets.view is not None:
-            self._outlets.put_map(
-                self.live.newest_stamp, list(current.values()), live_entries(self.live)
-            )
+        self._show_map(list(current.values()))
         return True
+
+    def _show_map(self, landmarks: list[dict] | None = None) -> None:
+        """The live view's scene, when it runs: the map's entries now (`landmarks`, if made
+        already) and its live detections."""
+        if self._outlets.shows_map:
+            if landmarks is None:
+                landmarks = landmark_entries(self.live, cache=self.entries)
+            self._outlets.put_map(self.live.newest_stamp, landmarks, live_entries(self.live))
 
     def _ask_for_graph(self) -> bool:
         """The topological map for the ROS 2 markers comes from the estimator process (the graph
@@ -587,22 +589,16 @@ class Daemon:
             },
         }
 
-    def _map_reply(self) -> str:
-        """The map as JSON, built once per map version: an autopilot polling an unchanged map
-        gets the reply it got before."""
+    def _per_map_version(self, name: str, build: Callable[[], Any]) -> Any:
+        """What queries build from the map (its JSON reply, the obstacles' index), built once
+        per map version: an autopilot polling an unchanged map gets what it got before."""
         version = self.live.map_version()
-        if self._map_cache[0] != version:
-            snapshot = map_snapshot(self.live, cache=self.entries)
-            self._map_cache = (version, strict_json.dumps(snapshot))
-        return self._map_cache[1]
-
-    def _obstacle_index(self) -> EntryIndex:
-        """The landmarks indexed for radius queries, once per map version."""
-        version = self.live.map_version()
-        if self._index_cache[0] != version:
-            entries = landmark_entries(self.live, cache=self.entries)
-            self._index_cache = (version, EntryIndex(entries))
-        return self._index_cache[1]
+        if self._built[0] != version:
+            self._built = (version, {})
+        built = self._built[1]
+        if name not in built:
+            built[name] = build()
+        return built[name]
 
     def _answer_queries(self) -> None:
         while True:
@@ -648,11 +644,17 @@ class Daemon:
                     started,
                 )
                 return True
-            payload, schema = self._map_reply(), "asv.map/1"
+            payload = self._per_map_version(
+                "map", lambda: strict_json.dumps(map_snapshot(self.live, cache=self.entries))
+            )
+            schema = "asv.map/1"
         elif kind == "obstacles":
             selection = {name: parameters.get(name) for name in ("radius", "class")}
             selection = {name: value for name, value in selection.items() if value}
-            reply = obstacles(self.live, selection, index=self._obstacle_index())
+            index = self._per_map_version(
+                "obstacles", lambda: EntryIndex(landmark_entries(self.live, cache=self.entries))
+            )
+            reply = obstacles(self.live, selection, index=index)
             payload, schema = strict_json.dumps(reply), "asv.obstacles/1"
         elif kind == "graph":
             self._waiting[self.estimator.request("graph")] = (

@@ -41,25 +41,35 @@ class Outlets:
         self.drawer.start()
 
     @property
+    def shows_map(self) -> bool:
+        """Whether the live view runs, and wants the map's entries as they change."""
+        return self.view is not None
+
+    @property
+    def view_url(self) -> str | None:
+        return None if self.view is None else self.view.url
+
+    @property
     def wants_graph(self) -> bool:
         """Whether anything here draws the topological map (only the estimator process has
         it: the daemon asks for it)."""
-        return self.ros.wants_markers or self.view is not None
+        return self.ros.wants_markers or self.shows_map
 
     def put_pose(self, pose: PoseMsg) -> None:
         self.ros.put(pose)
         self._show("put_pose", pose)
 
-    def put_graph(self, graph: dict, stamp: float, landmarks: list, live: list) -> None:
+    def put_graph(self, graph: dict) -> None:
+        """A newer topological map: the markers drawn from it, and the view's path (with the
+        next `put_map`)."""
         self.graph = graph
         if self.ros.wants_markers:
             self.drawer.post("markers", lambda: self.ros.put_markers(graph))
-        self.put_map(stamp, landmarks, live)
 
     def put_map(self, stamp: float, landmarks: list, live: list) -> None:
         """The live view's scene: the map's entries now, the newest graph's path (none before
         the first input: nothing to show, and no time to show it at)."""
-        if self.view is not None and math.isfinite(stamp):
+        if self.shows_map and math.isfinite(stamp):
             graph = self.graph
             self.drawer.post(
                 "scene", lambda: self._show("put_scene", stamp, graph, landmarks, live)

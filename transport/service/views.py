@@ -280,6 +280,7 @@ def graph(estimator: Estimator) -> dict:
                 "class": entry["class"],
                 "position": entry["position"],
                 "covariance": entry["covariance"],
+                "ellipse": entry["ellipse"],
             }
         )
         edge_type = "odometry-static" if entry["state"] == "static" else "odometry-moving"

@@ -12,13 +12,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Ellipse
 
-# The thesis's legend (3.3.3).
-ODOMETRY_GREEN = "#2ca02c"
-STATIC_TURQUOISE = "#1fc8c8"
-MOVING_PURPLE = "#8e44ad"
-EDGE_YELLOW = "#e6c200"
-EDGE_ORANGE = "#ff8c00"
-EDGE_RED = "#d62728"
+from transport.view.legend import GREEN, ORANGE, PURPLE, RED, TURQUOISE, YELLOW
+
+# The thesis's legend (3.3.3), opaque here: matplotlib's alpha says how much each shows.
+ODOMETRY_GREEN, STATIC_TURQUOISE, MOVING_PURPLE, EDGE_YELLOW, EDGE_ORANGE, EDGE_RED = (
+    color[:3] for color in (GREEN, TURQUOISE, PURPLE, YELLOW, ORANGE, RED)
+)
 
 
 def covariance_ellipse(

@@ -28,23 +28,22 @@ import numpy as np
 from foxglove import channels
 from foxglove import messages as fm
 
+from transport.view import legend
 from transport.wire import strict_json
 from transport.wire.schema import PoseMsg
 
 log = logging.getLogger(__name__)
 
-SIGMAS = 3.0
-# The thesis's legend (3.3.3), as transport.ros2.markers and the PNG renderer draw it.
+# The thesis's legend (transport.view.legend), by what each colour draws here.
 COLORS = {
-    "odometry": (0.17, 0.63, 0.17, 1.0),
-    "static": (0.12, 0.78, 0.78, 1.0),
-    "moving": (0.56, 0.27, 0.68, 1.0),
-    "path": (0.90, 0.76, 0.0, 1.0),
-    "ellipse": (1.0, 1.0, 1.0, 0.35),
-    "live": (1.0, 1.0, 1.0, 0.9),
-    "label": (1.0, 1.0, 1.0, 1.0),
+    "odometry": legend.GREEN,
+    "static": legend.TURQUOISE,
+    "moving": legend.PURPLE,
+    "path": legend.YELLOW,
+    "ellipse": legend.WHITE,
+    "live": legend.LIVE,
+    "label": legend.LABEL,
 }
-MAX_ARROWS = 500
 LOG_LEVELS = {"warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
 
 
@@ -162,12 +161,11 @@ def _landmark(timestamp, entry: dict) -> fm.SceneEntity:
     as an arrow of 5 s of motion."""
     state = "static" if entry["state"] == "static" else "moving"
     position = entry["position"]
-    values, vectors = np.linalg.eigh(np.asarray(entry["covariance"], dtype=float)[:2, :2])
-    yaw = float(np.arctan2(vectors[1, 1], vectors[0, 1]))
-    diameters = 2 * SIGMAS * np.sqrt(np.clip(values[::-1], 0.0, None))
+    axes = entry["ellipse"]  # the entry's own, as every map reply carries it
+    yaw = axes["angle_rad"]
     ellipse = fm.SpherePrimitive(
         pose=_pose(position, (0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2))),
-        size=fm.Vector3(x=float(diameters[0]), y=float(diameters[1]), z=0.05),
+        size=fm.Vector3(x=2 * axes["semi_major"], y=2 * axes["semi_minor"], z=0.05),
         color=_color("ellipse"),
     )
     body = fm.SpherePrimitive(
@@ -232,7 +230,6 @@ def _path(timestamp, graph: dict) -> fm.SceneEntity:
         points=points,
         color=_color("path"),
     )
-    step = max(1, -(-len(keyframes) // MAX_ARROWS))
     arrows = [
         fm.ArrowPrimitive(
             pose=_pose(node["position"], node["quaternion_xyzw"]),
@@ -242,7 +239,7 @@ def _path(timestamp, graph: dict) -> fm.SceneEntity:
             head_diameter=0.4,
             color=_color("odometry"),
         )
-        for node in keyframes[::step]
+        for node in legend.thinned(keyframes)
     ]
     return fm.SceneEntity(
         timestamp=timestamp,
