@@ -26,6 +26,7 @@ from transport.ros2.markers import graph_markers
 from transport.ros2.outputs import EVERY_OUTPUT, OUTPUT_TYPES, OdomFrame, encode_output, serialize
 from transport.ros2.sensors import CLOUD_TYPE, COMPRESSED_TYPE, IMAGE_TYPE, decode_frame
 from transport.service.configfile import dump_toml
+from transport.service.views import ellipse
 from transport.wire import raw
 from transport.wire.schema import PoseMsg, decode_input, encode, from_measurement
 
@@ -128,6 +129,7 @@ def _graph(keyframes: int, landmarks: int) -> dict:
             "class": "buoy",
             "position": [float(n), 20.0, 0.0],
             "covariance": (np.eye(3) * 0.5).tolist(),
+            "ellipse": ellipse(np.eye(3) * 0.5),
         }
         for n in range(landmarks)
     ]
