@@ -17,7 +17,9 @@ import numpy as np
 
 from slam.estimator import Estimator
 from tests.real_data import (
+    CALIBRATED_SIGHTINGS,
     EPOCH,
+    HEADING_SIGMAS,
     VictoriaPark,
     feed,
     gazebo_comparison,
@@ -26,26 +28,37 @@ from tests.real_data import (
 )
 
 RESULTS = Path(__file__).parent / "results" / "real_data.md"
-
-# A sighting's sigmas as measured: the residuals at the known-association optimum of the first
-# 1,000 steps have std 0.28 m in range and 0.072 rad in bearing, where the log's variance says
-# 0.63 m and 0.2 rad (GTSAM's reading of it).
-CALIBRATED_SIGHTINGS = (0.3, 0.075)  # m, rad
+SENSITIVITY_HEADINGS = (0.01, 0.0125, 0.015, 0.0175, 0.02)  # rad/sqrt(s)
 
 
-def victoria_rows(steps: int = 1000) -> list[dict]:
-    """The first `steps` odometry steps of Victoria Park, ids removed: with the log's noise,
-    with the calibrated noise, and with the known association as a control."""
+def victoria_rows() -> list[dict]:
+    """Victoria Park's first 1,000 and 2,000 odometry steps, ids removed: with the log's noise,
+    with calibrated sightings, with calibrated sightings and heading, and the known
+    association as a control."""
+    consistent, conservative = HEADING_SIGMAS
     return [
-        victoria_row(steps, None, known=False),
-        victoria_row(steps, CALIBRATED_SIGHTINGS, known=False),
-        victoria_row(steps, CALIBRATED_SIGHTINGS, known=True),
+        victoria_row(1000, None, 0.0, known=False),
+        victoria_row(1000, CALIBRATED_SIGHTINGS, 0.0, known=False),
+        victoria_row(1000, CALIBRATED_SIGHTINGS, consistent, known=False),
+        victoria_row(1000, CALIBRATED_SIGHTINGS, conservative, known=False),
+        victoria_row(1000, CALIBRATED_SIGHTINGS, conservative, known=True),
+        victoria_row(2000, CALIBRATED_SIGHTINGS, conservative, known=False),
+        victoria_row(2000, CALIBRATED_SIGHTINGS, conservative, known=True),
     ]
 
 
-def victoria_row(steps: int, sigmas: tuple[float, float] | None, known: bool) -> dict:
+def victoria_sensitivity() -> list[dict]:
+    """asv-slam's association over a range of added heading noise, at both lengths."""
+    return [
+        victoria_row(steps, CALIBRATED_SIGHTINGS, heading, known=False)
+        for steps in (1000, 2000)
+        for heading in SENSITIVITY_HEADINGS
+    ]
+
+
+def victoria_row(steps: int, sigmas, heading_sigma: float, known: bool) -> dict:
     park = VictoriaPark.load().first(steps)
-    park.sighting_sigmas = sigmas
+    park.sighting_sigmas, park.heading_sigma = sigmas, heading_sigma
     optimum, _ = park.batch_optimum()
     _, plain_seconds = timed(park.plain_isam2)
     config = park.config()
@@ -62,7 +75,9 @@ def victoria_row(steps: int, sigmas: tuple[float, float] | None, known: bool) ->
     return {
         "steps": steps,
         "noise": "the log's" if sigmas is None else f"{sigmas[0]} m, {sigmas[1]} rad",
+        "heading": heading_sigma,
         "association": "known (control)" if known else "asv-slam's",
+        "revisit_nis": estimator.ledger.health.get("landmark_revisit_nis_per_dof", float("nan")),
         "rms": float(np.sqrt(np.mean(np.sum((ours - optimum[index]) ** 2, axis=1)))),
         **park.association_score(estimator),
         "ours_seconds": ours_seconds,
@@ -124,23 +139,65 @@ def victoria_report(rows: list[dict]) -> str:
         "Victoria Park (`victoria_park.txt`, gtsam's example data): a car's wheel odometry "
         "(as a twist, exactly each step's motion) and its laser's tree sightings as a planar "
         "target list without the tree ids, 0.2 s a step. Reference: Levenberg-Marquardt on the "
-        "Pose2 graph with the known association, with the same sighting noise. Plain iSAM2: "
-        "GTSAM's Pose2 loop with the known association, one update per step. Trees found: "
-        "mapped landmarks whose sightings are mostly that tree's; duplicates: further "
-        "landmarks of a tree already found. The control gives the estimator the tree ids and "
-        "no merging (with merging on it ends 0.33 m off, 45 trees: some stand 1 m apart and "
-        "are tied into one).",
+        "Pose2 graph with the known association and the same noise, started from plain iSAM2's "
+        "estimate (from dead reckoning it stops in a local minimum at 2,000 steps). Plain "
+        "iSAM2: GTSAM's Pose2 loop with the known association, one update per step. Trees "
+        "found: mapped landmarks whose sightings are mostly that tree's, of the trees seen at "
+        "least twice (one sighting can never confirm a tree); duplicates: further landmarks "
+        "whose sightings are mostly of a tree already found. Revisit NIS: asv-slam's status "
+        "figure (`health.landmark_revisit_nis_per_dof`), the NIS per degree of freedom of "
+        "sightings of landmarks unseen for 10 s; 1 when the covariances are honest. The "
+        "control gives the estimator the tree ids and no merging.",
         "",
-        "| steps | sighting noise | association | trajectory RMS from the batch optimum | "
-        "trees found / seen | duplicates | sightings on their landmark's tree | "
-        "loop time asv-slam / plain iSAM2 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| steps | sighting noise | heading noise added, rad/sqrt(s) | association | "
+        "revisit NIS per dof | trajectory RMS from the batch optimum | trees found / seen "
+        "twice | duplicates | sightings on their landmark's tree | loop time asv-slam / "
+        "plain iSAM2 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         lines.append(
-            f"| {row['steps']} | {row['noise']} | {row['association']} | {row['rms']:.2f} m | "
-            f"{row['found']} / {row['trees']} | {row['duplicates']} | {row['purity']:.0%} | "
+            f"| {row['steps']} | {row['noise']} | {row['heading']} | {row['association']} | "
+            f"{_figure(row['revisit_nis'])} | {row['rms']:.2f} m | {row['found']} / "
+            f"{row['seen_twice']} | {row['duplicates']} | {row['purity']:.0%} | "
             f"{row['ours_seconds']:.1f} / {row['plain_seconds']:.2f} s |"
+        )
+    notes = [
+        "",
+        "With the log's odometry covariance the loops do not close: on a return the drift is "
+        "larger than the covariance says (revisit NIS 2.3-2.7 per degree of freedom, where 1 is "
+        "honest), the gate refuses the old trees and they are mapped again. Heading noise added "
+        "to the odometry, as a user calibrates a sensor, closes them; the reference graph gets "
+        "the same noise. The log's tree ids hold three pairs that are one tree each (34/189, "
+        "41/179, 108/756: 0.26-0.46 m apart in the 2,000-step optimum and never seen at one "
+        "time): asv-slam maps each pair as one tree, hence 45 of 48. Its one duplicate at 1,000 "
+        "steps is a landmark whose sightings the log gives to a tree 6-10 m away.",
+        "",
+    ]
+    return "\n".join([*lines, *notes, ""])
+
+
+def _figure(value: float) -> str:
+    return "-" if np.isnan(value) else f"{value:.2f}"
+
+
+def sensitivity_report(rows: list[dict]) -> str:
+    lines = [
+        "How far this holds: the same runs with other added heading noise. One association "
+        "taken wrongly on a return drags the map onto it and the next returns fail too, so "
+        "the result is all or nothing. Below 0.0125 rad/sqrt(s) the returns' NIS stays above 1 "
+        "and the first loop fails; at 2,000 steps, from 0.015 on, the second return's pose is "
+        "known so loosely that a new tree 9.5 m from an old one is taken for it.",
+        "",
+        "| steps | heading noise added | revisit NIS per dof | trajectory RMS | trees found / "
+        "seen twice | duplicates |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['steps']} | {row['heading']} | {row['revisit_nis']:.2f} | "
+            f"{row['rms']:.2f} m | {row['found']} / {row['seen_twice']} | "
+            f"{row['duplicates']} |"
         )
     return "\n".join([*lines, "", ""])
 
@@ -148,7 +205,12 @@ def victoria_report(rows: list[dict]) -> str:
 def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     kitti, gazebo = kitti_comparison()[2], gazebo_comparison()[1]
-    RESULTS.write_text(report(kitti, gazebo) + "\n" + victoria_report(victoria_rows()))
+    RESULTS.write_text(
+        report(kitti, gazebo)
+        + "\n"
+        + victoria_report(victoria_rows())
+        + sensitivity_report(victoria_sensitivity())
+    )
     print(RESULTS.read_text())
 
 

@@ -266,6 +266,9 @@ class LandmarkConfig(StrictModel):
     # static, so one that moves is caught before its factors enter the graph.
     movable_confirm_time: float = Field(2.0, ge=0)  # s
     history: int = Field(20, ge=3)  # observations kept per landmark for the motion test
+    # A static landmark seen again after this long is a revisit: its NIS goes into status
+    # (health.landmark_revisit_nis_per_dof), the check on the odometry's covariance.
+    revisit_after: float = Field(10.0, gt=0)  # s
     # Constant-velocity tracks: white-acceleration process noise, and when unseen tracks leave.
     track_acceleration_sigma: float = Field(0.3, gt=0)  # m/s^2
     track_timeout: float = Field(10.0, gt=0)  # s

@@ -338,6 +338,17 @@ class GazeboAsv:
 _GAZEBO_IMU_METADATA = np.array([0, 0, 0, 0, 0, 0, 2e-2, 1e-3, 0, 1e-3, 1e-5, 0.01])
 
 
+# A sighting's sigmas as measured: the residuals at the known-association optimum of the first
+# 1,000 steps have std 0.28 m in range and 0.072 rad in bearing, where the log's variance says
+# 0.63 m and 0.2 rad (GTSAM's reading of it).
+CALIBRATED_SIGHTINGS = (0.3, 0.075)  # m, rad
+# Heading noise added to the log's odometry (rad/sqrt(s)). With the log's alone, plain iSAM2's
+# sightings of a tree seen again after more than 10 s have a mean NIS of 7.8 where 2 is
+# consistent (19% beyond the 99.9% gate): the drift between visits is larger than the
+# covariance says. 0.01 brings the mean to 1.8, 0.015 to 1.0.
+HEADING_SIGMAS = (0.01, 0.015)
+
+
 @dataclass
 class VictoriaPark:
     """The Victoria Park log (`victoria_park.txt`): a car's odometry (6,968 steps) and its laser's
@@ -350,6 +361,8 @@ class VictoriaPark:
     step: float = 0.2
     # (range m, bearing rad) sigmas of a sighting; None: the log's (from its variance, as GTSAM)
     sighting_sigmas: tuple[float, float] | None = None
+    # rad/sqrt(s) of heading noise added to each step's (the log's alone: 0)
+    heading_sigma: float = 0.0
 
     @classmethod
     def load(cls) -> VictoriaPark:
@@ -409,12 +422,16 @@ class VictoriaPark:
         out = []
         for k, pose in enumerate(self.poses()):
             if k < len(self.odometry):
-                out.append(self._twist(k, self.odometry[k][2], self.odometry[k][3]))
+                out.append(self._twist(k, self.odometry[k][2], self.step_covariance(k)))
             else:  # the last pose: at rest, so that its sightings have a motion to sit on
-                out.append(self._twist(k, np.zeros(3), self.odometry[-1][3]))
+                out.append(self._twist(k, np.zeros(3), self.step_covariance(k - 1)))
             if pose in self.sightings:
                 out.append(self._frame(k, self.sightings[pose]))
         return out
+
+    def step_covariance(self, k: int) -> np.ndarray:
+        """Step k's (dx, dy, dyaw) covariance: the log's, with `heading_sigma` added."""
+        return self.odometry[k][3] + np.diag([0.0, 0.0, self.heading_sigma**2 * self.step])
 
     def _twist(self, k: int, motion: np.ndarray, step_covariance: np.ndarray) -> Odometry:
         # The twist whose exponential over one step is the Pose2 step exactly.
@@ -464,7 +481,8 @@ class VictoriaPark:
     def association_score(self, estimator) -> dict:
         """Each mapped landmark's tree by majority of the sightings associated with it: trees
         found, duplicates (landmarks of a tree that already has one), purity (sightings on
-        their landmark's tree)."""
+        their landmark's tree); and the trees seen at all and twice (a tree seen once can
+        never be confirmed)."""
         tree_of = self.tree_of()
         votes: dict[int, Counter] = {}
         for stamp, index, landmark in estimator.associations:
@@ -472,11 +490,12 @@ class VictoriaPark:
             votes.setdefault(landmark, Counter())[tree_of[(step, index)]] += 1
         owners = [votes[lm].most_common(1)[0] for lm in estimator.mapped_landmarks() if lm in votes]
         trees = {tree for tree, _ in owners}
-        seen = {tree for seen in self.sightings.values() for tree, *_ in seen}
+        sightings = Counter(tree for seen in self.sightings.values() for tree, *_ in seen)
         on_owner = sum(count for _, count in owners)
         total = sum(sum(votes[lm].values()) for lm in estimator.mapped_landmarks() if lm in votes)
         return {
-            "trees": len(seen),
+            "trees": len(sightings),
+            "seen_twice": sum(1 for count in sightings.values() if count >= 2),
             "found": len(trees),
             "mapped": len(owners),
             "duplicates": len(owners) - len(trees),
@@ -506,11 +525,17 @@ class VictoriaPark:
     def plain_isam2(self) -> np.ndarray:
         """GTSAM's own loop with the known association: a Pose2 per step, its BetweenFactorPose2
         and BearingRangeFactor2Ds, one iSAM2 update per step. Each pose's x, y at the end."""
+        _, estimate = self._plain_loop()
+        return self._positions(estimate)
+
+    def _plain_loop(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """The plain iSAM2 loop: every factor it was given, and its final estimate."""
         isam = gtsam.ISAM2(gtsam.ISAM2Params())
         graph, values = self._pose2_start()
+        every = gtsam.NonlinearFactorGraph()
         pose, known = gtsam.Pose2(), set()
-        for k, (_, to, motion, covariance) in enumerate(self.odometry, start=1):
-            noise = gtsam.noiseModel.Gaussian.Covariance(covariance)
+        for k, (_, to, motion, _) in enumerate(self.odometry, start=1):
+            noise = gtsam.noiseModel.Gaussian.Covariance(self.step_covariance(k - 1))
             graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(*motion), noise))
             pose = pose.compose(gtsam.Pose2(*motion))
             values.insert(X(k), pose)
@@ -520,12 +545,15 @@ class VictoriaPark:
                     known.add(tree)
                     values.insert(L(tree), pose.transformFrom(np.array([x, y])))
             isam.update(graph, values)
+            every.push_back(graph)
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
             pose = isam.calculateEstimatePose2(X(k))
-        estimate = isam.calculateEstimate()
+        return every, isam.calculateEstimate()
+
+    def _positions(self, values: gtsam.Values) -> np.ndarray:
         return np.array(
             [
-                [estimate.atPose2(X(k)).x(), estimate.atPose2(X(k)).y()]
+                [values.atPose2(X(k)).x(), values.atPose2(X(k)).y()]
                 for k in range(len(self.odometry) + 1)
             ]
         )
@@ -550,25 +578,11 @@ class VictoriaPark:
 
     def batch_optimum(self) -> tuple[np.ndarray, dict[int, np.ndarray]]:
         """Levenberg-Marquardt on the Pose2 graph with the known association (GTSAM's factors:
-        BetweenFactorPose2, BearingRangeFactor2D). Each pose's x, y in the odometry's frame."""
-        index = {pose: k for k, pose in enumerate(self.poses())}
-        graph, values = self._pose2_start()
-        pose = gtsam.Pose2()
-        for k, (_, _, motion, covariance) in enumerate(self.odometry, start=1):
-            noise = gtsam.noiseModel.Gaussian.Covariance(covariance)
-            graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(*motion), noise))
-            pose = pose.compose(gtsam.Pose2(*motion))
-            values.insert(X(k), pose)
-        for pose_id, sightings in self.sightings.items():
-            k = index[pose_id]
-            for factor, tree, x, y in self._sighting_factors(k, sightings):
-                graph.add(factor)
-                if not values.exists(L(tree)):
-                    values.insert(L(tree), values.atPose2(X(k)).transformFrom(np.array([x, y])))
-        result = gtsam.LevenbergMarquardtOptimizer(graph, values).optimize()
-        return np.array(
-            [[result.atPose2(X(k)).x(), result.atPose2(X(k)).y()] for k in range(len(index))]
-        ), {
-            tree: result.atPoint2(L(tree))
-            for tree in {t for s in self.sightings.values() for t, *_ in s}
-        }
+        BetweenFactorPose2, BearingRangeFactor2D), started from plain iSAM2's estimate: from
+        dead reckoning it stops in a local minimum on a long run (2,000 steps, heading noise
+        added: graph error 22,154 against 293). Each pose's x, y in the odometry's frame, and
+        each tree's."""
+        graph, start = self._plain_loop()
+        result = gtsam.LevenbergMarquardtOptimizer(graph, start).optimize()
+        trees = {t for s in self.sightings.values() for t, *_ in s}
+        return self._positions(result), {tree: result.atPoint2(L(tree)) for tree in trees}

@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from slam.validation import GPS_OUTLIER, GPS_RESET
-from tests.real_data import VictoriaPark, gazebo_comparison, kitti_comparison, replayed
+from tests.real_data import (
+    CALIBRATED_SIGHTINGS,
+    EPOCH,
+    HEADING_SIGMAS,
+    VictoriaPark,
+    gazebo_comparison,
+    kitti_comparison,
+    replayed,
+)
 
 pytestmark = pytest.mark.slow  # three real logs and their plain-GTSAM baselines, 7 s
 
@@ -50,8 +58,7 @@ def test_gazebo_asv_starts_in_the_first_second_with_the_right_yaw():
 
 def test_victoria_park_planar_sightings_without_ids_run_level_and_finite():
     """The 2-D range/bearing log with its tree ids removed: it crashed (`LinAlgError: Singular
-    matrix` in association) after rolling the car over. Its accuracy against the batch optimum
-    is not there yet (benchmarks/results/real_data.md); it runs, level and finite."""
+    matrix` in association) after rolling the car over. It runs, level and finite."""
     park = VictoriaPark.load().first(300)
     estimator, _ = replayed(park.config(), park.measurements())
     poses = [pose for _, pose in estimator.trajectory()]
@@ -59,3 +66,36 @@ def test_victoria_park_planar_sightings_without_ids_run_level_and_finite():
     assert all(np.isfinite(p.matrix()).all() for p in poses)
     assert max(abs(p.rotation().roll()) + abs(p.rotation().pitch()) for p in poses) < 0.05
     assert max(abs(p.translation()[2]) for p in poses) < 0.5
+
+
+def _victoria(heading_sigma: float) -> tuple[VictoriaPark, object]:
+    park = VictoriaPark.load().first(1000)
+    park.sighting_sigmas, park.heading_sigma = CALIBRATED_SIGHTINGS, heading_sigma
+    estimator, _ = replayed(park.config(), park.measurements())
+    return park, estimator
+
+
+def test_victoria_park_revisits_say_the_logs_odometry_is_optimistic():
+    """With the log's odometry covariance the loops did not close (28 m from the optimum, 34
+    duplicate trees) and nothing said why: the revisit NIS in status does."""
+    _, estimator = _victoria(0.0)
+    health = estimator.ledger.health
+    assert health["landmark_revisits"] >= 10
+    assert health["landmark_revisit_nis_per_dof"] > 2.0  # 2.7: the drift is under-stated
+
+
+def test_victoria_park_without_ids_finds_the_known_association_optimum():
+    """Sightings and odometry heading noise calibrated (benchmarks/real_data_bench.py): the
+    trajectory within 1 m of the known-association batch optimum, at least 90% of the trees
+    seen twice found, at most one duplicate."""
+    park, estimator = _victoria(HEADING_SIGMAS[1])
+    optimum, _ = park.batch_optimum()
+    trajectory = estimator.trajectory()
+    index = np.round((np.array([s for s, _ in trajectory]) - EPOCH) / park.step).astype(int)
+    ours = np.array([pose.translation()[:2] for _, pose in trajectory])
+    rms = float(np.sqrt(np.mean(np.sum((ours - optimum[index]) ** 2, axis=1))))
+    score = park.association_score(estimator)
+    assert rms < 1.0  # 0.10 m
+    assert score["found"] >= 0.9 * score["seen_twice"]  # 45 of 48
+    assert score["duplicates"] <= 1
+    assert estimator.ledger.health["landmark_revisit_nis_per_dof"] < 1.5

@@ -181,9 +181,40 @@ class FeatureSensor(Sensor):
             landmark = self.book.new_landmark(observation)
         else:
             landmark = self.book.landmarks[match]
+            self._note_revisit(landmark, observation, context)
             self.book.record(landmark, observation)
         self.associations.append((array.stamp, observation.index, landmark.id))
         self._advance(landmark, observation, movable, allowed, context)
+
+    def _note_revisit(self, landmark: Landmark, observation: Observation, context) -> None:
+        """A static landmark seen again after `revisit_after`: the sighting's NIS per degree of
+        freedom, averaged into status (health). About 1 when the odometry's and the detectors'
+        covariances are honest; well above it, the drift between visits is larger than the
+        odometry says, and loops will fail to close (the gate refuses the old landmarks and
+        maps them again beside themselves)."""
+        if landmark.state != STATIC:
+            return
+        if observation.stamp - landmark.last_seen < self.config.landmarks.revisit_after:
+            return
+        estimate = self._relative[1].get(landmark.id)
+        if estimate is None:
+            return
+        mean, covariance = estimate
+        axes = [0, 1] if observation.height_sigma is not None else [0, 1, 2]
+        offset = (observation.position - mean)[axes]
+        try:
+            nis = mahalanobis(
+                offset, (covariance + observation.sensor_covariance)[np.ix_(axes, axes)]
+            )
+        except np.linalg.LinAlgError:
+            return
+        health = context.ledger.health
+        count = health.get("landmark_revisits", 0) + 1
+        health["landmark_revisits"] = count
+        average = health.get("landmark_revisit_nis_per_dof", 0.0)
+        health["landmark_revisit_nis_per_dof"] = float(
+            average + (nis / len(axes) - average) / count
+        )
 
     def _advance(self, landmark, observation, movable: bool, allowed: bool, context) -> None:
         """What one more observation does to a tentative, static or moving object."""
