@@ -12,6 +12,7 @@ when one fails.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import Counter
 
@@ -213,11 +214,11 @@ class Estimator:
         elapsed = measurement.stamp - self.keyframe_stamps[-1]
         pacing = [kind for kind, s in self.sensors.items() if s.paces_keyframes(measurement.stamp)]
         paced_elsewhere = bool(pacing) and type(measurement) not in pacing
-        speed = float(np.linalg.norm(self.latest().velocity))
+        speed = math.hypot(*self.latest().velocity)  # per sample: math, not numpy, on 3 floats
         return self._policy.due(elapsed, paced_elsewhere, speed, self._travelled)
 
     def _travelled(self) -> float:
-        return float(np.linalg.norm(self.predicted().position() - self.latest().position))
+        return math.dist(self.predicted().position(), self.latest().position)
 
     def _keyframe_at(self, index: int, stamp: float) -> Keyframe:
         factors, values = gtsam.NonlinearFactorGraph(), gtsam.Values()

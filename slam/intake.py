@@ -11,8 +11,6 @@ from __future__ import annotations
 import logging
 from collections import Counter, deque
 
-import numpy as np
-
 from slam.config import SlamConfig
 from slam.measurements import Decision, FeatureArray, Measurement
 from slam.reorder import Watermark
@@ -21,7 +19,7 @@ from slam.validation import (
     CLOCK_JUMP,
     Refusal,
     check_field_bounds,
-    check_finite,
+    check_scalar,
     check_time,
 )
 
@@ -34,7 +32,7 @@ def admit(
     """None when `measurement` may be buffered, else why not. `received_at` (s since epoch)
     enables the future-stamp check; `clock` knows what is too old to be put in order."""
     try:
-        check_finite("stamp", np.array([measurement.stamp]))
+        check_scalar("stamp", measurement.stamp)
         check_field_bounds(measurement)
         kind_of(measurement).validate(config, measurement)
         check_time(config, measurement, received_at, clock)

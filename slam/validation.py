@@ -59,16 +59,27 @@ GPS_RESET = "gps_reset"
 SENSOR_FAILURE = "sensor_failure"  # a sensor module failed after an update; the update stands
 
 
+_SMALL = 64  # elements: up to here plain floats are checked faster than a numpy reduction
+
+
 def check_finite(name: str, array: np.ndarray) -> None:
-    # NaN and infinity both survive a sum, so one reduction clears the common (good) case; a
-    # sum that overflows is checked element by element.
-    with np.errstate(over="ignore", invalid="ignore"):
-        if math.isfinite(array.sum()):
+    # Every IMU sample passes here several times: a 3-vector as Python floats takes 0.2 us,
+    # numpy's reduction in an errstate 2.2 us.
+    if array.size <= _SMALL:
+        if all(map(math.isfinite, array.ravel().tolist())):
             return
+    elif np.isfinite(array).all():
+        return
     if np.any(np.isnan(array)):
         raise Refusal(NOT_A_NUMBER, f"{name} contains NaN: {array.tolist()}", name)
     if np.any(np.isinf(array)):
         raise Refusal(INFINITE, f"{name} contains an infinite value: {array.tolist()}", name)
+
+
+def check_scalar(name: str, value: float) -> None:
+    """A finite number (the common case without building an array)."""
+    if not math.isfinite(value):
+        check_finite(name, np.array([value], dtype=float))
 
 
 _COMPARISONS = {"ge": operator.ge, "le": operator.le, "gt": operator.gt, "lt": operator.lt}
@@ -93,7 +104,7 @@ def check_field_bounds(measurement: Measurement) -> None:
         value = getattr(measurement, name)
         if value is None:
             continue
-        check_finite(name, np.array([value], dtype=float))
+        check_scalar(name, value)
         for op, limit in limits:
             if not _COMPARISONS[op](value, limit):
                 raise Refusal(OUT_OF_BOUNDS, f"{name} {value} is not {op} {limit}", name)
@@ -143,8 +154,7 @@ def check_sigmas(name: str, covariance: np.ndarray, bounds, unit: str) -> None:
 
 def check_magnitude(name: str, vector: np.ndarray, limit: float, unit: str) -> None:
     """A vector no longer than a physical `limit`."""
-    with np.errstate(over="ignore"):  # an overflowing norm is inf, over any limit
-        magnitude = float(np.linalg.norm(vector))
+    magnitude = math.hypot(*np.ravel(vector).tolist())  # scaled: no overflow short of inf
     if magnitude > limit:
         raise Refusal(
             OUT_OF_BOUNDS, f"{name} magnitude {magnitude:.6g} {unit} exceeds {limit} {unit}", name
