@@ -18,6 +18,7 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
+from benchmarks import resident_mb
 from tests.daemon_harness import DaemonProcess
 from transport.service.client import SlamClient
 from transport.service.configfile import load_vessel
@@ -58,12 +59,7 @@ def cpu_seconds(daemon: DaemonProcess) -> float:
 
 
 def rss_mb(daemon: DaemonProcess) -> float:
-    total = 0.0
-    for pid in daemon.processes():
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS"):
-                total += int(line.split()[1]) / 1024
-    return total
+    return sum(resident_mb(pid) for pid in daemon.processes())
 
 
 def publish_paced(

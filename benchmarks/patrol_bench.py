@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import resident_mb
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from transport.service.configfile import load_vessel
@@ -27,14 +28,6 @@ from transport.tools.simulate import load_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results" / "patrol.md"
 MARK = 3600.0  # s of mission between rows
-
-
-def resident_mb() -> float:
-    with open("/proc/self/status") as status:
-        for line in status:
-            if line.startswith("VmRSS"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def patrol(hours: float) -> list[dict]:

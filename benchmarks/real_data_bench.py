@@ -11,6 +11,7 @@ benchmarks/results/real_data.md.
 
 from __future__ import annotations
 
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,6 @@ import numpy as np
 from slam.estimator import Estimator
 from tests.real_data import (
     CALIBRATED_SIGHTINGS,
-    EPOCH,
     HEADING_SIGMAS,
     VictoriaPark,
     feed,
@@ -56,6 +56,7 @@ def victoria_sensitivity() -> list[dict]:
     ]
 
 
+@cache  # the sensitivity table repeats three of the main table's runs
 def victoria_row(steps: int, sigmas, heading_sigma: float, known: bool) -> dict:
     park = VictoriaPark.load().first(steps)
     park.sighting_sigmas, park.heading_sigma = sigmas, heading_sigma
@@ -69,16 +70,13 @@ def victoria_row(steps: int, sigmas, heading_sigma: float, known: bool) -> dict:
     if known:
         park.give_known_association(estimator)
     ours_seconds = feed(estimator, park.measurements())
-    trajectory = estimator.trajectory()
-    index = np.round((np.array([s for s, _ in trajectory]) - EPOCH) / park.step).astype(int)
-    ours = np.array([pose.translation()[:2] for _, pose in trajectory])
     return {
         "steps": steps,
         "noise": "the log's" if sigmas is None else f"{sigmas[0]} m, {sigmas[1]} rad",
         "heading": heading_sigma,
         "association": "known (control)" if known else "asv-slam's",
         "revisit_nis": estimator.ledger.health.get("landmark_revisit_nis_per_dof", float("nan")),
-        "rms": float(np.sqrt(np.mean(np.sum((ours - optimum[index]) ** 2, axis=1)))),
+        "rms": park.trajectory_rms(estimator, optimum),
         **park.association_score(estimator),
         "ours_seconds": ours_seconds,
         "plain_seconds": plain_seconds,

@@ -502,6 +502,14 @@ class VictoriaPark:
             "purity": on_owner / max(total, 1),
         }
 
+    def trajectory_rms(self, estimator, optimum: np.ndarray) -> float:
+        """Horizontal RMS (m) of the estimator's smoothed keyframes from `optimum`'s poses
+        (`batch_optimum`) at the same steps."""
+        trajectory = estimator.trajectory()
+        index = np.round((np.array([s for s, _ in trajectory]) - EPOCH) / self.step).astype(int)
+        ours = np.array([pose.translation()[:2] for _, pose in trajectory])
+        return float(np.sqrt(np.mean(np.sum((ours - optimum[index]) ** 2, axis=1))))
+
     def give_known_association(self, estimator) -> None:
         """A control, not a mode: the estimator's association replaced by the log's tree ids
         (a sighting goes to its tree's landmark once that exists), everything else unchanged."""

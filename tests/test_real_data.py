@@ -6,7 +6,6 @@ import pytest
 from slam.validation import GPS_OUTLIER, GPS_RESET
 from tests.real_data import (
     CALIBRATED_SIGHTINGS,
-    EPOCH,
     HEADING_SIGMAS,
     VictoriaPark,
     gazebo_comparison,
@@ -90,10 +89,7 @@ def test_victoria_park_without_ids_finds_the_known_association_optimum():
     seen twice found, at most one duplicate."""
     park, estimator = _victoria(HEADING_SIGMAS[1])
     optimum, _ = park.batch_optimum()
-    trajectory = estimator.trajectory()
-    index = np.round((np.array([s for s, _ in trajectory]) - EPOCH) / park.step).astype(int)
-    ours = np.array([pose.translation()[:2] for _, pose in trajectory])
-    rms = float(np.sqrt(np.mean(np.sum((ours - optimum[index]) ** 2, axis=1))))
+    rms = park.trajectory_rms(estimator, optimum)
     score = park.association_score(estimator)
     assert rms < 1.0  # 0.10 m
     assert score["found"] >= 0.9 * score["seen_twice"]  # 45 of 48
