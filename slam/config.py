@@ -275,6 +275,12 @@ class LandmarkConfig(StrictModel):
     track_id_bonus: float = Field(0.5, gt=0, le=1)  # cost factor when a detector track id agrees
     robust_kernel_width: float = Field(2.5, gt=0)  # Huber, in sigmas
     marginal_refresh: int = Field(10, ge=1)  # iSAM2 updates between landmark marginal refreshes
+    # On a map of more than this many static landmarks, association may skip the joint marginal
+    # of the pose and a candidate (a walk down a large map's Bayes tree, up to a second) for the
+    # conservative estimate, where the pose's uncertainty at the landmark is within
+    # `conservative_pose_ratio` of the detection's (docs/landmarks.md, "Marginals on a large map").
+    joint_marginal_max_landmarks: int = Field(150, ge=0)
+    conservative_pose_ratio: float = Field(4.0, ge=0)
     max_factors_per_keyframe: int = Field(6, ge=1)  # re-observations; new landmarks always added
     # Candidates for a detection: objects last seen this close to it (a moving object's last
     # sighting may lag; beyond this it is a new object anyway).

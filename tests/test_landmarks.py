@@ -206,3 +206,26 @@ def test_two_entries_of_one_buoy_are_merged_and_two_buoys_are_not():
     assert [(kept.id, dropped.id) for kept, dropped in pairs] == [(0, 1)]  # the better observed
     graph, landmarks = _two_landmarks(2.0)
     assert duplicate_pairs(graph, landmarks, 3.0, 0.999, 0.3) == []
+
+
+@pytest.mark.slow
+def test_large_map_associates_by_conservative_estimate_as_well_as_by_joint(runs):
+    """Past `joint_marginal_max_landmarks` association skips the joint marginals (a walk down a
+    large map's Bayes tree) where the pose is well known; on 29 buoys as close as 2 m, with the
+    limit at 10, it associates as the joint does and maps as well."""
+    scenario = load_scenario("cluttered-buoys")
+    exact_run, exact = runs("cluttered-buoys")
+    vessel = load_vessel(scenario.vessel)
+    landmarks = vessel.landmarks.model_copy(update={"joint_marginal_max_landmarks": 10})
+    large = Estimator(vessel.model_copy(update={"landmarks": landmarks}))
+    for measurement in exact_run.measurements:
+        large.add(measurement)
+    large.flush()
+    counts = large.ledger.counts
+    assert counts["landmark_offsets_conservative"] > 10 * counts["landmark_offsets_joint"]
+    assert exact.ledger.counts["landmark_offsets_conservative"] == 0
+    accuracy, count = association_accuracy(large, exact_run)
+    assert count > 5000 and accuracy >= 0.99
+    score, reference = score_map(large, exact_run), score_map(exact, exact_run)
+    assert not score.unmatched_landmarks and not score.duplicates
+    assert score.rmse <= 1.1 * reference.rmse + 0.005

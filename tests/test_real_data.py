@@ -67,6 +67,21 @@ def test_victoria_park_planar_sightings_without_ids_run_level_and_finite():
     assert max(abs(p.translation()[2]) for p in poses) < 0.5
 
 
+def test_victoria_park_drift_keeps_the_joint_marginals_on_a_large_map():
+    """A car on odometry alone: the pose's uncertainty at a tree outgrows the sighting's, and
+    the conservative estimate would count the drift twice. Even with every map counted large
+    (`joint_marginal_max_landmarks` 0), association keeps the joint marginals."""
+    park = VictoriaPark.load().first(300)
+    park.sighting_sigmas, park.heading_sigma = CALIBRATED_SIGHTINGS, HEADING_SIGMAS[1]
+    config = park.config()
+    landmarks = config.landmarks.model_copy(update={"joint_marginal_max_landmarks": 0})
+    estimator, _ = replayed(config.model_copy(update={"landmarks": landmarks}), park.measurements())
+    counts = estimator.ledger.counts
+    assert counts["landmark_offsets_joint"] > 10 * counts["landmark_offsets_conservative"]
+    score = park.association_score(estimator)
+    assert score["found"] >= 0.9 * score["seen_twice"] and score["duplicates"] == 0
+
+
 def _victoria(heading_sigma: float) -> tuple[VictoriaPark, object]:
     park = VictoriaPark.load().first(1000)
     park.sighting_sigmas, park.heading_sigma = CALIBRATED_SIGHTINGS, heading_sigma

@@ -24,7 +24,7 @@ from slam.landmarks import (
 )
 from slam.measurements import Feature, FeatureArray
 from slam.merging import duplicate_pairs, same_object_factor
-from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
+from slam.placement import LiveDetection, WaitingFrames, observe, place_frame, pose_part
 from slam.sensors.base import Context, Keyframe, Sensor
 from slam.validation import (
     BAD_SHAPE,
@@ -136,6 +136,8 @@ class FeatureSensor(Sensor):
         self._slots: list[tuple[int, Landmark, int]] = []
         self._mapped: tuple[int, dict] = (-1, {})
         self._relative: tuple[tuple, dict] = ((), {})  # (update, keyframe) -> offsets, by id
+        self._map_size: tuple[int, int] = (-1, 0)  # (update, static landmarks)
+        self._placed: list[Landmark] = []  # the landmarks that took factors in the last update
         self._last_landmark_keyframe: tuple[float, np.ndarray] | None = None
         self.waiting = WaitingFrames()  # each detector's newest frame still in the buffer
 
@@ -158,7 +160,7 @@ class FeatureSensor(Sensor):
         matches = self.book.associate(
             observations,
             lambda landmarks, seen: self._relative_estimates(
-                self._in_reach(landmarks, seen), context
+                self._in_reach(landmarks, seen), seen, context
             ),
         )
         allowed = self._factors_allowed(array.stamp, pose)
@@ -278,6 +280,7 @@ class FeatureSensor(Sensor):
     # ---------------------------------------------------------------- factors
 
     def keyframe_done(self, stamp: float, bias: gtsam.imuBias.ConstantBias) -> None:
+        self._take_fresh_marginals()
         config = self.config.landmarks
         if self.graph.updates % config.merge_interval == 0:
             self._merges = duplicate_pairs(
@@ -323,10 +326,24 @@ class FeatureSensor(Sensor):
         for position, landmark, j in self._slots:
             landmark.factor_indices.append(int(indices[position]))
             landmark.keyframes.append(j)
+        self._placed = list({id(lm): lm for _, lm, _ in self._slots}.values())
         self._slots = []
 
+    def _take_fresh_marginals(self) -> None:
+        """The marginal of each landmark that took a factor in this update. Just after it the
+        landmark sits at the top of the Bayes tree, where a marginal costs about half a
+        millisecond (a 1,000-buoy field: 0.5 ms p50, 1.2 ms p99 for the update's six or so);
+        later, below a large map's dense separators, up to a second. As information only grows
+        it stays an upper bound of the landmark's marginal until its next factor."""
+        isam, updates = self.graph.isam, self.graph.updates
+        for landmark in self._placed:
+            if landmark.state == STATIC and landmark.id in self.book.landmarks:
+                marginal = isam.marginalCovariance(L(landmark.id))
+                self._marginals[landmark.id] = (updates, len(landmark.factor_indices), marginal)
+        self._placed = []
+
     def update_failed(self) -> None:
-        self._slots = []
+        self._slots, self._placed = [], []
 
     def renumbered(self, renumbering: np.ndarray, summary: dict[int, int]) -> None:
         """The graph restarted: each landmark's factors where they are now (the marginalized
@@ -336,7 +353,8 @@ class FeatureSensor(Sensor):
             landmark.factor_indices = [i for i in indices if i >= 0]
             if L(landmark.id) in summary:
                 landmark.factor_indices.append(summary[L(landmark.id)])
-        self._marginals.clear()
+        # The association's marginals stay: each landmark's summary keeps its marginal, and a
+        # large map's would cost up to a second each to take again.
         self._query_marginals.clear()
         self._mapped = (-1, {})
 
@@ -371,10 +389,14 @@ class FeatureSensor(Sensor):
         Association uses its own cache, queries theirs (`cache`): the moment a query arrives
         must not change what the estimator decides, or a live run would differ from its replay.
         """
-        cache = self._marginals if cache is None else cache
         isam, updates = self.graph.isam, self.graph.updates
         key = L(landmark.id)
         factors = len(landmark.factor_indices)
+        fresh = self._marginals.get(landmark.id)
+        if self._large_map() and fresh is not None and fresh[1] == factors:
+            # Taken just after its newest factor; a refresh now could take a second.
+            return isam.calculateEstimatePoint3(key), fresh[2]
+        cache = self._marginals if cache is None else cache
         cached = cache.get(landmark.id)
         refresh = self.config.landmarks.marginal_refresh
         age = 0 if cached is None else updates - cached[0]
@@ -411,19 +433,63 @@ class FeatureSensor(Sensor):
             return self._static_estimate(landmark)
         return self.graph.isam.calculateEstimatePoint3(L(landmark.id)), cached[2]
 
-    def _relative_estimates(self, landmarks: list[Landmark], context: Context) -> dict:
+    def _relative_estimates(self, landmarks: list[Landmark], observations, context) -> dict:
         """Each landmark's position and the covariance of its offset from the vessel: from the
         joint marginal of the newest keyframe and the landmarks, so the pose's uncertainty they
-        share cancels. Frames come faster than updates, and until the next update the answer
-        is the same: kept per (update, keyframe), computed for the new candidates in one call."""
+        share cancels; on a large map, for the landmarks `_conservative` allows, the landmark's
+        marginal plus the pose's part at it instead. Frames come faster than updates, and until
+        the next update the answer is the same: kept per (update, keyframe), the new
+        candidates' computed in one call."""
         version = (self.graph.updates, context.keyframe)
         if self._relative[0] != version:
             self._relative = (version, {})
         known = self._relative[1]
         missing = [lm for lm in landmarks if lm.id not in known]
         if missing:
-            known.update(self._joint_offsets(missing, context.keyframe))
+            conservative = self._conservative(missing, observations, context.latest())
+            joint = [lm for lm in missing if lm.id not in conservative]
+            known.update(conservative)
+            if joint:
+                known.update(self._joint_offsets(joint, context.keyframe))
+            counts = context.ledger.counts
+            counts["landmark_offsets_conservative"] += len(conservative)
+            counts["landmark_offsets_joint"] += len(joint)
         return {lm.id: known[lm.id] for lm in landmarks}
+
+    def _large_map(self) -> bool:
+        updates = self.graph.updates
+        if self._map_size[0] != updates:
+            mapped = sum(1 for lm in self.book.landmarks.values() if lm.state == STATIC)
+            self._map_size = (updates, mapped)
+        return self._map_size[1] > self.config.landmarks.joint_marginal_max_landmarks
+
+    def _conservative(self, landmarks: list[Landmark], observations, latest) -> dict:
+        """Kaess and Dellaert's conservative estimate (2009), where it is safe and needed: the
+        landmark's marginal from when it last took a factor (`_take_fresh_marginals`), plus the
+        pose's part at it, their correlation dropped. Needed on a map of more than
+        `joint_marginal_max_landmarks`: a landmark not seen for a while sits deep in the Bayes
+        tree, and a joint marginal with it walks every clique between, each dense with the
+        landmarks seen around it (a 1,000-buoy field at 250 s: one second a call). Safe where
+        the pose's part is within `conservative_pose_ratio` of the nearest detection's own
+        covariance (largest eigenvalue to smallest): a landmark mapped from the vessel's poses
+        is positively correlated with it, so dropping the correlation over-states the offset's
+        uncertainty, by at most that part twice over. A drifting vessel's part is far larger
+        and keeps the joint, however slow."""
+        config = self.config.landmarks
+        if not self._large_map():
+            return {}
+        positions = np.array([o.position for o in observations])
+        out = {}
+        for landmark in landmarks:
+            if landmark.id not in self._marginals:
+                continue
+            mean, marginal = self._bounding_estimate(landmark)
+            part = pose_part(mean - latest.position, latest.covariance)
+            nearest = observations[int(np.argmin(np.linalg.norm(positions - mean, axis=1)))]
+            finest = np.linalg.eigvalsh(nearest.sensor_covariance)[0]
+            if np.linalg.eigvalsh(part)[-1] <= config.conservative_pose_ratio * finest:
+                out[landmark.id] = (mean, marginal + part)
+        return out
 
     def _joint_offsets(self, landmarks: list[Landmark], keyframe: int) -> dict:
         """r = l - (t + R b), with b the landmark in the keyframe's body frame and Pose3's
