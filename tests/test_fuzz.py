@@ -1,11 +1,15 @@
 """Fuzz: thousands of malformed inputs among valid traffic never raise, never leave a non-finite
 state and never change the estimate (seeded, so a failure reproduces)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from slam.estimator import Estimator
-from slam.measurements import ImuSample
+from slam.measurements import FeatureArray, ImuSample
+from slam.sensors.features import _plainly_valid, _validate_feature
+from slam.validation import Refusal
 from tests import fuzz
 from tests.factories import simulate, vessel
 from transport.tools.simulate import load_scenario
@@ -93,3 +97,40 @@ def test_malformed_payloads_are_refused_by_the_schema(harbor):
         assert not all(d.accepted for d in decisions), payload[:200]
         outcomes["estimator"] += 1
     assert outcomes["schema"] > 0.9 * WIRE_CASES
+
+
+def test_frame_checks_at_once_pass_nothing_the_feature_checks_refuse(harbor):
+    """A frame's features are checked at once (`_plainly_valid`) before one by one: it must
+    pass every clean frame and no frame with a feature the one-by-one checks refuse."""
+    run, _ = harbor
+    config = vessel()
+    frames = [m for m in run.measurements if isinstance(m, FeatureArray) and m.features]
+    rng = np.random.default_rng(7)
+    near_edges = (
+        lambda f, _: dataclasses.replace(f, confidence=1.0 + 1e-12),
+        lambda f, d: dataclasses.replace(
+            f, covariance=np.diag([d.sigma_bounds.low**2 * (1 - 1e-6), 0.01, 0.01])
+        ),
+        lambda f, _: dataclasses.replace(
+            f, covariance=f.covariance + np.triu(np.full((3, 3), 1e-5))
+        ),
+        lambda f, d: dataclasses.replace(f, position=np.array([d.max_range * (1 + 1e-9), 0, 0])),
+    )
+    refused = 0
+    for array in frames[:400]:
+        detector = config.detectors[array.detector]
+        assert _plainly_valid(detector, array.features)
+        broken = [fuzz.malformed(rng, array)]
+        feature = array.features[0]
+        broken += [
+            dataclasses.replace(array, features=(edge(feature, detector), *array.features[1:]))
+            for edge in near_edges
+        ]
+        for bad in broken:
+            try:
+                for i, f in enumerate(bad.features):
+                    _validate_feature(detector, f"features[{i}]", f)
+            except Refusal:
+                refused += 1
+                assert not _plainly_valid(detector, bad.features)
+    assert refused > 1000

@@ -51,8 +51,69 @@ def validate(config: SlamConfig, array: FeatureArray) -> None:
             UNKNOWN_DETECTOR, f"detector {array.detector!r} is not among {sorted(config.detectors)}"
         )
     check_frame(config, array.frame_id, detector.frame_id)
+    if _plainly_valid(detector, array.features):
+        return
     for i, feature in enumerate(array.features):
         _validate_feature(detector, f"features[{i}]", feature)
+
+
+def _plainly_valid(detector: DetectorConfig, features: list[Feature]) -> bool:
+    """Whether every feature passes `_validate_feature`, checked for the whole frame at once
+    (a 1,000-buoy survey spent 15% of its replay in those checks one feature at a time). Only
+    as strict or stricter: False says nothing is wrong yet, only that the feature-by-feature
+    checks must run and name what is."""
+    if any(f.orientation_xyzw is not None for f in features) or any(
+        f.object_class not in detector.classes for f in features
+    ):
+        return False
+    arrays = (
+        _stacked([f.position for f in features], (3,)),
+        _stacked([f.covariance for f in features], (3, 3)),
+        _stacked([f.confidence for f in features], ()),
+        _stacked([f.extent for f in features if f.extent is not None], (3,)),
+        _stacked([f.velocity for f in features if f.velocity is not None], (3,)),
+    )
+    if any(a is None or not np.isfinite(a).all() for a in arrays):
+        return False
+    positions, covariances, confidences, extents, velocities = arrays
+    return (
+        bool(((confidences >= 0.0) & (confidences <= 1.0)).all())
+        and bool(((extents >= 0.0) & (extents <= detector.max_extent)).all())
+        and _norms_within(positions, detector.max_range)
+        and _norms_within(velocities, detector.max_object_speed)
+        and _covariances_plainly_valid(covariances, detector.sigma_bounds)
+    )
+
+
+def _norms_within(vectors: np.ndarray, limit: float) -> bool:
+    with np.errstate(over="ignore"):  # an overflow is out of range, as the checks say
+        return bool((np.linalg.norm(vectors, axis=1) <= limit * (1 - 1e-12)).all())
+
+
+def _covariances_plainly_valid(covariances: np.ndarray, bounds) -> bool:
+    """`check_covariance` and `check_sigmas` on a stack: symmetric as np.allclose has it,
+    Cholesky succeeds, sigmas within bounds."""
+    if not len(covariances):
+        return True
+    transposed = covariances.transpose(0, 2, 1)
+    scale = np.maximum(np.abs(covariances).max(axis=(1, 2)), 1e-300)[:, None, None]
+    if not (np.abs(covariances - transposed) <= 1e-9 * scale + 1e-6 * np.abs(transposed)).all():
+        return False
+    try:
+        np.linalg.cholesky(covariances)
+    except np.linalg.LinAlgError:
+        return False
+    sigmas = np.sqrt(np.linalg.eigvalsh(covariances))
+    return bool(sigmas.min() >= bounds.low and sigmas.max() <= bounds.high)
+
+
+def _stacked(values: list, shape: tuple) -> np.ndarray | None:
+    """`values` as one float array of len(values) x `shape`, or None where any is not."""
+    try:
+        array = np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return array.reshape((0, *shape)) if not values else array if array.shape[1:] == shape else None
 
 
 def _validate_feature(detector: DetectorConfig, name: str, feature: Feature) -> None:
