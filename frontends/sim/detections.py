@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from frontends.sim.scenario import DetectorSim, Scenario, WorldObject
+from frontends.sim.scenario import DetectorSim, Scenario
 from slam.config import SlamConfig
 from slam.measurements import Feature, FeatureArray
 
@@ -22,25 +22,34 @@ class DetectionTruth:
     object_ids: tuple[str | None, ...]
 
 
-def _occluded(
-    sensor: np.ndarray, target: np.ndarray, blockers: list[WorldObject], t: float, target_id: str
-) -> bool:
-    """Line of sight sensor -> target crosses another object's footprint (a circle)."""
-    ray = target[:2] - sensor[:2]
-    length = float(np.linalg.norm(ray))
-    if length < 1e-6:
-        return False
-    direction = ray / length
-    for blocker in blockers:
-        if blocker.id == target_id:
-            continue
-        center = np.array(blocker.position_at(t)[:2]) - sensor[:2]
-        along = float(center @ direction)
-        if 0.0 < along < length - blocker.radius:
-            across = abs(float(center[0] * direction[1] - center[1] * direction[0]))
-            if across < blocker.radius:
-                return True
-    return False
+@dataclass(frozen=True)
+class Blockers:
+    """The objects that may hide others in one frame: footprint centres (map xy, m), radii."""
+
+    ids: np.ndarray
+    centers: np.ndarray
+    radii: np.ndarray
+
+    def hide(self, sensor: np.ndarray, target: np.ndarray, target_id: str) -> bool:
+        """Line of sight sensor -> target crosses another object's footprint (a circle)."""
+        ray = target[:2] - sensor[:2]
+        length = float(np.linalg.norm(ray))
+        if length < 1e-6:
+            return False
+        direction = ray / length
+        center = self.centers - sensor[:2]
+        along = center @ direction
+        across = np.abs(center[:, 0] * direction[1] - center[:, 1] * direction[0])
+        hit = (along > 0.0) & (along < length - self.radii) & (across < self.radii)
+        return bool((hit & (self.ids != target_id)).any())
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross's axis handling costs 50 us a call; a 1,000-buoy survey makes hundreds of
+    # thousands of them.
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 class DetectorSimulator:
@@ -49,6 +58,7 @@ class DetectorSimulator:
         self.vessel = vessel
         self.trajectory = trajectory
         self.rng = rng
+        self._largest_radius = max((o.radius for o in scenario.objects), default=0.0)
 
     def run(self) -> tuple[list[tuple[float, FeatureArray]], list[DetectionTruth]]:
         """(arrival time, feature array) pairs and the truth behind each array."""
@@ -87,26 +97,29 @@ class DetectorSimulator:
                 DetectionTruth(name, stamp, tuple(ids)),
             )
 
-    def _in_range(self, t: float, sensor: np.ndarray, reach: float) -> list[WorldObject]:
-        """Objects within `reach` of the sensor at `t` (vectorised: a field may hold thousands)."""
+    def _in_range(self, t: float, sensor: np.ndarray, reach: float) -> tuple[list, Blockers]:
+        """Objects within `reach` of the sensor at `t`, and as blockers (vectorised: a field may
+        hold thousands)."""
         objects = self.scenario.objects
-        if not objects:
-            return []
         if not hasattr(self, "_positions"):
-            self._positions = np.array([o.position for o in objects])
-            self._velocities = np.array([o.velocity for o in objects])
+            self._positions = np.array([o.position for o in objects]).reshape(-1, 3)
+            self._velocities = np.array([o.velocity for o in objects]).reshape(-1, 3)
             self._moving_from = np.array([o.moving_from for o in objects])
+            self._ids = np.array([o.id for o in objects], dtype=object)
+            self._radii = np.array([o.radius for o in objects])
         moved = np.clip(t - self._moving_from, 0.0, None)[:, None]
         here = self._positions + self._velocities * moved
-        near = np.linalg.norm(here[:, :2] - sensor[:2], axis=1) <= reach
-        return [objects[i] for i in np.flatnonzero(near)]
+        near = np.flatnonzero(np.linalg.norm(here[:, :2] - sensor[:2], axis=1) <= reach)
+        return [objects[i] for i in near], Blockers(
+            self._ids[near], here[near, :2], self._radii[near]
+        )
 
     def _frame(self, name, sim, t, sensor, rotation, body_rotation):
         features, ids = [], []
         # Occluders are looked for among the objects in range (plus the size of the largest).
-        largest = max((o.radius for o in self.scenario.objects), default=0.0)
-        self._blockers = self._in_range(t, sensor, sim.range + largest)
-        for obj in self._blockers:
+        largest = self._largest_radius
+        near, self._blockers = self._in_range(t, sensor, sim.range + largest)
+        for obj in near:
             if obj.object_class not in sim.classes:
                 continue
             target = np.array(obj.position_at(t))
@@ -159,7 +172,7 @@ class DetectorSimulator:
         )
         if abs(bearing) > sim.fov_deg / 2:
             return None
-        if obj is not None and _occluded(sensor, target, self._blockers, t, obj.id):
+        if obj is not None and self._blockers.hide(sensor, target, obj.id):
             return None
         if not always and self.rng.random() < sim.miss_probability:
             return None
@@ -167,9 +180,9 @@ class DetectorSimulator:
         along, across = sim.sigma_along + growth, sim.sigma_across + growth
         direction = offset / distance
         helper = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.9 else np.array([1.0, 0, 0])
-        side = np.cross(direction, helper)
+        side = _cross(direction, helper)
         side /= np.linalg.norm(side)
-        up = np.cross(direction, side)
+        up = _cross(direction, side)
         axes = np.column_stack([direction, side, up])
         covariance_map = axes @ np.diag([along**2, across**2, across**2]) @ axes.T
         noisy = target + axes @ (self.rng.normal(size=3) * np.array([along, across, across]))
