@@ -92,8 +92,9 @@ def scenario_row(name: str) -> dict:
     }
 
 
-def buoy_field(count: int) -> dict:
-    """Per-keyframe update and per-frame association time with `count` buoys on the map."""
+def buoy_field_scenario(count: int):
+    """`count` buoys 12 m apart on a square grid, surveyed line by line (lawn-mower) at 3 m/s
+    with RTK GPS, IMU, AHRS and the camera and LiDAR detectors of `cluttered-buoys`."""
     side = int(np.ceil(np.sqrt(count)))
     spacing = 12.0
     objects = [
@@ -114,9 +115,14 @@ def buoy_field(count: int) -> dict:
             Leg(duration=width / 3.0, speed=3.0),
             Leg(duration=30.0, speed=1.9, yaw_rate_deg=6.0 * (1 if line % 2 == 0 else -1)),
         ]
-    scenario = load_scenario("cluttered-buoys").model_copy(
+    return load_scenario("cluttered-buoys").model_copy(
         update={"objects": objects, "legs": legs, "name": f"buoys-{count}"}
     )
+
+
+def buoy_field(count: int) -> dict:
+    """Per-keyframe update and per-frame association time with `count` buoys on the map."""
+    scenario = buoy_field_scenario(count)
     config = load_vessel(scenario.vessel)
     run = Simulator(scenario, config).run()
     timings, snapshots, sender = [], {"full": [], "changes": []}, MapSender()
@@ -233,19 +239,12 @@ def _field_section(fields: list[dict]) -> list[str]:
         "every 10th detection frame): the whole map as before, or its changes since the last "
         "snapshot (`slam.live.MapSender`: new, moved over 1 cm, gone), as it is now sent.",
         "",
-        "Not measured whole: a 1,000-buoy field (`buoy_field(1000)`, a 1,580 s survey). "
-        "Profiled over its first 200 s of replay (cProfile, one core): before the batched "
-        "association it reached 189 s of the mission, 47 s of it in single landmark marginals "
-        "for the reach test and 72 s in joint marginals; with the reach test on cached "
-        "marginals and every pair's distance in one solve, 224 s of the mission, 161 of the "
-        "206 s in `jointMarginalCovariance` (117 ms a call: landmarks seen on the previous "
-        "survey line sit deep in a landmark-dense Bayes tree, and any marginal there costs "
-        "tens of ms; a pose-pose joint to carry an older one forward cost 37 ms, no saving). "
-        "With a 120 s window it reached 341 s. The reach test's margin is not what costs: "
-        "120 s of replay on one core reached 208 s of the mission at 4 times the gate (1,216 "
-        "joint marginals, 71 ms each, 87 s) and 205 s at once the gate (1,250, 70 ms, 88 s); "
-        "a joint marginal deep in the tree costs its 70 ms for few keys as for many. Open: "
-        "marginals that do not walk the tree per frame.",
+        "The 1,000-buoy field (`buoy_field_scenario(1000)`, a 1,580 s survey) is replayed "
+        "whole by `benchmarks.marina_bench` (benchmarks/results/marina.md). Until association "
+        "took each landmark's marginal just after its factor and, past 150 landmarks, the "
+        'conservative estimate (docs/landmarks.md, "Marginals on a large map") it did not '
+        "finish: 200 s of replay reached 224 s of the mission, 161 s of it in "
+        "`jointMarginalCovariance` (117 ms a call, a second at 250 s of the mission).",
         "",
     ]
     return lines
