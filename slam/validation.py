@@ -126,8 +126,7 @@ def check_covariance(name: str, value: np.ndarray, size: int) -> np.ndarray:
             BAD_SHAPE, f"{name} has shape {matrix.shape}, expected ({size}, {size})", name
         )
     check_finite(name, matrix)
-    scale = max(float(np.max(np.abs(matrix))), 1e-300)
-    if not np.allclose(matrix, matrix.T, rtol=1e-6, atol=1e-9 * scale):
+    if not symmetric(matrix):
         raise Refusal(COVARIANCE_NOT_PD, f"{name} is not symmetric", name)
     try:
         np.linalg.cholesky(matrix)
@@ -139,10 +138,24 @@ def check_covariance(name: str, value: np.ndarray, size: int) -> np.ndarray:
     return matrix
 
 
+def symmetric(matrices: np.ndarray) -> bool:
+    """Symmetric to 1e-6 relative, 1e-9 of the largest entry absolute (np.allclose's rule),
+    for one finite matrix or a stack of them."""
+    transposed = np.swapaxes(matrices, -1, -2)
+    scale = np.maximum(np.abs(matrices).max(axis=(-2, -1), keepdims=True), 1e-300)
+    return bool((np.abs(matrices - transposed) <= 1e-9 * scale + 1e-6 * np.abs(transposed)).all())
+
+
+def sigmas_within(covariances: np.ndarray, bounds) -> bool:
+    """The sigmas of one positive-definite covariance, or of a stack, within `bounds`."""
+    sigmas = np.sqrt(np.linalg.eigvalsh(covariances))
+    return bool(sigmas.min() >= bounds.low and sigmas.max() <= bounds.high)
+
+
 def check_sigmas(name: str, covariance: np.ndarray, bounds, unit: str) -> None:
     """A covariance (already positive definite) whose sigmas lie within `bounds` (SigmaBounds)."""
-    sigmas = np.sqrt(np.linalg.eigvalsh(covariance))
-    if sigmas.min() < bounds.low or sigmas.max() > bounds.high:
+    if not sigmas_within(covariance, bounds):
+        sigmas = np.sqrt(np.linalg.eigvalsh(covariance))
         raise Refusal(
             COVARIANCE_ABSURD,
             f"{name} sigmas {np.format_float_scientific(sigmas.min(), 3)} to "

@@ -117,8 +117,7 @@ class DetectorSimulator:
     def _frame(self, name, sim, t, sensor, rotation, body_rotation):
         features, ids = [], []
         # Occluders are looked for among the objects in range (plus the size of the largest).
-        largest = self._largest_radius
-        near, self._blockers = self._in_range(t, sensor, sim.range + largest)
+        near, self._blockers = self._in_range(t, sensor, sim.range + self._largest_radius)
         for obj in near:
             if obj.object_class not in sim.classes:
                 continue

@@ -39,6 +39,8 @@ from slam.validation import (
     check_quaternion,
     check_sigmas,
     check_vector,
+    sigmas_within,
+    symmetric,
 )
 
 log = logging.getLogger(__name__)
@@ -91,20 +93,16 @@ def _norms_within(vectors: np.ndarray, limit: float) -> bool:
 
 
 def _covariances_plainly_valid(covariances: np.ndarray, bounds) -> bool:
-    """`check_covariance` and `check_sigmas` on a stack: symmetric as np.allclose has it,
-    Cholesky succeeds, sigmas within bounds."""
+    """`check_covariance` and `check_sigmas` on a stack."""
     if not len(covariances):
         return True
-    transposed = covariances.transpose(0, 2, 1)
-    scale = np.maximum(np.abs(covariances).max(axis=(1, 2)), 1e-300)[:, None, None]
-    if not (np.abs(covariances - transposed) <= 1e-9 * scale + 1e-6 * np.abs(transposed)).all():
+    if not symmetric(covariances):
         return False
     try:
         np.linalg.cholesky(covariances)
     except np.linalg.LinAlgError:
         return False
-    sigmas = np.sqrt(np.linalg.eigvalsh(covariances))
-    return bool(sigmas.min() >= bounds.low and sigmas.max() <= bounds.high)
+    return sigmas_within(covariances, bounds)
 
 
 def _stacked(values: list, shape: tuple) -> np.ndarray | None:
@@ -387,7 +385,7 @@ class FeatureSensor(Sensor):
         for position, landmark, j in self._slots:
             landmark.factor_indices.append(int(indices[position]))
             landmark.keyframes.append(j)
-        self._placed = list({id(lm): lm for _, lm, _ in self._slots}.values())
+        self._placed = list({lm.id: lm for _, lm, _ in self._slots}.values())
         self._slots = []
 
     def _take_fresh_marginals(self) -> None:
@@ -520,8 +518,7 @@ class FeatureSensor(Sensor):
     def _large_map(self) -> bool:
         updates = self.graph.updates
         if self._map_size[0] != updates:
-            mapped = sum(1 for lm in self.book.landmarks.values() if lm.state == STATIC)
-            self._map_size = (updates, mapped)
+            self._map_size = (updates, len(self.book.live(STATIC)))
         return self._map_size[1] > self.config.landmarks.joint_marginal_max_landmarks
 
     def _conservative(self, landmarks: list[Landmark], observations, latest) -> dict:
