@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.plain_replay import recording, replay_seconds
+from slam.config import RelinearizeThresholds
 from slam.estimator import Estimator
 from tests.real_data import (
     CALIBRATED_SIGHTINGS,
@@ -29,6 +31,8 @@ from tests.real_data import (
 
 RESULTS = Path(__file__).parent / "results" / "real_data.md"
 SENSITIVITY_HEADINGS = (0.01, 0.0125, 0.015, 0.0175, 0.02)  # rad/sqrt(s)
+_DEFAULTS = RelinearizeThresholds()
+DEFAULT_POSITIONS = (_DEFAULTS.position, _DEFAULTS.landmark)  # the estimator's, m
 
 
 def victoria_rows() -> list[dict]:
@@ -56,17 +60,40 @@ def victoria_sensitivity() -> list[dict]:
     ]
 
 
+def victoria_thresholds_rows() -> list[dict]:
+    """The calibrated runs with the estimator's default relinearization thresholds beside the
+    park's looser keyframe and tree positions (tests/real_data.py, VictoriaPark.config)."""
+    _, conservative = HEADING_SIGMAS
+    return [
+        victoria_row(steps, CALIBRATED_SIGHTINGS, conservative, known=False, positions=chosen)
+        for steps in (1000, 2000)
+        for chosen in (DEFAULT_POSITIONS, None)
+    ]
+
+
 @cache  # the sensitivity table repeats three of the main table's runs
-def victoria_row(steps: int, sigmas, heading_sigma: float, known: bool) -> dict:
+def victoria_row(
+    steps: int, sigmas, heading_sigma: float, known: bool, positions: tuple | None = None
+) -> dict:
+    """One run; with `positions` (keyframe, landmark m) as relinearization thresholds instead
+    of the park config's."""
     park = VictoriaPark.load().first(steps)
     park.sighting_sigmas, park.heading_sigma = sigmas, heading_sigma
     optimum, _ = park.batch_optimum()
     _, plain_seconds = timed(park.plain_isam2)
     config = park.config()
+    if positions is not None:
+        thresholds = config.estimator.relinearize_thresholds.model_copy(
+            update={"position": positions[0], "landmark": positions[1]}
+        )
+        estimator_config = config.estimator.model_copy(
+            update={"relinearize_thresholds": thresholds}
+        )
+        config = config.model_copy(update={"estimator": estimator_config})
     if known:  # association and merging both left to the tree ids
         landmarks = config.landmarks.model_copy(update={"merge_radius": 0.0})
         config = config.model_copy(update={"landmarks": landmarks})
-    estimator = Estimator(config)
+    estimator = recording(Estimator(config))
     if known:
         park.give_known_association(estimator)
     ours_seconds = feed(estimator, park.measurements())
@@ -79,7 +106,9 @@ def victoria_row(steps: int, sigmas, heading_sigma: float, known: bool) -> dict:
         "rms": park.trajectory_rms(estimator, optimum),
         **park.association_score(estimator),
         "ours_seconds": ours_seconds,
+        "same_factors_seconds": replay_seconds(estimator),
         "plain_seconds": plain_seconds,
+        "thresholds": config.estimator.relinearize_thresholds,
     }
 
 
@@ -93,13 +122,15 @@ def report(kitti: dict, gazebo: dict) -> str:
             "against the fixes the estimators were given, over the fixes after asv-slam's start.",
             "",
             "| dataset | asv-slam smoothed / online RMSE m | plain iSAM2 smoothed / online m | "
-            "fixes refused / resets | start after the first fix | loop time asv-slam / plain |",
+            "fixes refused / resets | start after the first fix | loop time asv-slam / iSAM2 on "
+            "its factors / plain |",
             "|---|---|---|---|---|---|",
             f"| KITTI IMU 100 Hz + GPS 1 Hz ({kitti['fixes']} fixes; gtsam's example data) | "
             f"{kitti['ours_smoothed']:.3f} / {kitti['ours_online']:.3f} | "
             f"{kitti['plain_smoothed']:.3f} / {kitti['plain_online']:.3f} | "
             f"{kitti['refused']} / {kitti['resets']} | {kitti['start_s']:.1f} s | "
-            f"{kitti['ours_seconds']:.2f} / {kitti['plain_seconds']:.2f} s |",
+            f"{kitti['ours_seconds']:.2f} / {kitti['same_factors_seconds']:.2f} / "
+            f"{kitti['plain_seconds']:.2f} s |",
             "",
             "Gazebo ASV (`gazebo_ASV.csv`, gtsam's example data): a simulated boat's IMU at 100 Hz "
             "and its true track, 10 s west at 2-2.6 m/s; GPS synthesized from the truth at 5 Hz, "
@@ -108,13 +139,14 @@ def report(kitti: dict, gazebo: dict) -> str:
             "observes none) and a keyframe per fix, as asv-slam's config here has.",
             "",
             "| dataset | asv-slam smoothed / online ATE m | plain iSAM2 smoothed / online m | "
-            "start after the first fix | final yaw error | loop time asv-slam / plain |",
+            "start after the first fix | final yaw error | loop time asv-slam / iSAM2 on its "
+            "factors / plain |",
             "|---|---|---|---|---|---|",
             f"| Gazebo ASV + GPS 5 Hz | {gazebo['ours_smoothed']:.3f} / "
             f"{gazebo['ours_online']:.3f} | {gazebo['plain_smoothed']:.3f} / "
             f"{gazebo['plain_online']:.3f} | {gazebo['start_s']:.1f} s | "
             f"{gazebo['yaw_deg']:.2f} deg | {gazebo['ours_seconds']:.2f} / "
-            f"{gazebo['plain_seconds']:.2f} s |",
+            f"{gazebo['same_factors_seconds']:.2f} / {gazebo['plain_seconds']:.2f} s |",
             "",
             "Before: the Gazebo run started at 5.2 s (waiting for 12 m of course); started at 1 s "
             "it ended 52.7 deg off in yaw. The hull's sideslip factor (`vessel.sideslip_sigma`) "
@@ -150,7 +182,7 @@ def victoria_report(rows: list[dict]) -> str:
         "| steps | sighting noise | heading noise added, rad/sqrt(s) | association | "
         "revisit NIS per dof | trajectory RMS from the batch optimum | trees found / seen "
         "twice | duplicates | sightings on their landmark's tree | loop time asv-slam / "
-        "plain iSAM2 |",
+        "iSAM2 on its factors / plain iSAM2 |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
@@ -158,7 +190,8 @@ def victoria_report(rows: list[dict]) -> str:
             f"| {row['steps']} | {row['noise']} | {row['heading']} | {row['association']} | "
             f"{_figure(row['revisit_nis'])} | {row['rms']:.2f} m | {row['found']} / "
             f"{row['seen_twice']} | {row['duplicates']} | {row['purity']:.0%} | "
-            f"{row['ours_seconds']:.1f} / {row['plain_seconds']:.2f} s |"
+            f"{row['ours_seconds']:.1f} / {row['same_factors_seconds']:.1f} / "
+            f"{row['plain_seconds']:.2f} s |"
         )
     notes = [
         "",
@@ -200,6 +233,27 @@ def sensitivity_report(rows: list[dict]) -> str:
     return "\n".join([*lines, "", ""])
 
 
+def thresholds_report(rows: list[dict]) -> str:
+    lines = [
+        "Relinearization thresholds (`estimator.relinearize_thresholds`): the estimator's "
+        "defaults beside the park config's looser keyframe and tree positions, on the "
+        "calibrated runs (sightings 0.3 m, 0.075 rad; heading 0.015 rad/sqrt(s)).",
+        "",
+        "| steps | keyframe / tree position threshold | trajectory RMS | trees found / seen "
+        "twice | duplicates | loop time asv-slam / iSAM2 on its factors / plain iSAM2 |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        thresholds = row["thresholds"]
+        lines.append(
+            f"| {row['steps']} | {thresholds.position} / {thresholds.landmark} m | "
+            f"{row['rms']:.2f} m | {row['found']} / {row['seen_twice']} | "
+            f"{row['duplicates']} | {row['ours_seconds']:.1f} / "
+            f"{row['same_factors_seconds']:.1f} / {row['plain_seconds']:.2f} s |"
+        )
+    return "\n".join([*lines, "", ""])
+
+
 def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     kitti, gazebo = kitti_comparison()[2], gazebo_comparison()[1]
@@ -208,6 +262,7 @@ def main() -> None:
         + "\n"
         + victoria_report(victoria_rows())
         + sensitivity_report(victoria_sensitivity())
+        + thresholds_report(victoria_thresholds_rows())
     )
     print(RESULTS.read_text())
 

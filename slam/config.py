@@ -162,6 +162,21 @@ class KeyframePolicy(StrictModel):
     max_interval: float = Field(2.0, gt=0)  # s
 
 
+class RelinearizeThresholds(StrictModel):
+    """How far a variable's estimate may move (per tangent component) before iSAM2 relinearizes
+    the factors on it, per variable type (docs/estimator.md, "Relinearization"). Not GTSAM's
+    0.1: there iSAM2 stayed about 26% above the batch optimum's graph cost (0.1% at 0.01). A
+    long odometry-only loop (Victoria Park) runs 2.6x faster with the keyframes' position at
+    0.05 m, as accurate; a GPS outage in a 20 s window then maps a dock 4 sigma off, as the
+    summaries are linearized further from the optimum."""
+
+    rotation: float = Field(0.01, gt=0)  # rad, a keyframe's attitude
+    position: float = Field(0.01, gt=0)  # m, a keyframe's position
+    velocity: float = Field(0.01, gt=0)  # m/s
+    landmark: float = Field(0.01, gt=0)  # m
+    bias: float = Field(0.01, gt=0)  # m/s^2 and rad/s, the IMU's (and the virtual IMU's) bias
+
+
 class InitializationConfig(StrictModel):
     """How the first keyframe is placed (slam/initialization.py)."""
 
@@ -212,9 +227,7 @@ class EstimatorConfig(StrictModel):
     window: float | None = Field(600.0, gt=0)
     keyframes: KeyframePolicy = KeyframePolicy()
     initialization: InitializationConfig = InitializationConfig()
-    # Not GTSAM's 0.1: there iSAM2 stayed about 26% above the batch optimum's graph cost (0.1% at
-    # 0.01), though its relinearization spikes are 4x smaller (p99 7 vs 27 ms).
-    relinearize_threshold: float = Field(0.01, gt=0)
+    relinearize_thresholds: RelinearizeThresholds = RelinearizeThresholds()
     # Relinearizing on every update costs O(graph) per keyframe; every 10th is the GTSAM default.
     relinearize_skip: int = Field(10, ge=1)
     # Fallback motion model between keyframes that no IMU or odometry covers: constant velocity

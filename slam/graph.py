@@ -8,6 +8,10 @@ among the accepted ones; a rebuild or a marginalization renumbers both alike and
 A graph pickles (a checkpoint): its factors as gtsam serializes them, or for those it cannot (a
 CustomFactor) the recipe they were built from; iSAM2 starts again from them at the same
 linearization point, so the estimate goes on as it would have.
+
+A graph can also keep a tape of every call it makes into iSAM2 (`tape`), so that a benchmark can
+replay the same factor stream through a plain iSAM2 loop and tell iSAM2's own cost from
+everything around it.
 """
 
 from __future__ import annotations
@@ -17,10 +21,12 @@ import logging
 import gtsam
 import numpy as np
 
-from slam.config import EstimatorConfig
+from slam.config import EstimatorConfig, RelinearizeThresholds
 from slam.window import Summary, summarize
 
 log = logging.getLogger(__name__)
+
+VIRTUAL_BIAS_CHARACTER = "c"  # the key character of the virtual IMU's bias (slam.keyframes)
 
 
 class Graph:
@@ -36,6 +42,13 @@ class Graph:
         self._guesses = gtsam.Values()
         self.updates = 0  # iSAM2 updates so far: the version of everything derived from it
         self._smoothed: tuple[int, gtsam.Values | None] = (-1, None)
+        # Each iSAM2 call in order when set: ("new",) for a fresh iSAM2, ("update", factors,
+        # values, removed factor indices). Not pickled: a restored graph records no more.
+        self.tape: list[tuple] | None = None
+
+    def _record(self, *call) -> None:
+        if self.tape is not None:
+            self.tape.append(call)
 
     def update(
         self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values
@@ -43,6 +56,7 @@ class Graph:
         """One iSAM2 update; returns its result and where its factors will sit among the
         accepted ones once committed. Raises RuntimeError when iSAM2 cannot solve."""
         self._isam_updates += 1
+        self._record("update", factors, values, [])
         return self.isam.update(factors, values), self._accepted.size()
 
     def commit(
@@ -98,6 +112,11 @@ class Graph:
                 recipes[accepted.size()] = self._recipes[i]
             accepted.push_back(self._accepted.at(i))
         isam = self._new_isam()
+        if self.tape is not None:  # copies: both grow as later updates are committed
+            replayed = gtsam.NonlinearFactorGraph()
+            replayed.push_back(accepted)
+            self._record("new")
+            self._record("update", replayed, gtsam.Values(guesses), [])
         isam.update(accepted, guesses)  # raises before anything here has changed
         self.isam, self._accepted, self._guesses = isam, accepted, guesses
         self._recipes, self._isam_updates = recipes, 1
@@ -108,6 +127,7 @@ class Graph:
     def remove(self, indices: list[int], replacement: gtsam.NonlinearFactorGraph) -> None:
         """Take factors out (by index) and add others."""
         self._isam_updates += 1
+        self._record("update", replacement, gtsam.Values(), list(indices))
         self.isam.update(replacement, gtsam.Values(), indices)
         for index in indices:
             self._accepted.remove(index)
@@ -184,14 +204,40 @@ class Graph:
         self.updates = state["updates"]
 
     def _new_isam(self) -> gtsam.ISAM2:
+        return gtsam.ISAM2(self.isam_params())
+
+    def isam_params(self) -> gtsam.ISAM2Params:
         params = gtsam.ISAM2Params()
         # Bias random walks (~1e-6) beside metre-level GPS make the Hessian too ill-conditioned
         # for Cholesky (IndeterminateSystem at b0); QR works on the square-root information.
         # Without them Cholesky holds and is faster (Victoria Park's updates: 5.1 s -> 3.3 s).
         params.setFactorization("QR" if self.with_bias else "CHOLESKY")
-        params.setRelinearizeThreshold(self.config.relinearize_threshold)
+        params.setRelinearizeThreshold(relinearize_thresholds(self.config.relinearize_thresholds))
         params.relinearizeSkip = self.config.relinearize_skip
         # Check for relinearization only where the update reached, not all of a 10k-keyframe
         # graph.
         params.enablePartialRelinearizationCheck = True
-        return gtsam.ISAM2(params)
+        return params
+
+
+def relinearize_thresholds(config: RelinearizeThresholds) -> gtsam.ISAM2ThresholdMap:
+    thresholds = gtsam.ISAM2ThresholdMap()
+    for character, values in threshold_vectors(config).items():
+        thresholds.insert((character, values))
+    return thresholds
+
+
+def threshold_vectors(config: RelinearizeThresholds) -> dict[str, np.ndarray]:
+    """Per key character, one threshold per tangent component. Every character the estimator
+    uses must be there: iSAM2 looks each variable's up without a default."""
+    pose = [config.rotation] * 3 + [config.position] * 3  # Pose3's tangent: rotation first
+    return {
+        character: np.array(values, dtype=float)
+        for character, values in (
+            ("x", pose),
+            ("v", [config.velocity] * 3),
+            ("l", [config.landmark] * 3),
+            ("b", [config.bias] * 6),
+            (VIRTUAL_BIAS_CHARACTER, [config.bias] * 6),
+        )
+    }

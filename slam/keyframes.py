@@ -12,6 +12,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, V, X
 
 from slam.config import EstimatorConfig, KeyframePolicy
+from slam.graph import VIRTUAL_BIAS_CHARACTER
 from slam.placement import PoseEstimate
 from slam.sensors.base import Interval
 
@@ -21,7 +22,7 @@ _VIRTUAL_BIAS_NOISE = gtsam.noiseModel.Isotropic.Sigma(6, 1e-3)
 
 def VIRTUAL_BIAS(index: int) -> int:  # noqa: N802 (a key, as gtsam.symbol_shorthand's are)
     """The key of the virtual IMU's bias on the interval from keyframe `index`."""
-    return gtsam.symbol("c", index)
+    return gtsam.symbol(VIRTUAL_BIAS_CHARACTER, index)
 
 
 @dataclass

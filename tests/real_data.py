@@ -18,7 +18,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, L, V, X
 
-from slam.config import DetectorConfig, FrameTransform, SlamConfig
+from benchmarks.plain_replay import recording, replay_seconds
+from slam.config import DetectorConfig, FrameTransform, RelinearizeThresholds, SlamConfig
 from slam.estimator import Estimator
 from slam.frames import vessel_frames
 from slam.geodesy import Datum, LocalFrame
@@ -193,7 +194,8 @@ def kitti_comparison() -> tuple[Estimator, SlamConfig, dict]:
     start, smoothed and online, refusals, start and loop times."""
     kitti = Kitti.load()
     config = kitti.config()
-    estimator, ours_seconds = replayed(config, kitti.measurements())
+    estimator = recording(Estimator(config))
+    ours_seconds = feed(estimator, kitti.measurements())
     (plain_smoothed, plain_online), plain_seconds = timed(
         plain_isam2, *kitti.plain_inputs(), config
     )
@@ -213,6 +215,7 @@ def kitti_comparison() -> tuple[Estimator, SlamConfig, dict]:
             "resets": refusals.get("gps_reset", 0),
             "start_s": estimator.keyframe_time(0) - stamps[0],
             "ours_seconds": ours_seconds,
+            "same_factors_seconds": replay_seconds(estimator),
             "plain_seconds": plain_seconds,
         },
     )
@@ -224,7 +227,8 @@ def gazebo_comparison() -> tuple[Estimator, dict]:
     start, start time, final yaw error, loop times."""
     gazebo = GazeboAsv.load()
     config = gazebo.config()
-    estimator, ours_seconds = replayed(config, gazebo.measurements())
+    estimator = recording(Estimator(config))
+    ours_seconds = feed(estimator, gazebo.measurements())
     imu, gps, sigma = gazebo.plain_inputs()
     course = gps[5, 1:3] - gps[0, 1:3]
     start_yaw = float(np.arctan2(course[1], course[0]))
@@ -243,6 +247,7 @@ def gazebo_comparison() -> tuple[Estimator, dict]:
         "start_s": estimator.keyframe_time(0) - stamps[0],
         "yaw_deg": float(np.degrees(error)),
         "ours_seconds": ours_seconds,
+        "same_factors_seconds": replay_seconds(estimator),
         "plain_seconds": plain_seconds,
     }
 
@@ -407,8 +412,14 @@ class VictoriaPark:
                 "max_interval": 0.1,
             }
         )
+        # A car on long loops, no GPS outage in a short window: its keyframes and trees may
+        # drift 5 cm before iSAM2 relinearizes them, for 2.6x less time at the same accuracy
+        # (benchmarks/results/real_data.md).
+        thresholds = RelinearizeThresholds(position=0.05, landmark=0.05)
+        estimator = base.estimator.model_copy(update={"relinearize_thresholds": thresholds})
         return base.model_copy(
             update={
+                "estimator": estimator,
                 "landmarks": landmarks,
                 "vessel": base.vessel.model_copy(update={"frames": frames}),
                 "detectors": {"laser": laser},

@@ -1,17 +1,26 @@
 """Real data: the KITTI car log shipped inside the gtsam wheel (IMU 100 Hz, GPS 1 Hz)."""
 
+import gtsam
 import numpy as np
 import pytest
+from gtsam.symbol_shorthand import X
 
+from benchmarks.plain_replay import recording, replay
+from slam.config import RelinearizeThresholds
+from slam.estimator import Estimator
+from slam.graph import threshold_vectors
 from slam.validation import GPS_OUTLIER, GPS_RESET
 from tests.real_data import (
     CALIBRATED_SIGHTINGS,
     HEADING_SIGMAS,
+    Kitti,
     VictoriaPark,
+    feed,
     gazebo_comparison,
     kitti_comparison,
     replayed,
 )
+from tests.sensor_sets import SensorSet, run_set
 
 pytestmark = pytest.mark.slow  # three real logs and their plain-GTSAM baselines, 7 s
 
@@ -110,3 +119,53 @@ def test_victoria_park_without_ids_finds_the_known_association_optimum():
     assert score["found"] >= 0.9 * score["seen_twice"]  # 45 of 48
     assert score["duplicates"] <= 1
     assert estimator.ledger.health["landmark_revisit_nis_per_dof"] < 1.5
+
+
+def test_plain_replay_of_the_factor_tape_ends_at_the_estimators_own_estimate():
+    """The benchmarks' "plain GTSAM on the same factors" baseline replays the estimator's
+    recorded iSAM2 calls; on a window short enough to marginalize (fresh iSAM2s from summaries)
+    it must end exactly where the estimator's iSAM2 did, or it is not the same factors."""
+    park = VictoriaPark.load().first(300)
+    config = park.config()
+    config = config.model_copy(
+        update={"estimator": config.estimator.model_copy(update={"window": 20.0})}
+    )
+    estimator = recording(Estimator(config))
+    feed(estimator, park.measurements())
+    assert estimator.history.first_kept > 0  # the window did marginalize
+    assert any(call[0] == "new" for call in estimator.graph.tape)
+    ours, plain = estimator.graph.isam.calculateEstimate(), replay(estimator).calculateEstimate()
+    keys = ours.keys()
+    assert set(plain.keys()) == set(keys)
+    newest = estimator.keyframe
+    assert plain.atPose3(X(newest)).equals(ours.atPose3(X(newest)), 1e-9)
+    assert all(
+        np.allclose(plain.atPoint3(key), ours.atPoint3(key), atol=1e-9)
+        for key in keys
+        if gtsam.Symbol(key).chr() == ord("l")
+    )
+
+
+def test_every_variable_the_estimator_makes_has_its_relinearization_thresholds():
+    """iSAM2 looks each variable's per-type threshold up by its key character without a
+    default: a character missing from the map, or of another dimension, is undefined behaviour
+    in C++. The variables of IMU + GPS (KITTI), odometry + planar sightings (Victoria Park)
+    and GPS alone (the virtual IMU's bias) each have theirs, of their own dimension."""
+    thresholds = threshold_vectors(RelinearizeThresholds())
+    gps_only = SensorSet("gps", ("gps",))
+    runs = [
+        replayed(Kitti.load().config(), Kitti.load().measurements()[:3000])[0],
+        replayed(VictoriaPark.load().config(), VictoriaPark.load().first(300).measurements())[0],
+        run_set(gps_only)[1],
+    ]
+    seen = set()
+    for estimator in runs:
+        delta, keys = (
+            estimator.graph.isam.getDelta(),
+            estimator.graph.isam.getLinearizationPoint().keys(),
+        )
+        for key in keys:
+            character = chr(gtsam.Symbol(key).chr())
+            assert len(thresholds[character]) == len(delta.at(key)), character
+            seen.add(character)
+    assert seen == set(thresholds)
