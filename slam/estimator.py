@@ -232,7 +232,15 @@ class Estimator:
         keyframe.values.insert(V(j), keyframe.predicted.velocity())
         if self.config.imu.enabled:
             keyframe.values.insert(B(j), self.bias)
-        interval = Interval(k, j, self.keyframe_stamps[k], stamp, keyframe.factors, keyframe.values)
+        interval = Interval(
+            k,
+            j,
+            self.keyframe_stamps[k],
+            stamp,
+            keyframe.factors,
+            keyframe.values,
+            self.latest().pose,
+        )
         measured = [sensor.motion_factors(interval) for sensor in self.sensors.values()]
         if not any(measured):
             constant_velocity(

@@ -413,8 +413,8 @@ class VictoriaPark:
             }
         )
         # A car on long loops, no GPS outage in a short window: its keyframes and trees may
-        # drift 5 cm before iSAM2 relinearizes them, for 2.6x less time at the same accuracy
-        # (benchmarks/results/real_data.md).
+        # drift 5 cm before iSAM2 relinearizes them: iSAM2 takes half the time, as accurate
+        # (benchmarks/results/real_data.md, "Relinearization thresholds").
         thresholds = RelinearizeThresholds(position=0.05, landmark=0.05)
         estimator = base.estimator.model_copy(update={"relinearize_thresholds": thresholds})
         return base.model_copy(

@@ -12,6 +12,7 @@ from slam.graph import threshold_vectors
 from slam.validation import GPS_OUTLIER, GPS_RESET
 from tests.real_data import (
     CALIBRATED_SIGHTINGS,
+    EPOCH,
     HEADING_SIGMAS,
     Kitti,
     VictoriaPark,
@@ -169,3 +170,22 @@ def test_every_variable_the_estimator_makes_has_its_relinearization_thresholds()
             assert len(thresholds[character]) == len(delta.at(key)), character
             seen.add(character)
     assert seen == set(thresholds)
+
+
+def test_odometry_alone_gives_the_vessel_its_speed():
+    """Odometry and planar sightings, no IMU or GPS: the keyframes' velocity variables were
+    held only by a random walk between them, nothing measured them, and every estimate said
+    0 m/s while the car drove at 1-3 m/s. Each keyframe's velocity is now the odometry's over
+    the interval into it, within the speed of the log's steps there."""
+    park = VictoriaPark.load().first(300)
+    estimator, _ = replayed(park.config(), park.measurements())
+    errors = []
+    for previous, estimate in zip(estimator.filtered, estimator.filtered[1:], strict=False):
+        steps = range(
+            round((previous.stamp - EPOCH) / park.step), round((estimate.stamp - EPOCH) / park.step)
+        )
+        travelled = sum(np.hypot(*park.odometry[k][2][:2]) for k in steps)
+        speed = travelled / (estimate.stamp - previous.stamp)
+        errors.append(abs(np.linalg.norm(estimate.velocity) - speed))
+    assert len(errors) > 100
+    assert max(errors) < 0.05  # m/s (7 mm/s at most: a keyframe between two steps)

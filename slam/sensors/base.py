@@ -73,6 +73,7 @@ class Interval:
     end_stamp: float
     factors: gtsam.NonlinearFactorGraph
     values: gtsam.Values  # of the new keyframe's variables
+    start_pose: gtsam.Pose3  # the latest estimate of keyframe `start`, base_link in map
 
 
 @dataclass

@@ -11,6 +11,7 @@ from slam.config import SlamConfig
 from slam.hull import level_factors, sideslip_factor
 from slam.measurements import ImuSample
 from slam.sensors.base import Context, Interval, Keyframe, Sensor, Startup
+from slam.sensors.odometry import velocity_from_odometry
 from slam.validation import (
     IMU_GAP,
     Refusal,
@@ -104,7 +105,11 @@ class ImuSensor(Sensor):
         """The hull's own kinematics at each keyframe (slam.hull): little sideslip where no
         AHRS measures the yaw; without an IMU or AHRS, level and at its waterline."""
         vessel, attitude = self.config.vessel, self.config.attitude
-        if vessel.sideslip_sigma is not None and not (attitude.enabled and attitude.use_yaw):
+        heading_measured = attitude.enabled and attitude.use_yaw
+        # Odometry alone measures the hull's sway itself (and its velocity is a leaf).
+        if vessel.sideslip_sigma is not None and not (
+            heading_measured or velocity_from_odometry(self.config)
+        ):
             keyframe.add_rebuildable(sideslip_factor, vessel.sideslip_sigma, keyframe.index)
         if not (self.config.imu.enabled or self.config.attitude.enabled):
             level_factors(vessel, keyframe)
@@ -145,6 +150,8 @@ class ImuSensor(Sensor):
         dt = interval.end_stamp - interval.start_stamp
         if self.config.imu.enabled:
             interval.factors.add(self._bias_walk(k, j, dt))
+        if velocity_from_odometry(self.config):
+            return False  # the odometry's velocity prior, or the fallback model, holds V(j)
         velocity_walk = gtsam.noiseModel.Isotropic.Sigma(
             3, self.config.estimator.fallback_velocity_sigma * np.sqrt(dt)
         )
