@@ -119,7 +119,11 @@ def report(kitti: dict, gazebo: dict) -> str:
             "",
             "Command: `taskset -c 0 .venv/bin/python -m benchmarks.real_data_bench` (one core). "
             "Plain GTSAM runs in the same process on the same data and IMU model. RMSE is 3-D, "
-            "against the fixes the estimators were given, over the fixes after asv-slam's start.",
+            "against the fixes the estimators were given, over the fixes after asv-slam's start."
+            " Loop times: asv-slam's; iSAM2 on its factors, the same iSAM2 calls replayed through"
+            " a bare loop (`benchmarks/plain_replay.py`: what asv-slam spends beyond it is "
+            "everything around iSAM2); plain, GTSAM's own recipe on the same data. Times on this "
+            "shared machine vary by up to 1.5x from run to run; compare within a row.",
             "",
             "| dataset | asv-slam smoothed / online RMSE m | plain iSAM2 smoothed / online m | "
             "fixes refused / resets | start after the first fix | loop time asv-slam / iSAM2 on "
