@@ -106,8 +106,9 @@ def main() -> None:
     rows = []
     for window in args.windows:
         rows.append(replay(run, config, window))
-        RESULTS.write_text(report(rows, simulated))
-        print(report(rows, simulated), flush=True)
+        text = report(rows, simulated)
+        RESULTS.write_text(text)
+        print(text, flush=True)
 
 
 if __name__ == "__main__":

@@ -64,11 +64,12 @@ def victoria_thresholds_rows() -> list[dict]:
     """The calibrated runs with the estimator's default relinearization thresholds beside the
     park's looser keyframe and tree positions (tests/real_data.py, VictoriaPark.config)."""
     _, conservative = HEADING_SIGMAS
-    return [
-        victoria_row(steps, CALIBRATED_SIGHTINGS, conservative, known=False, positions=chosen)
-        for steps in (1000, 2000)
-        for chosen in (DEFAULT_POSITIONS, None)
-    ]
+    rows = []
+    for steps in (1000, 2000):
+        calibrated = (CALIBRATED_SIGHTINGS, conservative)
+        rows.append(victoria_row(steps, *calibrated, known=False, positions=DEFAULT_POSITIONS))
+        rows.append(victoria_row(steps, *calibrated, known=False))  # as in the main table
+    return rows
 
 
 @cache  # the sensitivity table repeats three of the main table's runs

@@ -164,11 +164,8 @@ class KeyframePolicy(StrictModel):
 
 class RelinearizeThresholds(StrictModel):
     """How far a variable's estimate may move (per tangent component) before iSAM2 relinearizes
-    the factors on it, per variable type (docs/estimator.md, "Relinearization"). Not GTSAM's
-    0.1: there iSAM2 stayed about 26% above the batch optimum's graph cost (0.1% at 0.01). On a
-    long odometry-only loop (Victoria Park) iSAM2 takes half the time with keyframe and tree
-    positions at 0.05 m, as accurate; a GPS outage in a 20 s window, with keyframe positions at
-    0.02 m, maps a dock 4 sigma off, as the summaries are linearized further from the optimum."""
+    the factors on it, per variable type. Why 0.01 and what loosening them costs and saves:
+    docs/estimator.md, "Relinearization"."""
 
     rotation: float = Field(0.01, gt=0)  # rad, a keyframe's attitude
     position: float = Field(0.01, gt=0)  # m, a keyframe's position

@@ -176,9 +176,12 @@ def feed(estimator: Estimator, measurements: list) -> float:
     return time.perf_counter() - started
 
 
-def replayed(config: SlamConfig, measurements: list) -> tuple[Estimator, float]:
-    """A new estimator fed `measurements`, and the seconds that took."""
-    estimator = Estimator(config)
+def replayed(
+    config: SlamConfig, measurements: list, record: bool = False
+) -> tuple[Estimator, float]:
+    """A new estimator fed `measurements`, and the seconds that took; with `record` its graph
+    keeps the tape of its iSAM2 calls (benchmarks/plain_replay.py)."""
+    estimator = recording(Estimator(config)) if record else Estimator(config)
     return estimator, feed(estimator, measurements)
 
 
@@ -194,8 +197,7 @@ def kitti_comparison() -> tuple[Estimator, SlamConfig, dict]:
     start, smoothed and online, refusals, start and loop times."""
     kitti = Kitti.load()
     config = kitti.config()
-    estimator = recording(Estimator(config))
-    ours_seconds = feed(estimator, kitti.measurements())
+    estimator, ours_seconds = replayed(config, kitti.measurements(), record=True)
     (plain_smoothed, plain_online), plain_seconds = timed(
         plain_isam2, *kitti.plain_inputs(), config
     )
@@ -227,8 +229,7 @@ def gazebo_comparison() -> tuple[Estimator, dict]:
     start, start time, final yaw error, loop times."""
     gazebo = GazeboAsv.load()
     config = gazebo.config()
-    estimator = recording(Estimator(config))
-    ours_seconds = feed(estimator, gazebo.measurements())
+    estimator, ours_seconds = replayed(config, gazebo.measurements(), record=True)
     imu, gps, sigma = gazebo.plain_inputs()
     course = gps[5, 1:3] - gps[0, 1:3]
     start_yaw = float(np.arctan2(course[1], course[0]))

@@ -5,18 +5,15 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import X
 
-from benchmarks.plain_replay import recording, replay
+from benchmarks.plain_replay import replay
 from slam.config import RelinearizeThresholds
-from slam.estimator import Estimator
 from slam.graph import threshold_vectors
 from slam.validation import GPS_OUTLIER, GPS_RESET
 from tests.real_data import (
     CALIBRATED_SIGHTINGS,
     EPOCH,
     HEADING_SIGMAS,
-    Kitti,
     VictoriaPark,
-    feed,
     gazebo_comparison,
     kitti_comparison,
     replayed,
@@ -29,6 +26,13 @@ pytestmark = pytest.mark.slow  # three real logs and their plain-GTSAM baselines
 @pytest.fixture(scope="module")
 def kitti_run():
     return kitti_comparison()
+
+
+@pytest.fixture(scope="module")
+def victoria_300():
+    """Victoria Park's first 300 steps with the log's noise, and the estimator fed them."""
+    park = VictoriaPark.load().first(300)
+    return park, replayed(park.config(), park.measurements())[0]
 
 
 def test_real_imu_gps_log_as_good_as_plain_gtsam(kitti_run):
@@ -65,11 +69,10 @@ def test_gazebo_asv_starts_in_the_first_second_with_the_right_yaw():
     assert abs(result["yaw_deg"]) < 5.0
 
 
-def test_victoria_park_planar_sightings_without_ids_run_level_and_finite():
+def test_victoria_park_planar_sightings_without_ids_run_level_and_finite(victoria_300):
     """The 2-D range/bearing log with its tree ids removed: it crashed (`LinAlgError: Singular
     matrix` in association) after rolling the car over. It runs, level and finite."""
-    park = VictoriaPark.load().first(300)
-    estimator, _ = replayed(park.config(), park.measurements())
+    _, estimator = victoria_300
     poses = [pose for _, pose in estimator.trajectory()]
     assert len(poses) > 50 and "poison" not in estimator.ledger.refusals
     assert all(np.isfinite(p.matrix()).all() for p in poses)
@@ -131,8 +134,7 @@ def test_plain_replay_of_the_factor_tape_ends_at_the_estimators_own_estimate():
     config = config.model_copy(
         update={"estimator": config.estimator.model_copy(update={"window": 20.0})}
     )
-    estimator = recording(Estimator(config))
-    feed(estimator, park.measurements())
+    estimator, _ = replayed(config, park.measurements(), record=True)
     assert estimator.history.first_kept > 0  # the window did marginalize
     assert any(call[0] == "new" for call in estimator.graph.tape)
     ours, plain = estimator.graph.isam.calculateEstimate(), replay(estimator).calculateEstimate()
@@ -147,18 +149,16 @@ def test_plain_replay_of_the_factor_tape_ends_at_the_estimators_own_estimate():
     )
 
 
-def test_every_variable_the_estimator_makes_has_its_relinearization_thresholds():
+def test_every_variable_the_estimator_makes_has_its_relinearization_thresholds(
+    kitti_run, victoria_300
+):
     """iSAM2 looks each variable's per-type threshold up by its key character without a
     default: a character missing from the map, or of another dimension, is undefined behaviour
     in C++. The variables of IMU + GPS (KITTI), odometry + planar sightings (Victoria Park)
     and GPS alone (the virtual IMU's bias) each have theirs, of their own dimension."""
     thresholds = threshold_vectors(RelinearizeThresholds())
     gps_only = SensorSet("gps", ("gps",))
-    runs = [
-        replayed(Kitti.load().config(), Kitti.load().measurements()[:3000])[0],
-        replayed(VictoriaPark.load().config(), VictoriaPark.load().first(300).measurements())[0],
-        run_set(gps_only)[1],
-    ]
+    runs = [kitti_run[0], victoria_300[1], run_set(gps_only)[1]]
     seen = set()
     for estimator in runs:
         delta, keys = (
@@ -172,13 +172,12 @@ def test_every_variable_the_estimator_makes_has_its_relinearization_thresholds()
     assert seen == set(thresholds)
 
 
-def test_odometry_alone_gives_the_vessel_its_speed():
+def test_odometry_alone_gives_the_vessel_its_speed(victoria_300):
     """Odometry and planar sightings, no IMU or GPS: the keyframes' velocity variables were
     held only by a random walk between them, nothing measured them, and every estimate said
     0 m/s while the car drove at 1-3 m/s. Each keyframe's velocity is now the odometry's over
     the interval into it, within the speed of the log's steps there."""
-    park = VictoriaPark.load().first(300)
-    estimator, _ = replayed(park.config(), park.measurements())
+    park, estimator = victoria_300
     errors = []
     for previous, estimate in zip(estimator.filtered, estimator.filtered[1:], strict=False):
         steps = range(

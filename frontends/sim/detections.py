@@ -58,7 +58,14 @@ class DetectorSimulator:
         self.vessel = vessel
         self.trajectory = trajectory
         self.rng = rng
-        self._largest_radius = max((o.radius for o in scenario.objects), default=0.0)
+        # Every object's motion and footprint as arrays, once: a field may hold thousands.
+        objects = scenario.objects
+        self._positions = np.array([o.position for o in objects]).reshape(-1, 3)
+        self._velocities = np.array([o.velocity for o in objects]).reshape(-1, 3)
+        self._moving_from = np.array([o.moving_from for o in objects])
+        self._ids = np.array([o.id for o in objects], dtype=object)
+        self._radii = np.array([o.radius for o in objects])
+        self._largest_radius = float(self._radii.max(initial=0.0))
 
     def run(self) -> tuple[list[tuple[float, FeatureArray]], list[DetectionTruth]]:
         """(arrival time, feature array) pairs and the truth behind each array."""
@@ -101,12 +108,6 @@ class DetectorSimulator:
         """Objects within `reach` of the sensor at `t`, and as blockers (vectorised: a field may
         hold thousands)."""
         objects = self.scenario.objects
-        if not hasattr(self, "_positions"):
-            self._positions = np.array([o.position for o in objects]).reshape(-1, 3)
-            self._velocities = np.array([o.velocity for o in objects]).reshape(-1, 3)
-            self._moving_from = np.array([o.moving_from for o in objects])
-            self._ids = np.array([o.id for o in objects], dtype=object)
-            self._radii = np.array([o.radius for o in objects])
         moved = np.clip(t - self._moving_from, 0.0, None)[:, None]
         here = self._positions + self._velocities * moved
         near = np.flatnonzero(np.linalg.norm(here[:, :2] - sensor[:2], axis=1) <= reach)

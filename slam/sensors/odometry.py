@@ -98,13 +98,15 @@ class OdometrySensor(Sensor):
 
     def _velocity_prior(self, interval: Interval, delta: gtsam.Pose3, covariance: np.ndarray):
         """The interval's mean velocity in map axes, as the new keyframe's: its translation over
-        its duration, rotated by the start keyframe's attitude. Its covariance adds the change
-        in velocity the fallback acceleration allows over the interval (mean vs end)."""
+        its duration, rotated by the start keyframe's attitude. Its covariance (Pose3's tangent
+        at the delta, so in the interval's end axes) adds the change in velocity the fallback
+        acceleration allows over the interval (mean vs end)."""
         dt = max(interval.end_stamp - interval.start_stamp, 1e-3)
-        rotation = interval.start_pose.rotation().matrix()
-        velocity = rotation @ delta.translation() / dt
+        start = interval.start_pose.rotation()
+        velocity = start.rotate(delta.translation()) / dt
         spread = self.config.estimator.fallback_acceleration_sigma**2 * dt
-        velocity_covariance = rotation @ covariance[3:, 3:] @ rotation.T / dt**2
+        end = start.compose(delta.rotation()).matrix()
+        velocity_covariance = end @ covariance[3:, 3:] @ end.T / dt**2
         noise = gtsam.noiseModel.Gaussian.Covariance(velocity_covariance + np.eye(3) * spread)
         return gtsam.PriorFactorVector(V(interval.end), velocity, noise)
 
