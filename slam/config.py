@@ -138,6 +138,40 @@ class OdometryConfig(StrictModel):
     max_angular_rate: float = Field(35.0, gt=0)  # rad/s
 
 
+class AisConfig(StrictModel):
+    """AIS targets (slam.sensors.ais): how far their reports are trusted, and for how long."""
+
+    # MMSI of this vessel's own transponder: its reports are not targets even when they come
+    # as another station's (VDM, e.g. echoed by a shore station).
+    own_mmsi: int | None = Field(None, ge=1, le=999_999_999)
+    # 1-sigma horizontal position of a report by its accuracy flag (high: "better than 10 m",
+    # DGNSS-grade; low: a plain GNSS receiver), m.
+    high_accuracy_sigma: float = Field(5.0, gt=0)
+    low_accuracy_sigma: float = Field(15.0, gt=0)
+    # How fast a target's motion may change between reports (m/s^2): the prediction's spread.
+    acceleration_sigma: float = Field(0.1, gt=0)
+    # A station at rest (moored, at anchor, or no speed) stays within this of its report (m):
+    # it swings on its lines or chain, and reports every few seconds once under way.
+    rest_sigma: float = Field(5.0, gt=0)
+    # Speed and course over ground as reported: 1-sigma along (m/s) and across (deg) the course;
+    # a target without them moves at up to `unknown_speed_sigma` (m/s).
+    speed_sigma: float = Field(0.2, gt=0)
+    course_sigma_deg: float = Field(3.0, gt=0)
+    unknown_speed_sigma: float = Field(3.0, gt=0)
+    # Identity: a station and a mapped vessel are one when their positions and velocities agree
+    # within this chi-square gate; the pairing of the frame before is favoured by this
+    # likelihood ratio, so identities do not flicker between close vessels.
+    gate_probability: float = Field(0.999, gt=0.5, lt=1.0)
+    identity_bonus: float = Field(10.0, ge=1.0)
+    # A station this close (m) that no mapped vessel matches for this long (s) has a position
+    # the sensors do not confirm: flagged `position_suspect`, never moved onto a vessel.
+    verification_range: float = Field(150.0, gt=0)
+    verification_time: float = Field(10.0, ge=0)
+    # A station unheard for longer drops out of the map (s). Class A at anchor reports every
+    # 3 min, class B at rest every 3 min; twice that.
+    target_timeout: float = Field(360.0, gt=0)
+
+
 class DatumConfig(StrictModel):
     """Origin of the map frame (local ENU). Unset: the first good GPS fix."""
 
@@ -346,6 +380,7 @@ class SlamConfig(StrictModel):
     gps: GpsConfig = GpsConfig()
     odometry: OdometryConfig = OdometryConfig()
     landmarks: LandmarkConfig = LandmarkConfig()
+    ais: AisConfig = AisConfig()
     detectors: dict[str, DetectorConfig] = Field(
         default_factory=lambda: {
             "lidar_docks": DetectorConfig(

@@ -33,6 +33,7 @@ from slam.placement import LiveDetection, MotionState, PoseEstimate, Propagation
 from slam.reorder import ReorderBuffer, known
 from slam.sensors import KINDS, kind_of
 from slam.sensors import base as sensor_base
+from slam.sensors.ais import AisIdentities, AisReport, AisTargets, vessel_estimates
 from slam.sensors.base import Georeference, Interval, Keyframe, Sensor, Startup
 from slam.sensors.features import FeatureSensor
 from slam.sensors.imu import ImuSensor
@@ -40,6 +41,8 @@ from slam.validation import OPTIMIZER_FAILURE, POISON, Refusal
 from slam.window import BoundedHistory, is_landmark
 
 log = logging.getLogger(__name__)
+
+IDENTIFY_EVERY = 0.5  # s of capture time between identifications on detections alone
 
 
 class Estimator:
@@ -57,6 +60,8 @@ class Estimator:
         }
         self.imu: ImuSensor = self.sensors[ImuSample]
         self._features: FeatureSensor = self.sensors[FeatureArray]
+        self.identities = AisIdentities(config)
+        self._identified = float("-inf")  # capture time of the last identification
         self._buffer = ReorderBuffer.from_config(config.estimator)
         self._policy = KeyframeSchedule(config.estimator.keyframes)
         self.now = float("-inf")
@@ -131,12 +136,31 @@ class Estimator:
         except Refusal as refusal:
             self.ledger.refuse(measurement, refusal)
             return
+        if isinstance(measurement, AisReport) or (
+            isinstance(measurement, FeatureArray) and self.now >= self._identified + IDENTIFY_EVERY
+        ):
+            self._identify()
         if not sensor.makes_keyframes:
             return
         if not self.initialized:
             self._try_initialize(measurement)
         elif self._keyframe_due(measurement):
             self._add_keyframe(measurement.stamp)
+
+    def _identify(self) -> None:
+        """Which AIS station each mapped vessel is, now: after every report, and after frames of
+        detections at most every `IDENTIFY_EVERY` s (both move what is compared; vessels move
+        little in between)."""
+        frame = self.local_frame
+        if frame is None or not self.ais_targets.targets:
+            return
+        self._identified = self.now
+        latest = self.latest()
+        vessels = vessel_estimates(self.landmarks, self.mapped_landmarks(), self.now, self.config)
+        targets = self.ais_targets.placed(frame, self.now)
+        self.identities.update(
+            targets, vessels, None if latest is None else latest.position, self.now
+        )
 
     # ------------------------------------------------------------------ what sensors use
 
@@ -338,10 +362,12 @@ class Estimator:
         return self.graph.updates
 
     @property
-    def map_version(self) -> tuple[int, int]:
+    def map_version(self) -> tuple[int, int, int]:
         """Changes whenever the map may have: an iSAM2 update moves landmarks, a processed frame
-        adds observations, tentatives and tracks (none of which needs an update)."""
-        return self.graph.updates, self.ledger.counts["features_used"]
+        adds observations, tentatives and tracks (none of which needs an update), an AIS report
+        moves its station."""
+        counts = self.ledger.counts
+        return self.graph.updates, counts["features_used"], counts["ais_used"]
 
     @property
     def local_frame(self) -> LocalFrame | None:
@@ -355,6 +381,10 @@ class Estimator:
     @property
     def landmarks(self) -> LandmarkBook:
         return self._features.book
+
+    @property
+    def ais_targets(self) -> AisTargets:
+        return self.sensors[AisReport].targets
 
     @property
     def associations(self) -> list[tuple[float, int, int]]:

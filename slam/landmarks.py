@@ -49,6 +49,7 @@ class Observation:
     # From a sensor that sees no height (its factor: slam.hull): the sigma of a new landmark's
     # height prior, its detector's planar_height_sigma; None for a 3-D detection.
     height_sigma: float | None = None
+    detector: str = ""  # the FeatureArray's detector
 
 
 @dataclass
@@ -72,6 +73,7 @@ class Landmark:
     track_stamp: float = 0.0
     became_moving: float | None = None
     extent: np.ndarray | None = None
+    sources: set = field(default_factory=set)  # the detectors that saw it
 
     def tentative_estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Information-weighted mean of the observations so far."""
@@ -225,6 +227,8 @@ class LandmarkBook:
         landmark.last_seen = max(landmark.last_seen, observation.stamp)
         if observation.track_id is not None:
             landmark.track_ids.add(observation.track_id)
+        if observation.detector:
+            landmark.sources.add(observation.detector)
         if observation.extent is not None:
             landmark.extent = observation.extent
         if landmark.object_class == "unknown":
@@ -235,6 +239,7 @@ class LandmarkBook:
         self._forget(dropped.id)
         kept.observations += dropped.observations
         kept.track_ids |= dropped.track_ids
+        kept.sources |= dropped.sources
         kept.first_seen = min(kept.first_seen, dropped.first_seen)
         kept.last_seen = max(kept.last_seen, dropped.last_seen)
 

@@ -32,6 +32,7 @@ from slam.placement import (
     place_frame,
 )
 from slam.reorder import Watermark, known
+from slam.sensors.ais import AisIdentities, AisTarget, AisTargets
 from slam.sensors.imu import imu_params
 
 if TYPE_CHECKING:  # the estimator does not import this module; the hint only names it
@@ -55,6 +56,7 @@ class EstimatorSnapshot:
     mapped: dict[int, tuple[np.ndarray, np.ndarray]] | None
     status: dict
     changes: MapChanges | None = None
+    ais: AisChanges | None = None  # None: as the snapshot before
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,16 @@ class MapChanges:
     removed: tuple[int, ...]
     mapped: dict[int, tuple[np.ndarray, np.ndarray]]
     unmapped: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class AisChanges:
+    """AIS stations with reports since the snapshot before (copies), and who each mapped
+    vessel is now."""
+
+    targets: dict[int, AisTarget]
+    of_landmark: dict[int, int]
+    suspect: frozenset[int]
 
 
 # A static landmark is sent again when it moved this far from where it was last sent, or its
@@ -82,10 +94,11 @@ class MapSender:
         self.fresh = True  # nothing sent yet: the first send is the whole map
         self._landmarks: dict[int, tuple] = {}  # id -> what makes a slimmed copy change
         self._mapped: dict[int, tuple[np.ndarray, float]] = {}  # id -> position, trace
+        self._stations: dict[int, int] = {}  # MMSI -> its reports when last sent
 
     def everything(self, estimator: Estimator) -> tuple[dict, dict]:
         """The whole map (for a receiver starting afresh), remembered as sent."""
-        self._landmarks, self._mapped, self.fresh = {}, {}, False
+        self._landmarks, self._mapped, self._stations, self.fresh = {}, {}, {}, False
         changes = self.changes(estimator)
         return changes.landmarks, changes.mapped
 
@@ -107,6 +120,19 @@ class MapSender:
             del self._mapped[lid]
         return MapChanges(changed, removed, moved, unmapped)
 
+    def ais_changes(self, estimator: Estimator) -> AisChanges | None:
+        """The stations heard since the last send, or None when nothing is new."""
+        targets = estimator.ais_targets.targets
+        new = {
+            mmsi: _copy(target)
+            for mmsi, target in targets.items()
+            if self._stations.get(mmsi) != target.reports
+        }
+        self._stations.update({mmsi: target.reports for mmsi, target in new.items()})
+        identities = estimator.identities
+        ais = AisChanges(new, dict(identities.of_landmark), frozenset(identities.suspect))
+        return ais if new or targets else None
+
     def _moved(self, lid: int, position: np.ndarray, covariance: np.ndarray) -> bool:
         trace = float(np.trace(covariance))
         sent = self._mapped.get(lid)
@@ -124,14 +150,17 @@ def snapshot_of(
     """The results of `estimator` as they stand, with the whole map; with a `sender`, with the
     map's changes since what it sent (the whole map the first time); without the map
     (`with_map=False`) when the receiver has it from the same `map_version`."""
-    landmarks = mapped = changes = None
+    landmarks = mapped = changes = ais = None
     if with_map and sender is None:
         landmarks = {lm.id: _slim(lm) for lm in estimator.landmarks.live()}
         mapped = dict(estimator.mapped_landmarks())
+        ais = MapSender().ais_changes(estimator)
     elif with_map and sender.fresh:
         landmarks, mapped = sender.everything(estimator)
+        ais = sender.ais_changes(estimator)
     elif with_map:
         changes = sender.changes(estimator)
+        ais = sender.ais_changes(estimator)
     frame = estimator.local_frame
     return EstimatorSnapshot(
         updates=estimator.updates,
@@ -145,7 +174,12 @@ def snapshot_of(
         mapped=mapped,
         status=estimator.status(),
         changes=changes,
+        ais=ais,
     )
+
+
+def _copy(target: AisTarget) -> AisTarget:
+    return dataclasses.replace(target, static=dict(target.static))
 
 
 def _slim(landmark: Landmark) -> Landmark:
@@ -186,6 +220,8 @@ class LiveMap:
         self._waiting = WaitingFrames()
         self.landmarks = LandmarkBook(config.landmarks)
         self.local_frame: LocalFrame | None = None
+        self.ais_targets = AisTargets(config)
+        self.identities = AisIdentities(config)
 
     # ---------------------------------------------------------------- inputs
 
@@ -221,6 +257,10 @@ class LiveMap:
             self._propagation = Propagation(self._imu_params, snapshot.motion)
         self._snapshot = snapshot
         self.landmarks.landmarks = snapshot.landmarks
+        if snapshot.ais is not None:
+            self.ais_targets.targets.update(snapshot.ais.targets)
+            self.identities.of_landmark = dict(snapshot.ais.of_landmark)
+            self.identities.suspect = set(snapshot.ais.suspect)
         if snapshot.datum is not None and (
             self.local_frame is None or self.local_frame.datum != snapshot.datum
         ):
@@ -238,11 +278,13 @@ class LiveMap:
 
     def map_version(self) -> tuple:
         """What the map's reply depends on: the estimator's update, the detection frames
-        waiting for it, and (tracks being predicted to it) the newest capture time while there
-        are tracks. Equal versions, equal maps."""
+        waiting for it, (tracks and AIS stations being predicted to it) the newest capture time
+        while there are any, and the AIS reports heard. Equal versions, equal maps."""
         tracking = any(lm.state == MOVING for lm in self.landmarks.landmarks.values())
+        tracking = tracking or bool(self.ais_targets.targets)  # stations are predicted too
         waiting = self._waiting.version(self.processed_until)
-        return self.updates, waiting, self.newest_stamp if tracking else None
+        heard = None if self._snapshot is None else self._snapshot.status["counts"].get("ais_used")
+        return self.updates, waiting, self.newest_stamp if tracking else None, heard
 
     @property
     def processed_until(self) -> float:

@@ -10,10 +10,13 @@ import numpy as np
 from slam.geodesy import LocalFrame
 from slam.landmarks import LandmarkBook
 from slam.placement import LiveDetection, PoseEstimate
+from slam.sensors.ais import AisIdentities, AisTargets
 
 
 class MapView(Protocol):
     landmarks: LandmarkBook
+    ais_targets: AisTargets
+    identities: AisIdentities
 
     @property
     def local_frame(self) -> LocalFrame | None: ...

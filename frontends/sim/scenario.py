@@ -137,6 +137,40 @@ class LateDetection(StrictModel):
     delay: float = Field(0.2, gt=0)
 
 
+class AisTransponder(StrictModel):
+    """An object that transmits AIS, as this vessel's receiver would decode it: position
+    reports every `interval` s under way (ITU-R M.1371 class A: 2-10 s by speed and turn;
+    class B: 30 s), every `anchored_interval` s at rest, static data every `static_interval` s;
+    positions from the station's own GNSS (`position_sigma` per axis), plus `position_offset`
+    for a transmitter that reports a wrong position."""
+
+    object_id: str
+    mmsi: int = Field(ge=1, le=999_999_999)
+    name: str = ""
+    ais_class: Literal["A", "B"] = "A"
+    ship_type: int = Field(70, ge=0, le=99)  # 70: cargo, 60: passenger, 37: pleasure craft
+    antenna: tuple[float, float] = (0.0, 0.0)  # m forward and left of the hull's centre
+    interval: float = Field(10.0, gt=0)  # s under way
+    anchored_interval: float = Field(180.0, gt=0)  # s at rest
+    static_interval: float = Field(360.0, gt=0)  # s
+    position_sigma: float = Field(2.0, ge=0)  # m per horizontal axis
+    position_offset: Vector3 = (0.0, 0.0, 0.0)  # m in map ENU, added to every report
+    delay: float = Field(0.5, ge=0)  # s from the fix to its reception
+
+
+class LateReport(StrictModel):
+    """The report of `mmsi` fixed nearest `start` s is heard `delay` s late (a repeater)."""
+
+    mmsi: int
+    start: float
+    delay: float = Field(5.0, gt=0)
+
+
+class AisSim(StrictModel):
+    transponders: list[AisTransponder] = Field(default_factory=list)
+    late_reports: list[LateReport] = Field(default_factory=list)
+
+
 def _default_detectors() -> dict[str, DetectorSim]:
     return {
         "lidar_docks": DetectorSim(),
@@ -173,6 +207,7 @@ class Scenario(StrictModel):
     detectors: dict[str, DetectorSim] = Field(default_factory=_default_detectors)
     false_detections: list[FalseDetection] = Field(default_factory=list)
     late_detections: list[LateDetection] = Field(default_factory=list)
+    ais: AisSim = AisSim()
     ground_truth_rate: float = Field(20.0, gt=0)  # Hz in ground_truth.tum
 
     @property

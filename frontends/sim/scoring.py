@@ -92,3 +92,46 @@ def association_accuracy(estimator: Estimator, run: SimulatedRun) -> tuple[float
         votes[landmark_id][object_id] += 1
     correct = sum(1 for lid, oid in labelled if votes[lid].most_common(1)[0][0] == oid)
     return correct / max(len(labelled), 1), len(labelled)
+
+
+@dataclass(frozen=True)
+class IdentitySample:
+    """At `stamp`, mapped vessel `landmark` is true object `object_id`; by AIS it is `got`
+    (an MMSI, or None), where the truth says `expected` (None: that object transmits nothing a
+    sensor could confirm)."""
+
+    stamp: float
+    object_id: str
+    landmark: int
+    expected: int | None
+    got: int | None
+
+
+def identity_samples(
+    estimator: Estimator, run: SimulatedRun, within: float = 10.0
+) -> list[IdentitySample]:
+    """Each mapped vessel now, with its true object (the nearest vessel within `within` m) and
+    the MMSI AIS gave it. A transmitter with a wrong position is expected to give none."""
+    from slam.sensors.ais import vessel_estimates  # the estimator's own view of its vessels
+
+    scenario = run.scenario
+    t = estimator.now - scenario.start_time
+    honest = {
+        ais.object_id: ais.mmsi for ais in scenario.ais.transponders if not any(ais.position_offset)
+    }
+    vessels = [o for o in scenario.objects if o.object_class == "vessel"]
+    truth = np.array([o.position_at(t)[:2] for o in vessels])
+    truth_frame = LocalFrame(Datum(*scenario.datum))
+    mapped = estimator.mapped_landmarks()
+    samples = []
+    for vessel in vessel_estimates(estimator.landmarks, mapped, estimator.now, estimator.config):
+        here = reframe(vessel.position[None], estimator.local_frame, truth_frame)[0]
+        gaps = np.linalg.norm(truth - here[:2], axis=1)
+        if not len(gaps) or gaps.min() > within:
+            continue
+        obj = vessels[int(np.argmin(gaps))]
+        got = estimator.identities.of_landmark.get(vessel.landmark)
+        samples.append(
+            IdentitySample(estimator.now, obj.id, vessel.landmark, honest.get(obj.id), got)
+        )
+    return samples

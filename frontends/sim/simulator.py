@@ -15,6 +15,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 from scipy.spatial.transform import Rotation
 
+from frontends.sim.ais import simulate_ais
 from frontends.sim.detections import DetectionTruth, DetectorSimulator
 from frontends.sim.scenario import Scenario
 from slam.config import SlamConfig
@@ -212,6 +213,8 @@ class Simulator:
             self.scenario, self.vessel, self.trajectory, self.rng
         ).run()
         arrivals += [(arrival, kind_of(array).rank, array) for arrival, array in detections]
+        heard = simulate_ais(self.scenario, self.local_frame, self.rng)
+        arrivals += [(arrival, kind_of(report).rank, report) for arrival, report in heard]
         # The list is in arrival order: detections come after their capture by their latency.
         arrivals.sort(key=lambda entry: (entry[0], entry[1]))
         measurements = [entry[2] for entry in arrivals]

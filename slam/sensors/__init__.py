@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 from slam.measurements import Attitude, FeatureArray, GpsFix, ImuSample, Measurement, Odometry
-from slam.sensors import attitude, depth, features, gps, imu, odometry
+from slam.sensors import ais, attitude, depth, features, gps, imu, odometry
 from slam.sensors.base import Sensor
 
 
@@ -97,6 +97,9 @@ KINDS: tuple[SensorKind, ...] = (
         5,
         depth.validate,
         depth.DepthSensor,
+    ),
+    SensorKind(
+        "ais", ais.AisReport, "asv.ais_target/1", "sensors/ais", 6, ais.validate, ais.AisSensor
     ),
 )
 

@@ -15,6 +15,7 @@ from transport.tools.frontend_jobs import (
     LineInput,
     Output,
     RawStream,
+    ais_frontend,
     dock_frontend,
     gps_frontend,
     imu_frontend,
@@ -60,6 +61,11 @@ def gps_command(args: argparse.Namespace) -> None:
         config, lines, output, args.uere, args.date, args.declination, args.pashr_attitude
     )
     print(strict_json.dumps(counts))
+
+
+def ais_command(args: argparse.Namespace) -> None:
+    config = load_vessel(args.config)
+    print(strict_json.dumps(ais_frontend(config, _lines(args), _output(args))))
 
 
 def imu_command(args: argparse.Namespace) -> None:
@@ -158,6 +164,11 @@ def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
         "attitude frame (an INS in the receiver; default: PASHR gives the heading only)",
     )
     gps.set_defaults(run=gps_command)
+
+    ais = _line_source_parser(
+        kinds, "ais", "AIS receiver (!AIVDM) -> AIS target reports", add_client_options
+    )
+    ais.set_defaults(run=ais_command)
 
     imu = _line_source_parser(
         kinds, "imu", "IMU CSV lines -> IMU sample batches (+ AHRS attitude)", add_client_options

@@ -52,6 +52,7 @@ from transport.service.views import (
     landmark_entries,
     live_entries,
     map_snapshot,
+    obstacle_entries,
     obstacles,
     pose_message,
 )
@@ -652,7 +653,7 @@ class Daemon:
             selection = {name: parameters.get(name) for name in ("radius", "class")}
             selection = {name: value for name, value in selection.items() if value}
             index = self._per_map_version(
-                "obstacles", lambda: EntryIndex(landmark_entries(self.live, cache=self.entries))
+                "obstacles", lambda: EntryIndex(obstacle_entries(self.live, cache=self.entries))
             )
             reply = obstacles(self.live, selection, index=index)
             payload, schema = strict_json.dumps(reply), "asv.obstacles/1"

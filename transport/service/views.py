@@ -9,6 +9,7 @@ from slam.estimator import Estimator
 from slam.mapview import MapView
 from slam.placement import LiveDetection, PoseEstimate
 from slam.reorder import known
+from slam.sensors.ais import PlacedTarget, identity
 from transport.wire.schema import PoseMsg
 
 
@@ -49,7 +50,8 @@ def map_snapshot(
             mode="json", by_alias=True, exclude_none=True
         ),
     }
-    snapshot["landmarks"] = landmark_entries(estimator, cache=cache)
+    snapshot["landmarks"] = identified(estimator, landmark_entries(estimator, cache=cache))
+    snapshot["ais_targets"] = ais_entries(estimator)
     snapshot["live_detections"] = live_entries(estimator)
     if include_graph:
         snapshot["graph"] = graph(estimator)
@@ -147,6 +149,69 @@ def landmark_entries(
     return entries
 
 
+def identified(view: MapView, entries: list[dict]) -> list[dict]:
+    """Landmark entries with the sources that saw each (detectors, and `ais` for a vessel an
+    AIS station was matched to) and, for a vessel, who it is by AIS (or `ais: "none"`)."""
+    of_landmark, targets = view.identities.of_landmark, view.ais_targets.targets
+    landmarks = view.landmarks.landmarks
+    result = []
+    for entry in entries:
+        mmsi = of_landmark.get(entry["id"])
+        sources = sorted(landmarks[entry["id"]].sources) + (["ais"] if mmsi else [])
+        extra: dict = {"sources": sources}
+        if entry["class"].startswith("vessel"):
+            extra["ais"] = identity(targets[mmsi]) if mmsi in targets else "none"
+        result.append({**entry, **extra})
+    return result
+
+
+def ais_entries(view: MapView, stamp: float | None = None) -> list[dict]:
+    """Every AIS station in the map frame at `stamp` (default: the newest capture time), with
+    the mapped vessel it was matched to (`landmark`, else null) and whether the sensors
+    contradict its reported position (`position_suspect`)."""
+    frame = view.local_frame
+    if frame is None or not view.ais_targets.targets:
+        return []
+    stamp = view.newest_stamp if stamp is None else stamp
+    of_station = view.identities.of_station
+    landmarks = view.landmarks.landmarks
+    entries = []
+    for placed in view.ais_targets.placed(frame, stamp):
+        landmark = of_station.get(placed.mmsi)
+        seen_by = sorted(landmarks[landmark].sources) if landmark in landmarks else []
+        entries.append(_ais_entry(view, placed, landmark, ["ais", *seen_by]))
+    return entries
+
+
+def _ais_entry(view: MapView, placed: PlacedTarget, landmark: int | None, sources) -> dict:
+    report = placed.target.position
+    entry = {
+        "id": None,
+        "mmsi": placed.mmsi,
+        "class": identity(placed.target)["class"],
+        "state": "static" if placed.target.is_aid else "moving",
+        "landmark": landmark,
+        "sources": sources,
+        "position_suspect": placed.mmsi in view.identities.suspect,
+        "report_stamp": report.stamp,
+        "age_s": placed.age,
+        "speed_mps": report.speed_mps,
+        "course_deg": report.course_deg,
+        "heading_deg": report.heading_deg,
+        "antenna_position": placed.antenna.tolist(),
+        "velocity_covariance": placed.velocity_covariance.tolist(),
+        "ais": identity(placed.target),
+    }
+    return _placed(view, entry, placed.position, placed.covariance, placed.velocity)
+
+
+def obstacle_entries(view: MapView, cache: EntryCache | None = None) -> list[dict]:
+    """What the obstacles query selects from: the mapped landmarks and tracks, and the AIS
+    stations no sensor has seen (`sources: ["ais"]`)."""
+    ais_only = [entry for entry in ais_entries(view) if entry["landmark"] is None]
+    return identified(view, landmark_entries(view, cache=cache)) + ais_only
+
+
 def _common_entry(landmark) -> dict:
     return {
         "id": landmark.id,
@@ -242,7 +307,7 @@ def obstacles(
     landmark entries, indexed already (else made now)."""
     pose = estimator.predict(estimator.newest_stamp)
     position = None if pose is None else pose.position
-    index = index or EntryIndex(landmark_entries(estimator, cache=cache))
+    index = index or EntryIndex(obstacle_entries(estimator, cache=cache))
     return {
         "schema": "asv.obstacles/1",
         "stamp": known(estimator.newest_stamp),  # null before the first input

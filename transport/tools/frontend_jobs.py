@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from frontends.ais import AisDecoder, run_ais
 from frontends.gps import run_gps
 from frontends.imu import ImuCsvParser, run_imu
 from frontends.nmea import NmeaAssembler
@@ -114,6 +115,20 @@ def gps_frontend(
     counts = {"counts": dict(assembler.counts), "covariance": dict(assembler.sources)}
     if not assembler.counts["fixes"]:
         raise SlamError(f"{lines.source} gave no GPS fix: {strict_json.dumps(counts)}")
+    return counts
+
+
+def ais_frontend(config: ServiceConfig, lines: LineInput, output: Output) -> dict:
+    """AIS receiver sentences -> AIS reports. A source that gave no report at all is an error,
+    with what it did give."""
+    decoder = AisDecoder()
+    source = open_source(lines.source, timeout=lines.idle_timeout)
+    pacer = Pacer(lines.pace)
+    with _output(output, config) as (emit, _):
+        run_ais(source, _paced(pacer, emit, decoder.counts), decoder)
+    counts = {"counts": dict(decoder.counts)}
+    if not decoder.counts["reports"]:
+        raise SlamError(f"{lines.source} gave no AIS report: {strict_json.dumps(counts)}")
     return counts
 
 
