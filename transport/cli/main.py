@@ -64,7 +64,32 @@ def _replay_command(args: argparse.Namespace) -> None:
 
 
 def _import_command(args: argparse.Namespace) -> None:
-    counts = import_bag(Path(args.bag), Path(args.out), load_vessel(args.config))
+    source = Path(args.bag)
+    if source.suffix.lower() == ".tlog":
+        from transport.tools.mavlink_import import import_mavlink_log  # pymavlink: only here
+
+        counts = import_mavlink_log(source, Path(args.out), load_vessel(args.config or "nautilus"))
+    elif args.config is None:
+        raise SlamError("a ROS bag needs --config: a vessel config with the [ros2] topic map")
+    else:
+        counts = import_bag(source, Path(args.out), load_vessel(args.config))
+    print(strict_json.dumps(counts))
+
+
+def _bridge_command(args: argparse.Namespace) -> None:
+    from transport.mavlink.bridge import MavlinkBridge, open_bridge_link  # pymavlink: here only
+
+    config = load_vessel(args.config)
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    link = open_bridge_link(args.connect, config)
+    try:
+        with SlamClient(args.daemon or ["tcp/127.0.0.1:7447"], args.prefix) as client:
+            client.wait_alive(args.timeout)
+            counts = MavlinkBridge(config, link, client).run(stop)
+    finally:
+        link.close()
     print(strict_json.dumps(counts))
 
 
@@ -212,11 +237,17 @@ def _add_offline_parsers(verbs) -> None:
     rep.set_defaults(run=_replay_command)
 
     bag = verbs.add_parser(
-        "import", help="a ROS bag (rosbag2 sqlite3 or MCAP, ROS 1) -> a recording, by [ros2] topics"
+        "import",
+        help="a ROS bag (rosbag2 sqlite3 or MCAP, ROS 1; by [ros2] topics) or a MAVLink .tlog "
+        "-> a recording",
     )
-    bag.add_argument("bag", help="the bag (a rosbag2 folder, or a ROS 1 .bag file)")
+    bag.add_argument("bag", help="a rosbag2 folder, a ROS 1 .bag file, or a MAVLink .tlog")
     bag.add_argument("--out", required=True, help="the recording to write (.jsonl)")
-    bag.add_argument("--config", required=True, help="vessel config with the [ros2] topic map")
+    bag.add_argument(
+        "--config",
+        help="vessel config: a bag's needs the [ros2] topic map; a tlog's gives the frames "
+        "(default nautilus)",
+    )
     bag.set_defaults(run=_import_command)
 
     export = verbs.add_parser(
@@ -266,6 +297,26 @@ def _add_service_parsers(verbs) -> None:
     publish.add_argument("--speed", type=float, default=1.0, help="x real time; 0 = no pacing")
     _add_client_options(publish)
     publish.set_defaults(run=_publish_command)
+
+    bridge = verbs.add_parser("bridge", help="bridge the daemon to an autopilot")
+    kinds = bridge.add_subparsers(dest="bridge", required=True)
+    mavlink = kinds.add_parser(
+        "mavlink",
+        help="MAVLink (ArduPilot, PX4): its GPS/IMU/attitude in, ODOMETRY and obstacles out",
+    )
+    mavlink.add_argument(
+        "--connect",
+        required=True,
+        help="udp:HOST:PORT (listen: the autopilot sends here), udpout:HOST:PORT, tcp:HOST:PORT "
+        "or serial:DEVICE,BAUD",
+    )
+    mavlink.add_argument("--config", default="nautilus", help="vessel config ([mavlink], frames)")
+    mavlink.add_argument(
+        "--daemon", action="append", help="daemon endpoint (default tcp/127.0.0.1:7447)"
+    )
+    mavlink.add_argument("--prefix", default="asv/nautilus")
+    mavlink.add_argument("--timeout", type=float, default=10.0, help="s to wait for the daemon")
+    mavlink.set_defaults(run=_bridge_command)
 
     demo = verbs.add_parser("demo", help="simulate a harbor scenario, estimate, report")
     demo.add_argument("--scenario", default="thesis-moving-ship")

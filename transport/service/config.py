@@ -96,6 +96,42 @@ class Ros2Config(StrictModel):
     frames: dict[str, str] = Field(default_factory=dict)
 
 
+MavlinkInputMessage = Literal[
+    "HIGHRES_IMU",
+    "SCALED_IMU",
+    "ATTITUDE",
+    "ATTITUDE_QUATERNION",
+    "GPS_RAW_INT",
+    "GPS_INPUT",
+    "SYSTEM_TIME",
+]
+
+
+class MavlinkConfig(StrictModel):
+    """`slam bridge mavlink` (transport.mavlink, docs/mavlink.md): who the bridge is on the
+    autopilot's link and what it sends back."""
+
+    # The companion's ids: the autopilot's system, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY.
+    system_id: int = Field(1, ge=1, le=255)
+    component_id: int = Field(197, ge=1, le=255)
+    odometry_rate: float = Field(10.0, gt=0, le=200)  # Hz of ODOMETRY (at most the pose rate)
+    obstacle_rate: float = Field(2.0, gt=0, le=50)  # Hz of the OBSTACLE_DISTANCE_3D sweep
+    obstacles: int = Field(20, ge=1, le=200)  # nearest mapped and live obstacles per sweep
+    min_distance: float = Field(0.5, ge=0)  # m, the range the autopilot is told to trust
+    max_distance: float = Field(200.0, gt=0)  # m
+    uere: float = Field(3.0, gt=0)  # m, for a GPS message with HDOP but no accuracy
+    # Asked of the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL) once it is heard, Hz by message:
+    # what the estimator needs; ArduPilot's own stream defaults are a few Hz at most.
+    message_rates: dict[MavlinkInputMessage, float] = Field(
+        default_factory=lambda: {
+            "HIGHRES_IMU": 50.0,
+            "ATTITUDE_QUATERNION": 10.0,
+            "GPS_RAW_INT": 5.0,
+            "SYSTEM_TIME": 1.0,
+        }
+    )
+
+
 class ServiceConfig(SlamConfig):
     """Everything one vessel's daemon or replay needs: the estimator's sections and the
     service's."""
@@ -103,6 +139,7 @@ class ServiceConfig(SlamConfig):
     zenoh: ZenohConfig = ZenohConfig()
     daemon: DaemonConfig = DaemonConfig()
     ros2: Ros2Config = Ros2Config()
+    mavlink: MavlinkConfig = MavlinkConfig()
 
     @model_validator(mode="after")
     def _target_lists_have_detectors(self) -> ServiceConfig:

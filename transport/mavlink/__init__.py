@@ -1,0 +1,2 @@
+"""MAVLink (pymavlink): the autopilot's own sensors in, the map's pose and obstacles out, and its
+telemetry logs imported as recordings. docs/mavlink.md."""
