@@ -37,6 +37,7 @@ MAV_STATE_ACTIVE = 4
 TIMESYNC_INTERVAL = 1.0  # s between TIMESYNC requests while no SYSTEM_TIME has come
 LIVE_OBSTACLE_IDS = 32767  # a live detection not yet mapped: counted down from here
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
+RATE_SLACK = 0.8  # of a period: ODOMETRY may leave this early
 MESSAGE_IDS = {
     "HIGHRES_IMU": 105,
     "SCALED_IMU": 26,
@@ -185,7 +186,9 @@ class MavlinkBridge:
         if last is not None and pose.keyframe < last.keyframe:
             self._resets += 1  # the estimator started again: the autopilot must re-anchor
         self._last_pose = pose
-        if now - self._clocks.odometry < 1.0 / self.config.mavlink.odometry_rate:
+        # The rate with slack: poses come at the same rate with jitter, and one a little early
+        # would otherwise wait a whole period.
+        if now - self._clocks.odometry < RATE_SLACK / self.config.mavlink.odometry_rate:
             return
         self._clocks.odometry = now
         fields = odometry_fields(pose, self._autopilot_usec(pose.stamp), self._resets)
