@@ -11,11 +11,12 @@ from scipy.spatial.transform import Rotation
 from frontends.sim.simulator import Simulator
 from slam.errors import SlamError
 from slam.measurements import Attitude, GpsFix, ImuSample
+from tests.dataflash import write_bin
 from tests.factories import scenario, vessel
 from transport.mavlink.autopilot import boot_origin_of, encode, encoder, mission, write_tlog
 from transport.mavlink.frames import enu_flu_from_ned_frd, ned_frd_from_enu_flu
 from transport.mavlink.inbound import MavlinkInput
-from transport.mavlink.outbound import obstacle_fields, odometry_fields
+from transport.mavlink.outbound import obstacle_fields, obstacle_sectors, odometry_fields
 from transport.tools.mavlink_import import import_mavlink_log
 from transport.tools.replay import run_recording
 from transport.wire.recording import write_measurements
@@ -29,15 +30,15 @@ def _wire(mav, message):
 
 @pytest.fixture(scope="module")
 def short_mission():
-    """40 s of the test legs with the rates a companion link carries: IMU 50 Hz, AHRS 10 Hz,
-    RTK GPS 5 Hz."""
+    """45 s of the test legs with the rates a companion link carries: IMU 50 Hz, AHRS 10 Hz,
+    RTK GPS 5 Hz with its speed and course (DataFlash logs always carry them)."""
     legs = scenario().legs[:2]
     run = Simulator(
         scenario(
             legs=legs,
             imu={"rate": 50.0},
             attitude={"rate": 10.0},
-            gps={"rate": 5.0, "grade": "rtk"},
+            gps={"rate": 5.0, "grade": "rtk", "velocity_sigma": 0.05},
         ),
         vessel(),
     ).run()
@@ -136,6 +137,24 @@ def test_obstacles_become_body_frd_offsets_nearest_first():
     assert np.allclose([fields[1]["x"], fields[1]["y"], fields[1]["z"]], [30, 0, 0], atol=1e-9)
 
 
+def test_obstacles_fill_the_sectors_their_extent_covers():
+    pose = _pose([0.0, 0.0, 0.0], 90.0, [0.0, 0.0, 0.0])  # heading north
+    entries = [
+        {"id": 4, "position": [0.0, 30.0, 0.0], "extent": [10.0, 2.0, 1.0]},  # dead ahead
+        {"id": 7, "position": [10.0, 0.0, 0.0]},  # abeam to starboard: bearing 90
+    ]
+    fields = obstacle_sectors(pose, entries, 0, min_distance=0.5, max_distance=200.0)
+    distances = fields["distances"]
+    assert len(distances) == 72 and fields["increment_f"] == 5.0 and fields["frame"] == 12
+    # Sector i is centred on 5i deg. 5 m of half-extent at 30 m spans atan(5/30) = 9.5 deg each
+    # side of the bow: sectors 70-72 and 0-2, at 30 - 5 m.
+    assert [distances[i] for i in (70, 71, 0, 1, 2)] == [2500] * 5
+    assert distances[18] == 1000  # 90 deg / 5 deg
+    assert distances[3] == distances[69] == distances[36] == 20001  # max + 1 cm: nothing there
+    mav = encoder()
+    assert list(_wire(mav, mav.obstacle_distance_encode(**fields)).distances) == distances
+
+
 def test_a_telemetry_log_imports_and_replays_to_the_same_trajectory(short_mission, tmp_path):
     run = short_mission
     tlog = tmp_path / "mission.tlog"
@@ -155,6 +174,25 @@ def test_a_telemetry_log_imports_and_replays_to_the_same_trajectory(short_missio
     assert max(gaps) < 0.01  # the wire's 1e-7 deg and float32 IMU cost well under 1 cm
 
 
+def test_a_dataflash_log_imports_and_replays_to_the_same_trajectory(short_mission, tmp_path):
+    run = short_mission
+    log = tmp_path / "00000042.BIN"
+    write_bin(log, run.measurements, boot_origin_of(run.measurements))
+    recording = tmp_path / "from_bin.jsonl"
+    counts = import_mavlink_log(log, recording, vessel())
+    assert counts["time_base"] == "gps_time" and counts["written"] == len(run.measurements)
+    direct = tmp_path / "direct.jsonl"
+    write_measurements(direct, "nautilus", run.measurements)
+    a = run_recording(recording, vessel()).estimator
+    b = run_recording(direct, vessel()).estimator
+    # Heights above sea level, attitude in centidegrees: compared where both keyframed.
+    served = {round(t, 6): p.translation() for t, p in a.trajectory()}
+    common = [(t, p.translation()) for t, p in b.trajectory() if round(t, 6) in served]
+    assert len(common) > 0.8 * b.num_keyframes > 20
+    gaps = [np.linalg.norm(served[round(t, 6)] - p) for t, p in common]
+    assert max(gaps) < 0.02
+
+
 def test_a_malformed_log_is_a_clear_error(tmp_path):
     torn = tmp_path / "torn.tlog"
     torn.write_bytes(bytes(range(256)) * 40)
@@ -162,3 +200,6 @@ def test_a_malformed_log_is_a_clear_error(tmp_path):
         import_mavlink_log(torn, tmp_path / "out.jsonl", vessel())
     with pytest.raises(SlamError, match="not a MAVLink telemetry log"):
         import_mavlink_log(Path(tmp_path / "flight.csv"), tmp_path / "out.jsonl", vessel())
+    (tmp_path / "empty.bin").write_bytes(b"\xa3\x95\x80" + bytes(86))
+    with pytest.raises(SlamError, match="no GPS record"):
+        import_mavlink_log(tmp_path / "empty.bin", tmp_path / "out.jsonl", vessel())

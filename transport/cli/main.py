@@ -65,8 +65,8 @@ def _replay_command(args: argparse.Namespace) -> None:
 
 def _import_command(args: argparse.Namespace) -> None:
     source = Path(args.bag)
-    if source.suffix.lower() == ".tlog":
-        from transport.tools.mavlink_import import import_mavlink_log  # pymavlink: only here
+    if source.suffix.lower() in (".tlog", ".bin"):
+        from transport.tools.mavlink_import import import_mavlink_log  # pymavlink: here only
 
         counts = import_mavlink_log(source, Path(args.out), load_vessel(args.config or "nautilus"))
     elif args.config is None:
@@ -238,15 +238,15 @@ def _add_offline_parsers(verbs) -> None:
 
     bag = verbs.add_parser(
         "import",
-        help="a ROS bag (rosbag2 sqlite3 or MCAP, ROS 1; by [ros2] topics) or a MAVLink .tlog "
-        "-> a recording",
+        help="a ROS bag (rosbag2 sqlite3 or MCAP, ROS 1; by [ros2] topics), a MAVLink .tlog or "
+        "an ArduPilot DataFlash .bin -> a recording",
     )
-    bag.add_argument("bag", help="a rosbag2 folder, a ROS 1 .bag file, or a MAVLink .tlog")
+    bag.add_argument("bag", help="a rosbag2 folder, a ROS 1 .bag, a MAVLink .tlog or a .bin log")
     bag.add_argument("--out", required=True, help="the recording to write (.jsonl)")
     bag.add_argument(
         "--config",
-        help="vessel config: a bag's needs the [ros2] topic map; a tlog's gives the frames "
-        "(default nautilus)",
+        help="vessel config: a bag's needs the [ros2] topic map; an autopilot log's gives the "
+        "frames (default nautilus)",
     )
     bag.set_defaults(run=_import_command)
 

@@ -232,11 +232,15 @@ class MavlinkInput:
         ]
 
     def _sigmas(self, fix_type: int, horizontal: float, vertical: float, hdop) -> np.ndarray:
-        """1-sigma east, north, up (m): the receiver's accuracy, else HDOP x UERE (vertical
-        1.5 x), else the fix type's typical accuracy."""
-        if horizontal > 0:
-            return np.array([horizontal, horizontal, vertical if vertical > 0 else 2 * horizontal])
-        if hdop:
-            return np.array([hdop * self.uere] * 2 + [1.5 * hdop * self.uere])
-        typical = FIX_TYPE_SIGMA[FIX_TYPES[fix_type]]
-        return np.array([typical, typical, 1.5 * typical])
+        return fix_sigmas(fix_type, horizontal, vertical, hdop, self.uere)
+
+
+def fix_sigmas(fix_type: int, horizontal: float, vertical: float, hdop, uere: float) -> np.ndarray:
+    """1-sigma east, north, up (m) of a fix of MAVLink `fix_type`: the receiver's accuracy, else
+    HDOP x UERE (vertical 1.5 x), else the fix type's typical accuracy."""
+    if horizontal > 0:
+        return np.array([horizontal, horizontal, vertical if vertical > 0 else 2 * horizontal])
+    if hdop:
+        return np.array([hdop * uere] * 2 + [1.5 * hdop * uere])
+    typical = FIX_TYPE_SIGMA[FIX_TYPES[fix_type]]
+    return np.array([typical, typical, 1.5 * typical])

@@ -9,6 +9,9 @@
 - OBSTACLE_DISTANCE_3D, as ArduPilot's MAVLink proximity backend (PRX1_TYPE = 2) reads it: one
   message per obstacle, its centre in MAV_FRAME_BODY_FRD (m), its id stable across sweeps (a
   landmark's id; 32768 + MMSI mod 32767 for a station only AIS knows).
+- OBSTACLE_DISTANCE, for autopilots without it (PX4's collision prevention): 72 sectors of 5 deg
+  clockwise from the bow, the nearest obstacle's distance in each (cm), an obstacle spanning
+  the sectors its extent covers.
 """
 
 from __future__ import annotations
@@ -87,16 +90,11 @@ def obstacle_fields(
 ) -> list[dict]:
     """OBSTACLE_DISTANCE_3D fields for the `most` nearest of `entries` (map-frame obstacles of
     `asv.obstacles/1`) within `max_distance` of the vessel at `pose`, in its body FRD frame."""
-    rotation = _rotation(pose)
-    relative = [
-        (entry, rotation.inv().apply(np.asarray(entry["position"]) - np.asarray(pose.position)))
-        for entry in entries
-    ]
+    relative = _body_offsets(pose, entries)
     relative = [(e, offset) for e, offset in relative if np.linalg.norm(offset) <= max_distance]
     relative.sort(key=lambda pair: float(np.linalg.norm(pair[1])))
     fields = []
-    for entry, offset in relative[:most]:
-        x, y, z = frd_from_flu(offset)
+    for entry, (x, y, z) in relative[:most]:
         fields.append(
             {
                 "time_boot_ms": time_boot_ms,
@@ -111,3 +109,55 @@ def obstacle_fields(
             }
         )
     return fields
+
+
+def _body_offsets(pose: PoseMsg, entries: list[dict]) -> list[tuple[dict, np.ndarray]]:
+    """Each entry's centre relative to the vessel, in its body FRD frame."""
+    rotation, here = _rotation(pose), np.asarray(pose.position)
+    return [
+        (entry, frd_from_flu(rotation.inv().apply(np.asarray(entry["position"]) - here)))
+        for entry in entries
+    ]
+
+
+def obstacle_sectors(
+    pose: PoseMsg,
+    entries: list[dict],
+    time_usec: int,
+    min_distance: float,
+    max_distance: float,
+    sectors: int = 72,
+) -> dict:
+    """OBSTACLE_DISTANCE fields (for autopilots without OBSTACLE_DISTANCE_3D): the nearest
+    obstacle in each of `sectors` equal sectors clockwise from the bow (MAV_FRAME_BODY_FRD; the
+    first centred on it),
+    in cm; an obstacle spans the sectors its horizontal extent covers; max_distance + 1 cm:
+    nothing there."""
+    width = 360.0 / sectors
+    nearest = np.full(sectors, np.inf)
+    for entry, offset in _body_offsets(pose, entries):
+        distance = float(np.hypot(offset[0], offset[1]))
+        extent = entry.get("extent")
+        radius = 0.5 * max(extent[:2]) if extent else 0.0
+        reach = max(distance - radius, 0.0)
+        if reach > max_distance:
+            continue
+        bearing = math.degrees(math.atan2(offset[1], offset[0])) % 360.0  # clockwise from bow
+        half = math.degrees(math.atan2(radius, max(distance, 1e-6)))
+        # Element i is the sector centred on i x width (MAVLink: angle_offset + i x increment).
+        first, last = round((bearing - half) / width), round((bearing + half) / width)
+        for sector in range(first, last + 1):
+            nearest[sector % sectors] = min(nearest[sector % sectors], max(reach, min_distance))
+    no_obstacle = round(max_distance * 100) + 1
+    distances = [no_obstacle if np.isinf(d) else round(d * 100) for d in nearest]
+    return {
+        "time_usec": time_usec,
+        "sensor_type": MAV_DISTANCE_SENSOR_UNKNOWN,
+        "distances": distances,
+        "increment": round(width),
+        "min_distance": round(min_distance * 100),
+        "max_distance": round(max_distance * 100),
+        "increment_f": width,
+        "angle_offset": 0.0,
+        "frame": MAV_FRAME_BODY_FRD,
+    }

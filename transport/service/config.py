@@ -117,6 +117,8 @@ class MavlinkConfig(StrictModel):
     odometry_rate: float = Field(10.0, gt=0, le=200)  # Hz of ODOMETRY (at most the pose rate)
     obstacle_rate: float = Field(2.0, gt=0, le=50)  # Hz of the OBSTACLE_DISTANCE_3D sweep
     obstacles: int = Field(20, ge=1, le=200)  # nearest mapped and live obstacles per sweep
+    # OBSTACLE_DISTANCE_3D per obstacle (ArduPilot), OBSTACLE_DISTANCE sectors (PX4), or both.
+    obstacle_messages: Literal["3d", "sectors", "both"] = "3d"
     min_distance: float = Field(0.5, ge=0)  # m, the range the autopilot is told to trust
     max_distance: float = Field(200.0, gt=0)  # m
     uere: float = Field(3.0, gt=0)  # m, for a GPS message with HDOP but no accuracy

@@ -1,9 +1,13 @@
-"""`slam import LOG.tlog --out recording.jsonl`: a MAVLink telemetry log (a ground station's
-or companion's .tlog: each packet with its receive time) as a recording, converted as the bridge
-converts the live link (transport.mavlink.inbound), so `slam replay` runs on it.
+"""`slam import LOG.tlog|LOG.bin --out recording.jsonl`: an autopilot's log as a recording, so
+`slam replay` runs on it.
 
-The time base comes from the log's first SYSTEM_TIME with a Unix time (read ahead), else from
-the receive time of the first boot-stamped message (the link's latency off, a constant).
+- A MAVLink telemetry log (.tlog: a ground station's or companion's, each packet after its
+  receive time) is converted as the bridge converts the live link (transport.mavlink.inbound).
+  The time base is the log's first SYSTEM_TIME with a Unix time (read ahead), else the receive
+  time of the first boot-stamped message (the link's latency off, a constant).
+- An ArduPilot DataFlash log (.bin: the autopilot's own SD-card log) gives GPS (with GPA's
+  accuracies), IMU (the first instance) and ATT. Each GPS record carries its GPS week and ms: the
+  fix's own time, and the offset of the log's microseconds since boot (`TimeUS`) for the rest.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import logging
 from pathlib import Path
 
 from slam.errors import SlamError
+from transport.mavlink.dataflash import DataflashInput, gps_time
 from transport.mavlink.inbound import MavlinkInput
 from transport.mavlink.link import open_link
 from transport.service.config import ServiceConfig
@@ -49,11 +54,15 @@ def _boot_offset(path: Path) -> tuple[float, str] | None:
 
 
 def import_mavlink_log(path: Path, out: Path, config: ServiceConfig) -> dict:
-    """Write what `path` (a .tlog) holds of GPS, IMU and attitude as the recording `out`."""
-    if path.suffix.lower() != ".tlog":
-        raise SlamError(f"{path}: not a MAVLink telemetry log (.tlog)")
+    """Write what `path` (a .tlog or a DataFlash .bin) holds of GPS, IMU and attitude as the
+    recording `out`."""
+    kind = path.suffix.lower()
+    if kind not in (".tlog", ".bin"):
+        raise SlamError(f"{path}: not a MAVLink telemetry log (.tlog) or DataFlash log (.bin)")
     if not path.is_file():
         raise SlamError(f"{path}: no such file")
+    if kind == ".bin":
+        return _import_dataflash(path, out, config)
     converter = MavlinkInput(config, uere=config.mavlink.uere)
     offset = _boot_offset(path)
     if offset is not None:
@@ -79,3 +88,27 @@ def import_mavlink_log(path: Path, out: Path, config: ServiceConfig) -> dict:
     if not written:
         raise SlamError(f"{path}: no GPS, IMU or attitude message ({dict(converter.counts)})")
     return {"written": written, "time_base": offset[1] if offset else None, **converter.counts}
+
+
+def _import_dataflash(path: Path, out: Path, config: ServiceConfig) -> dict:
+    converter = DataflashInput(config)
+    offset = None
+    for record in _messages(path):  # read ahead: the first GPS time gives the boot offset
+        if record.get_type() == "GPS" and record.GWk > 0:
+            offset = gps_time(record.GWk, record.GMS) - record.TimeUS / 1e6
+            break
+    if offset is None:
+        raise SlamError(f"{path}: no GPS record with a GPS time: the log has no time base")
+    converter.offset = offset
+    written = 0
+    with RecordingWriter(out, config.vessel.name) as writer:
+        for record in _messages(path):
+            for measurement in converter.feed(record):
+                writer.write(from_measurement(measurement), received=measurement.stamp)
+                written += 1
+        for measurement in converter.flush():
+            writer.write(from_measurement(measurement), received=measurement.stamp)
+            written += 1
+    if not written:
+        raise SlamError(f"{path}: no GPS, IMU or attitude record ({dict(converter.counts)})")
+    return {"written": written, "time_base": "gps_time", **converter.counts}
