@@ -258,7 +258,7 @@ class LiveMap:
         self._snapshot = snapshot
         self.landmarks.landmarks = snapshot.landmarks
         if snapshot.ais is not None:
-            self.ais_targets.targets.update(snapshot.ais.targets)
+            self.ais_targets.merge(snapshot.ais.targets, self.newest_stamp)
             self.identities.of_landmark = dict(snapshot.ais.of_landmark)
             self.identities.suspect = set(snapshot.ais.suspect)
         if snapshot.datum is not None and (

@@ -73,6 +73,18 @@ def test_a_late_report_of_an_older_fix_does_not_move_the_station_back():
     assert np.allclose(placed.antenna[:2], [20, 0], atol=1e-6)
 
 
+def test_stations_long_unheard_are_forgotten():
+    targets = AisTargets(SlamConfig())
+    timeout = SlamConfig().ais.target_timeout
+    for mmsi in range(1, 201):  # a port's worth, each heard once, a second apart
+        targets.take(_position_report(stamp=T0 + mmsi, mmsi=mmsi))
+    late = T0 + 200 + 2 * timeout
+    for mmsi in range(1001, 1201):  # as many again, much later
+        targets.take(AisReport(stamp=late + mmsi, mmsi=mmsi, message_type=5, name="LATER"))
+    assert len(targets.targets) <= 250 and all(mmsi > 1000 for mmsi in list(targets.targets)[-50:])
+    assert 1200 in targets.targets  # heard (static data only) and kept
+
+
 def test_the_estimator_refuses_its_own_mmsi_and_a_position_report_without_one():
     config = vessel().model_copy(deep=True)
     config.ais.own_mmsi = 244000009

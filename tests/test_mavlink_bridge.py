@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -81,6 +82,7 @@ def test_an_autopilot_over_mavlink_drives_the_daemon_as_the_json_path_does(tmp_p
             live = daemon.client.map(trajectory=True, timeout=30)
             pose = daemon.client.pose()
             obstacles = daemon.client.query("obstacles", "radius=200")
+            queried = time.monotonic()
 
             def odometry_of_pose():
                 for _, message in reversed(autopilot.received):
@@ -89,7 +91,7 @@ def test_an_autopilot_over_mavlink_drives_the_daemon_as_the_json_path_does(tmp_p
                 return None
 
             odometry = wait_until(odometry_of_pose, 10, "ODOMETRY of the final pose")
-            sweep = wait_until(lambda: _last_sweep(autopilot), 10, "an obstacle sweep")
+            sweep = wait_until(lambda: _sweep_after(autopilot, queried), 10, "an obstacle sweep")
         finally:
             stop.set()
             streaming.join(5)
@@ -136,9 +138,14 @@ def test_an_autopilot_over_mavlink_drives_the_daemon_as_the_json_path_does(tmp_p
     assert any(isinstance(m, FeatureArray) for m in run.measurements)
 
 
-def _last_sweep(autopilot: StandInAutopilot):
-    """The OBSTACLE_DISTANCE_3D messages of the newest sweep (those with its time_boot_ms)."""
-    sweep = [m for _, m in autopilot.received if m.get_type() == "OBSTACLE_DISTANCE_3D"]
+def _sweep_after(autopilot: StandInAutopilot, queried: float):
+    """The OBSTACLE_DISTANCE_3D messages of a sweep whose query began after ours (received a
+    whole sweep period after it: the map no longer changes by then, all input processed)."""
+    period = 1.0 / vessel().mavlink.obstacle_rate
+    sweep = [
+        m for at, m in autopilot.received
+        if m.get_type() == "OBSTACLE_DISTANCE_3D" and at > queried + period
+    ]  # fmt: skip
     if not sweep:
         return None
     newest = sweep[-1].time_boot_ms

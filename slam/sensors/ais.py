@@ -37,6 +37,8 @@ AID_TYPE = 21
 REPORT_TYPES = POSITION_TYPES | STATIC_TYPES | {AID_TYPE}
 CLASS_B_TYPES = frozenset({18, 19, 24})
 OWN_SHIP = "own_ship"
+STATIC_FIELDS = ("name", "callsign", "ship_type", "to_bow_m", "to_stern_m", "to_port_m",
+                 "to_starboard_m")  # fmt: skip
 _UNASSIGNABLE = 1e12
 AT_REST_STATUS = frozenset({1, 5})  # navigation status: at anchor, moored
 MAX_FIX_AHEAD = 2.0  # s a station's fix may seem to follow its reception (the two clocks)
@@ -113,6 +115,7 @@ class AisTarget:
     position: AisReport | None = None
     static: dict = field(default_factory=dict)  # name, callsign, ship_type, to_*_m
     reports: int = 0
+    heard: float = -math.inf  # the newest report's reception, s since epoch
 
     @property
     def is_aid(self) -> bool:
@@ -120,11 +123,10 @@ class AisTarget:
 
     def take(self, report: AisReport) -> None:
         self.reports += 1
-        for name in ("name", "callsign", "ship_type", "to_bow_m", "to_stern_m", "to_port_m"):
+        self.heard = max(self.heard, report.stamp)
+        for name in STATIC_FIELDS:
             if getattr(report, name) is not None:
                 self.static[name] = getattr(report, name)
-        if report.to_starboard_m is not None:
-            self.static["to_starboard_m"] = report.to_starboard_m
         newer = self.position is None or report.fixed_at >= self.position.fixed_at
         if report.has_position and newer:  # a late report of an older fix changes nothing
             self.position = report
@@ -167,9 +169,27 @@ class AisTargets:
         self.config = config.ais
         self.targets: dict[int, AisTarget] = {}
         self._antennas: dict[int, tuple] = {}  # MMSI -> (report, local frame, antenna in map)
+        self._pruned_at = 64  # stations after the last pruning (at least)
 
     def take(self, report: AisReport) -> None:
         self.targets.setdefault(report.mmsi, AisTarget(report.mmsi)).take(report)
+        self._bound(report.stamp)
+
+    def merge(self, targets: dict[int, AisTarget], stamp: float) -> None:
+        """Stations as another holder of them has them now (the live map's copy)."""
+        self.targets.update(targets)
+        self._bound(stamp)
+
+    def _bound(self, stamp: float) -> None:
+        """Forget the stations unheard for twice the timeout, whenever the table has doubled
+        since the last time (amortized: a day in a port hears thousands)."""
+        if len(self.targets) <= 2 * self._pruned_at:
+            return
+        horizon = stamp - 2 * self.config.target_timeout
+        for mmsi in [m for m, target in self.targets.items() if target.heard < horizon]:
+            del self.targets[mmsi]
+            self._antennas.pop(mmsi, None)
+        self._pruned_at = max(len(self.targets), 64)
 
     def placed(self, local_frame: LocalFrame, stamp: float) -> list[PlacedTarget]:
         """Each station with a position not older than the timeout at `stamp`, at `stamp` (a
