@@ -167,6 +167,11 @@ class AisConfig(StrictModel):
     # the sensors do not confirm: flagged `position_suspect`, never moved onto a vessel.
     verification_range: float = Field(150.0, gt=0)
     verification_time: float = Field(10.0, ge=0)
+    # Aids to navigation (type 21): the mapped classes one may be, and how well its charted
+    # position is known (m: a buoy swings on its chain). A matched aid's position becomes a prior
+    # on its landmark, so a charted buoy corrects the map and the pose through it.
+    charted_classes: list[str] = Field(default_factory=lambda: ["buoy"])
+    aid_position_sigma: float = Field(3.0, gt=0)
     # A station unheard for longer drops out of the map (s). Class A at anchor reports every
     # 3 min, class B at rest every 3 min; twice that.
     target_timeout: float = Field(360.0, gt=0)

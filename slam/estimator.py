@@ -33,7 +33,13 @@ from slam.placement import LiveDetection, MotionState, PoseEstimate, Propagation
 from slam.reorder import ReorderBuffer, known
 from slam.sensors import KINDS, kind_of
 from slam.sensors import base as sensor_base
-from slam.sensors.ais import AisIdentities, AisReport, AisTargets, vessel_estimates
+from slam.sensors.ais import (
+    AisIdentities,
+    AisReport,
+    AisTargets,
+    mark_estimates,
+    vessel_estimates,
+)
 from slam.sensors.base import Georeference, Interval, Keyframe, Sensor, Startup
 from slam.sensors.features import FeatureSensor
 from slam.sensors.imu import ImuSensor
@@ -156,11 +162,22 @@ class Estimator:
             return
         self._identified = self.now
         latest = self.latest()
-        vessels = vessel_estimates(self.landmarks, self.mapped_landmarks(), self.now, self.config)
+        mapped = self.mapped_landmarks()
+        vessels = vessel_estimates(self.landmarks, mapped, self.now, self.config)
+        marks = mark_estimates(self.landmarks, mapped, self.config)
         targets = self.ais_targets.placed(frame, self.now)
-        self.identities.update(
-            targets, vessels, None if latest is None else latest.position, self.now
-        )
+        own = None if latest is None else latest.position
+        self.identities.update(targets, vessels, marks, own, self.now)
+        self._chart(targets)
+
+    def _chart(self, targets) -> None:
+        """An aid to navigation matched to a mapped landmark: its charted position a prior on
+        it, once (the next update adds it)."""
+        aids = {t.mmsi: t for t in targets if t.target.is_aid}
+        for lid, mmsi in self.identities.of_landmark.items():
+            landmark = self.landmarks.landmarks.get(lid)
+            if mmsi in aids and landmark is not None and landmark.charted is None:
+                self._features.chart(landmark, mmsi, aids[mmsi].position)
 
     # ------------------------------------------------------------------ what sensors use
 

@@ -74,6 +74,7 @@ class Landmark:
     became_moving: float | None = None
     extent: np.ndarray | None = None
     sources: set = field(default_factory=set)  # the detectors that saw it
+    charted: int | None = None  # the MMSI of the aid to navigation whose position is its prior
 
     def tentative_estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Information-weighted mean of the observations so far."""

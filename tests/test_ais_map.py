@@ -9,15 +9,16 @@ import pickle
 import numpy as np
 import pytest
 
+from frontends.sim.scenario import AisSim, AisTransponder, Scenario, WorldObject
 from frontends.sim.scoring import identity_samples
 from frontends.sim.simulator import Simulator
-from slam.config import SlamConfig
+from slam.config import DatumConfig, SlamConfig
 from slam.estimator import Estimator
 from slam.geodesy import Datum, LocalFrame
 from slam.live import MOVED, LiveMap, MapSender, snapshot_of
 from slam.measurements import FeatureArray
 from slam.sensors.ais import OWN_SHIP, AisReport, AisTargets
-from tests.factories import vessel
+from tests.factories import errors, estimate, gps_lost_at, scenario, simulate, vessel
 from transport.service.views import map_snapshot, obstacles
 from transport.tools.simulate import load_scenario
 
@@ -151,3 +152,42 @@ def test_the_wrong_transmitter_is_flagged_and_the_unseen_ship_is_an_obstacle(har
     for a, b in zip(served, reply["obstacles"], strict=True):
         assert np.allclose(a["position"], b["position"], atol=MOVED)  # changes: past 1 cm
     assert map_snapshot(live)["ais_targets"] == map_snapshot(estimator)["ais_targets"]
+
+
+def _charted_buoy_run(with_aid: bool):
+    """GPS lost at 30 s for the rest of the test legs; a buoy first seen after that, charted
+    as an aid to navigation (type 21, its true position) when `with_aid`."""
+    mark = WorldObject(id="mark", object_class="buoy", position=(-30.0, 38.0, 0.3), length=1.5,
+                       width=1.5)  # fmt: skip
+    aid = AisTransponder(object_id="mark", mmsi=992110007, name="WEST MARK", aid_type=24,
+                         position_sigma=0.0)  # fmt: skip
+    base = gps_lost_at(
+        scenario(objects=[mark], detectors=Scenario.model_fields["detectors"].default_factory()),
+        30.0,
+    )
+    if with_aid:
+        base = base.model_copy(update={"ais": AisSim(transponders=[aid])})
+    config = vessel().model_copy(deep=True)
+    config.datum = DatumConfig(latitude_deg=base.datum[0], longitude_deg=base.datum[1])
+    config.ais.aid_position_sigma = 0.5  # a surveyed mark
+    run = simulate(base, config)
+    return run, estimate(run, config)
+
+
+def test_a_charted_aid_to_navigation_corrects_the_map_where_gps_is_lost():
+    run, charted = _charted_buoy_run(with_aid=True)
+    _, alone = _charted_buoy_run(with_aid=False)
+    assert charted.ledger.counts["landmarks_charted"] == 1
+    buoy = [e for e in map_snapshot(charted)["landmarks"] if e["class"] == "buoy"]
+    assert len(buoy) == 1 and buoy[0]["ais"]["mmsi"] == 992110007 and "ais" in buoy[0]["sources"]
+    # While the mark is in the camera's view (heading west past it, 50-80 s) and after.
+    t0 = run.scenario.start_time
+
+    def rms(result, start: float, end: float) -> float:
+        chosen = (result.stamps > t0 + start) & (result.stamps < t0 + end)
+        return float(np.sqrt(np.mean(np.sum(result.position[chosen, :2] ** 2, axis=1))))
+
+    charted_errors, alone_errors = errors(charted, run), errors(alone, run)
+    # Measured: 0.26 m against 1.63 m in view; 0.32 against 1.14 m before it (smoothed).
+    assert rms(charted_errors, 50, 80) < 0.5 * rms(alone_errors, 50, 80)
+    assert rms(charted_errors, 30, 120) < rms(alone_errors, 30, 120)

@@ -24,7 +24,8 @@ def simulate_ais(
     heard = []
     for transponder in scenario.ais.transponders:
         obj = objects[transponder.object_id]
-        heard += _static(scenario, transponder, obj, rng)
+        if transponder.aid_type is None:
+            heard += _static(scenario, transponder, obj, rng)
         heard += _positions(scenario, transponder, obj, local_frame, rng)
     return heard
 
@@ -71,6 +72,14 @@ def _position_report(scenario, transponder, obj, local_frame, rng, t: float):
         for late in scenario.ais.late_reports
         if late.mmsi == transponder.mmsi and abs(late.start - t) < transponder.interval / 2
     )
+    if transponder.aid_type is not None:
+        aid = {"message_type": 21, "aid_type": transponder.aid_type, "name": transponder.name}
+        report = AisReport(
+            stamp=fixed + delay, fix_stamp=fixed, mmsi=transponder.mmsi, latitude_deg=lat,
+            longitude_deg=lon, position_accuracy_high=True, virtual_aid=False,
+            off_position=False, **aid,
+        )  # fmt: skip
+        return report.stamp, report
     report = AisReport(
         stamp=fixed + delay,
         fix_stamp=fixed,

@@ -156,6 +156,9 @@ class AisTransponder(StrictModel):
     position_sigma: float = Field(2.0, ge=0)  # m per horizontal axis
     position_offset: Vector3 = (0.0, 0.0, 0.0)  # m in map ENU, added to every report
     delay: float = Field(0.5, ge=0)  # s from the fix to its reception
+    # An aid to navigation (type 21, a charted buoy or beacon): its charted position every
+    # `anchored_interval` s (3 min, as AtoN stations report), no motion, no static data.
+    aid_type: int | None = Field(None, ge=1, le=31)  # e.g. 22: cardinal mark N ... 30: special
 
 
 class LateReport(StrictModel):

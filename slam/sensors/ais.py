@@ -357,11 +357,15 @@ class AisIdentities:
         self,
         targets: list[PlacedTarget],
         vessels: list[VesselEstimate],
+        marks: list[VesselEstimate],
         own_position: np.ndarray | None,
         stamp: float,
     ) -> None:
+        """`vessels`: the map's vessels; `marks`: its static landmarks an aid to navigation may
+        be (`ais.charted_classes`)."""
         stations = [t for t in targets if not t.target.is_aid]
-        self.of_landmark = self._match(stations, vessels)
+        aids = [t for t in targets if t.target.is_aid and _physical(t.target.position)]
+        self.of_landmark = self._match(stations, vessels) | self._match(aids, marks)
         matched = set(self.of_landmark.values())
         for target in stations:
             self._verify(target, target.mmsi in matched, own_position, stamp)
@@ -426,14 +430,35 @@ class AisIdentities:
             self.suspect.add(mmsi)
 
 
+def _physical(report: AisReport) -> bool:
+    """An aid that is there (not virtual) and on station (not reporting itself off it)."""
+    return not report.virtual_aid and not report.off_position
+
+
 def vessel_estimates(
     book: LandmarkBook, mapped: dict[int, tuple[np.ndarray, np.ndarray]], stamp: float, config
 ) -> list[VesselEstimate]:
     """The map's vessels at `stamp`: moving tracks predicted to it, moored ones where mapped."""
+    return _estimates(book, mapped, stamp, config, lambda name: name.startswith("vessel"))
+
+
+def mark_estimates(
+    book: LandmarkBook, mapped: dict[int, tuple[np.ndarray, np.ndarray]], config
+) -> list[VesselEstimate]:
+    """The map's static landmarks of the classes an aid to navigation may be (buoys)."""
+    classes, still = set(config.ais.charted_classes), np.diag([config.ais.speed_sigma**2] * 2 + [0])
+    return [
+        VesselEstimate(landmark.id, *mapped[landmark.id], np.zeros(3), still)
+        for landmark in book.live(STATIC)
+        if landmark.object_class in classes and landmark.id in mapped
+    ]
+
+
+def _estimates(book, mapped, stamp: float, config, wanted) -> list[VesselEstimate]:
     still = np.diag([config.ais.speed_sigma**2] * 2 + [0.0])
     vessels = []
     for landmark in book.live():
-        if not landmark.object_class.startswith("vessel"):
+        if not wanted(landmark.object_class):
             continue
         if landmark.state == MOVING:
             state, covariance = book.track_at(landmark, stamp)

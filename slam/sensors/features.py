@@ -189,6 +189,8 @@ class FeatureSensor(Sensor):
         )
         self._pending: list[tuple[Landmark, Observation, bool]] = []
         self._merges: list[tuple[Landmark, Landmark]] = []  # (kept, dropped), for the next keyframe
+        self._charts: list[tuple[Landmark, np.ndarray]] = []  # charted priors, for the next one
+        self._charting: list[Landmark] = []  # those the update under way carries
         # landmark id -> (update, factor count, marginal): for association, and for queries
         self._marginals: dict[int, tuple[int, int, np.ndarray]] = {}
         self._query_marginals: dict[int, tuple[int, int, np.ndarray]] = {}
@@ -365,8 +367,33 @@ class FeatureSensor(Sensor):
             log.info("landmark %d merged into %d: one object", dropped.id, kept.id)
         self._merges = []
 
+    def chart(self, landmark: Landmark, mmsi: int, position: np.ndarray) -> None:
+        """An aid to navigation's charted position for `landmark`: a prior at the next update."""
+        landmark.charted = mmsi
+        self._charts.append((landmark, np.array(position)))
+
+    def _add_charts(self, keyframe: Keyframe, context: Context) -> None:
+        """Each charted position a horizontal prior on its landmark (its height left free),
+        robust: one wrong match must not drag the map."""
+        sigma = self.config.ais.aid_position_sigma
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(self.config.landmarks.robust_kernel_width),
+            gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma, sigma, FREE_SIGMA])),
+        )
+        for landmark, position in self._charts:
+            if landmark.id not in self.book.landmarks or landmark.state != STATIC:
+                continue
+            self._charting.append(landmark)
+            self._slots.append((keyframe.factors.size(), landmark, keyframe.index))
+            keyframe.factors.add(gtsam.PriorFactorPoint3(L(landmark.id), position, noise))
+            context.ledger.counts["landmarks_charted"] += 1
+            log.info("landmark %d is aid to navigation %d: its charted position", landmark.id,
+                     landmark.charted)  # fmt: skip
+        self._charts = []
+
     def keyframe_factors(self, keyframe: Keyframe, context: Context) -> None:
         self._merge_duplicates(keyframe, context)
+        self._add_charts(keyframe, context)
         kernel = gtsam.noiseModel.mEstimator.Huber.Create(self.config.landmarks.robust_kernel_width)
         for landmark, observation, new in self._pending:
             position = keyframe.factors.size()
@@ -386,7 +413,7 @@ class FeatureSensor(Sensor):
             landmark.factor_indices.append(int(indices[position]))
             landmark.keyframes.append(j)
         self._placed = list({lm.id: lm for _, lm, _ in self._slots}.values())
-        self._slots = []
+        self._slots, self._charting = [], []
 
     def _take_fresh_marginals(self) -> None:
         """The marginal of each landmark that took a factor in this update. Just after it the
@@ -403,6 +430,9 @@ class FeatureSensor(Sensor):
 
     def update_failed(self) -> None:
         self._slots, self._placed = [], []
+        for landmark in self._charting:  # its prior went with the update: matched again later
+            landmark.charted = None
+        self._charting = []
 
     def renumbered(self, renumbering: np.ndarray, summary: dict[int, int]) -> None:
         """The graph restarted: each landmark's factors where they are now (the marginalized

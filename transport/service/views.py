@@ -150,8 +150,9 @@ def landmark_entries(
 
 
 def identified(view: MapView, entries: list[dict]) -> list[dict]:
-    """Landmark entries with the sources that saw each (detectors, and `ais` for a vessel an
-    AIS station was matched to) and, for a vessel, who it is by AIS (or `ais: "none"`)."""
+    """Landmark entries with the sources that saw each (detectors, and `ais` when an AIS station
+    was matched to it) and who it is by AIS: a vessel's station (or `ais: "none"`), the aid to
+    navigation a mark is."""
     of_landmark, targets = view.identities.of_landmark, view.ais_targets.targets
     landmarks = view.landmarks.landmarks
     result = []
@@ -159,8 +160,10 @@ def identified(view: MapView, entries: list[dict]) -> list[dict]:
         mmsi = of_landmark.get(entry["id"])
         sources = sorted(landmarks[entry["id"]].sources) + (["ais"] if mmsi else [])
         extra: dict = {"sources": sources}
-        if entry["class"].startswith("vessel"):
-            extra["ais"] = identity(targets[mmsi]) if mmsi in targets else "none"
+        if mmsi in targets:  # a vessel's station, or the aid to navigation a mark is
+            extra["ais"] = identity(targets[mmsi])
+        elif entry["class"].startswith("vessel"):
+            extra["ais"] = "none"
         result.append({**entry, **extra})
     return result
 
