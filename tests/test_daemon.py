@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from tests.daemon_harness import (
     PREFIX,
@@ -175,9 +176,10 @@ def test_bad_payloads_are_diagnosed_and_change_nothing(tmp_path, recording):
             (f"{PREFIX}/sensors/imu", np.random.default_rng(1).bytes(1 << 20), "payload"),
         ]
         for key, payload, _ in bad:
-            pub.session.put(key, payload)
+            # BLOCK: a loaded link must not drop the megabyte (Zenoh's default drops).
+            pub.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
         real = lambda: [d for d in diagnostics if d["key"] != probe]  # noqa: E731
-        wait_until(lambda: len(real()) >= len(bad), 20, "diagnostics")
+        wait_until(lambda: len(real()) >= len(bad), 60, "diagnostics")
         after = daemon.client.map(trajectory=True)
         assert daemon.process.poll() is None
         subscription.undeclare()
