@@ -31,11 +31,11 @@ from enum import Enum
 from pyais.exceptions import AISBaseException
 from pyais.messages import AISSentence, NMEAMessage, NMEASentenceFactory
 
+from frontends.nmea import KNOT
 from slam.sensors.ais import REPORT_TYPES, AisReport
 
 log = logging.getLogger(__name__)
 
-KNOT = 1852.0 / 3600.0  # m/s
 CLOCK_TOLERANCE = 1.0  # s the receive clock may lag the station's GNSS time
 MAX_REPORT_DELAY = 10.0  # s from a report's UTC second to its reception, at most
 _NOT_AVAILABLE = {"lat": 91.0, "lon": 181.0, "course": 360.0, "heading": 511}

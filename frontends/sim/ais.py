@@ -8,11 +8,11 @@ import math
 
 import numpy as np
 
+from frontends.nmea import KNOT
 from frontends.sim.scenario import AisTransponder, Scenario, WorldObject
 from slam.geodesy import LocalFrame
 from slam.sensors.ais import AisReport
 
-KNOT = 1852.0 / 3600.0  # m/s
 _AT_REST = 0.5 * KNOT  # m/s: a station this slow reports at its anchored interval
 
 

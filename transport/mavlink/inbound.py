@@ -22,6 +22,7 @@ import logging
 import math
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,7 +78,7 @@ class MavlinkInput:
 
     config: ServiceConfig
     uere: float = 3.0  # m, for the HDOP fallback
-    clock: callable = time.time
+    clock: Callable[[], float] = time.time
     time_base: TimeBase = field(default_factory=TimeBase)
     counts: Counter = field(default_factory=Counter)
     _timesync_sent: dict[int, float] = field(default_factory=dict)  # ts1 (ns) -> host time
