@@ -134,20 +134,26 @@ class DaemonProcess:
         family, index = [self.process.pid], 0
         while index < len(family):
             for task in Path(f"/proc/{family[index]}/task").glob("*/children"):
-                family += [int(pid) for pid in task.read_text().split()]
+                family += [int(pid) for pid in _read_or_empty(task).split()]
             index += 1
         return family
 
     def children(self) -> list[int]:
         """The processes the daemon started (its estimator, multiprocessing's tracker)."""
         tasks = Path(f"/proc/{self.process.pid}/task").glob("*/children")
-        return [int(pid) for task in tasks for pid in task.read_text().split()]
+        return [int(pid) for task in tasks for pid in _read_or_empty(task).split()]
 
-    def estimator_pid(self) -> int:
-        for pid in self.children():
-            if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text():
-                return pid
-        raise LookupError("no estimator process")
+    def estimator_pid(self, timeout: float = 60.0) -> int:
+        """The estimator process, waited for: the watchdog may be between two of them (a loaded
+        machine can starve a 3 s watchdog) or the new one may not yet have exec'd."""
+        found: list[int] = []
+
+        def present() -> bool:
+            found[:] = [pid for pid in self.children() if _is_spawned_child(pid)]
+            return bool(found)
+
+        wait_until(present, timeout, "an estimator process")
+        return found[0]
 
     def received(self) -> int:
         return self.client.received()
@@ -199,6 +205,17 @@ def listen_diagnostics(daemon: DaemonProcess, publisher: SlamClient):
 
 class _ExitedEarly(RuntimeError):
     """The daemon process ended before it came up (e.g. its port was taken)."""
+
+
+def _read_or_empty(path: Path) -> str:
+    try:
+        return path.read_text()
+    except OSError:  # the process or thread ended between the listing and the read
+        return ""
+
+
+def _is_spawned_child(pid: int) -> bool:
+    return "spawn_main" in _read_or_empty(Path(f"/proc/{pid}/cmdline"))
 
 
 def process_running(pid: int) -> bool:
