@@ -334,6 +334,13 @@ class LandmarkConfig(StrictModel):
     # Candidates for a detection: objects last seen this close to it (a moving object's last
     # sighting may lag; beyond this it is a new object anyway).
     association_radius: float = Field(25.0, gt=0)  # m
+    # Objects not yet on the map, per m^2: a detection is a new object unless a candidate
+    # explains it better (a match's likelihood density above this). Larger: a vague candidate
+    # loses its detections to new objects (duplicates); smaller: it takes a neighbour's.
+    # One object per 100 m square: a harbor. Victoria Park's 2,000 steps close their loops
+    # from 1e-4 to 1e-3 and fail from 2e-3; at 1e-3 a dock seen through a GPS outage lands
+    # 3 sigma off (tests/test_window.py).
+    new_object_density: float = Field(1e-4, gt=0, lt=1)  # 1/m^2
     # Duplicates: every `merge_interval` updates, static landmarks this close whose difference
     # is known to merge_max_sigma and is zero at merge_probability are merged into one
     # (slam/merging.py); 0 m: never. Two buoys 2 m apart are 4 sigma apart at 0.5 m: never one.

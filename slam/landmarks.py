@@ -20,6 +20,7 @@ STATIC, MOVING, TENTATIVE = "static", "moving", "tentative"
 AMBIGUOUS = -1  # association result: an outlier of a mapped object, used for nothing
 DOCK_CLASSES = ("dock_t", "dock_u", "dock_straight")
 _UNASSIGNABLE = 1e9  # cost of a pair outside the gate
+_LOG_2PI_2D = 2.0 * np.log(2.0 * np.pi)
 
 
 def mahalanobis(offsets: np.ndarray, covariances: np.ndarray) -> np.ndarray:
@@ -183,6 +184,8 @@ class LandmarkBook:
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
         self._moving_gate = float(chi2.ppf(config.moving_probability, 2))
+        # A new object's cost beside a match's (both -2 log of a density per m^2, horizontal).
+        self._new_cost = -2.0 * np.log(config.new_object_density)
 
     @property
     def landmarks(self) -> dict[int, Landmark]:
@@ -278,11 +281,16 @@ class LandmarkBook:
             return [None] * len(observations)
         estimates = self._candidate_estimates(candidates, observations, static_estimates)
         cost, mapped_distance = self._costs(observations, candidates, estimates)
-        rows, cols = linear_sum_assignment(cost)
+        # Each detection may also be a new object (its own column, at the cost of a new
+        # object's density): a vague candidate whose gate holds it is taken only where it
+        # explains the detection better than a new object would.
+        new = np.full((len(observations), len(observations)), _UNASSIGNABLE)
+        np.fill_diagonal(new, self._new_cost)
+        rows, cols = linear_sum_assignment(np.hstack([cost, new]))
         result: list[int | None] = [None] * len(observations)
         taken = np.zeros(len(candidates), dtype=bool)
         for i, j in zip(rows, cols, strict=True):
-            if cost[i, j] < _UNASSIGNABLE:
+            if j < len(candidates) and cost[i, j] < _UNASSIGNABLE:
                 result[i] = candidates[j].id
                 taken[j] = True
         for i in range(len(observations)):
@@ -310,7 +318,7 @@ class LandmarkBook:
         innovation = np.array([o.position for o in observations])[:, None, :] - means[None]
         innovation_covariance = own + covariances[None]
         distance = mahalanobis(innovation, innovation_covariance)
-        _, log_det = np.linalg.slogdet(innovation_covariance)
+        _, log_det_xy = np.linalg.slogdet(innovation_covariance[..., :2, :2])
         for column, j in enumerate(known):
             landmark = candidates[j]
             for i, observation in enumerate(observations):
@@ -320,9 +328,10 @@ class LandmarkBook:
                     mapped_distance[i, j] = distance[i, column]
                 if distance[i, column] > self.gate:
                     continue
-                # Negative log-likelihood, not bare Mahalanobis distance: otherwise a vague
-                # tentative (large covariance) steals detections from a well-known landmark.
-                likelihood_cost = distance[i, column] + log_det[i, column]
+                # Negative log-likelihood (horizontal density; the height's distance counts),
+                # not bare Mahalanobis distance: otherwise a vague tentative (large covariance)
+                # steals detections from a well-known landmark.
+                likelihood_cost = distance[i, column] + log_det_xy[i, column] + _LOG_2PI_2D
                 if observation.track_id is not None and observation.track_id in landmark.track_ids:
                     likelihood_cost += 2.0 * np.log(self.config.track_id_bonus)
                 cost[i, j] = likelihood_cost

@@ -369,6 +369,9 @@ class VictoriaPark:
     sighting_sigmas: tuple[float, float] | None = None
     # rad/sqrt(s) of heading noise added to each step's (the log's alone: 0)
     heading_sigma: float = 0.0
+    # The plain loop's iSAM2 factorization: on the whole log Cholesky finds the system
+    # indeterminate at step 4,816 (GTSAM's IndeterminateLinearSystemException); QR solves it.
+    factorization: str = "CHOLESKY"
 
     @classmethod
     def load(cls) -> VictoriaPark:
@@ -411,6 +414,9 @@ class VictoriaPark:
                 "confirm_window": 20.0,
                 "min_travel": 0.0,
                 "max_interval": 0.1,
+                # Trees closer than a harbor's objects: at 2,000 steps 0.89 m from the optimum
+                # against 0.95 m at the default 1e-4 (benchmarks/results/real_data.md).
+                "new_object_density": 5e-4,
             }
         )
         # A car on long loops, no GPS outage in a short window: its keyframes and trees may
@@ -550,7 +556,9 @@ class VictoriaPark:
 
     def _plain_loop(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """The plain iSAM2 loop: every factor it was given, and its final estimate."""
-        isam = gtsam.ISAM2(gtsam.ISAM2Params())
+        params = gtsam.ISAM2Params()
+        params.setFactorization(self.factorization)
+        isam = gtsam.ISAM2(params)
         graph, values = self._pose2_start()
         every = gtsam.NonlinearFactorGraph()
         pose, known = gtsam.Pose2(), set()
