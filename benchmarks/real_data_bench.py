@@ -201,13 +201,17 @@ def victoria_report(rows: list[dict]) -> str:
     notes = [
         "",
         "With the log's odometry covariance the loops do not close: on a return the drift is "
-        "larger than the covariance says (revisit NIS 2.3-2.7 per degree of freedom, where 1 is "
+        "larger than the covariance says (revisit NIS about 2 per degree of freedom, where 1 is "
         "honest), the gate refuses the old trees and they are mapped again. Heading noise added "
         "to the odometry, as a user calibrates a sensor, closes them; the reference graph gets "
         "the same noise. The log's tree ids hold three pairs that are one tree each (34/189, "
         "41/179, 108/756: 0.26-0.46 m apart in the 2,000-step optimum and never seen at one "
-        "time): asv-slam maps each pair as one tree, hence 45 of 48. Its one duplicate at 1,000 "
-        "steps is a landmark whose sightings the log gives to a tree 6-10 m away.",
+        "time): asv-slam maps each pair as one tree, hence 45 of 48 and 62 of 66.",
+        "",
+        "Before the new-object hypothesis (`landmarks.new_object_density`: a detection is a new "
+        "object unless a candidate's likelihood density beats it), the 2,000-step calibrated "
+        "run ended 30.5 m from the optimum with 37 duplicates: the gate alone let a tentative "
+        "seen once at 15 m take a tree 6.7 m from it, and the next returns failed from there.",
         "",
     ]
     return "\n".join([*lines, *notes, ""])
@@ -221,9 +225,10 @@ def sensitivity_report(rows: list[dict]) -> str:
     lines = [
         "How far this holds: the same runs with other added heading noise. One association "
         "taken wrongly on a return drags the map onto it and the next returns fail too, so "
-        "the result is all or nothing. Below 0.0125 rad/sqrt(s) the returns' NIS stays above 1 "
-        "and the first loop fails; at 2,000 steps, from 0.015 on, the second return's pose is "
-        "known so loosely that a new tree 9.5 m from an old one is taken for it.",
+        "the result is all or nothing. With the new-object hypothesis the range that closes "
+        "its loops moved rather than widened: at 0.015 both lengths close; at 0.0125, which "
+        "closed both before, the 1,000 steps end 11.2 m and the 2,000 43.3 m off; at 2,000 "
+        "steps 0.0175 and 0.02 still fail, as before.",
         "",
         "| steps | heading noise added | revisit NIS per dof | trajectory RMS | trees found / "
         "seen twice | duplicates |",
