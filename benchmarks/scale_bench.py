@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from slam.config import LandmarkConfig
-from slam.landmarks import LandmarkBook, Observation
+from slam.landmarks import STATIC, LandmarkBook, Observation
+from slam.live import MapSender, _slim
 from transport.service.views import EntryIndex
 from transport.wire import strict_json
 
@@ -89,13 +90,9 @@ def prefilter_row(count: int, detections: int = 20) -> dict:
     """The association's pre-filter (`LandmarkBook._nearby`: landmarks last seen within
     `association_radius` of a frame's detections), numpy over every landmark, on a book of
     `count` landmarks spread over the marina."""
-    book = LandmarkBook(LandmarkConfig())
     rng = np.random.default_rng(count)
+    book = _book(count, rng)
     covariance = np.eye(3) * 0.25
-    for position in rng.uniform(-SIDE / 2, SIDE / 2, (count, 3)):
-        book.new_landmark(
-            Observation(0.0, position, covariance, covariance, position, covariance, "buoy")
-        )
     centre = rng.uniform(-SIDE / 4, SIDE / 4, 2)
     frame = [
         Observation(
@@ -123,7 +120,94 @@ def _gathered(book: LandmarkBook, frame: list) -> list:
     return [lm for lm, keep in zip(landmarks, near, strict=True) if keep]
 
 
-def report(rows: list[dict], prefilter: list[dict]) -> str:
+class _Mapped:
+    """What a map sender reads of an estimator: its book and its mapped dict, which an iSAM2
+    update replaces (`FeatureSensor.mapped_landmarks`)."""
+
+    def __init__(self, book: LandmarkBook) -> None:
+        self.landmarks = book
+        self.mapped = {lm.id: (lm.history[-1].position, np.eye(3) * 0.25) for lm in book.live()}
+
+    def mapped_landmarks(self) -> dict:
+        return self.mapped
+
+    def update(self, rng) -> None:
+        """An update: every position moves a little (a few past the sender's 1 cm)."""
+        self.mapped = {
+            lid: (position + rng.normal(0, 0.003, 3), covariance)
+            for lid, (position, covariance) in self.mapped.items()
+        }
+
+
+def sender_row(count: int, frames: int = 200, per_frame: int = 5, per_update: int = 5) -> dict:
+    """A map's changes per frame (`slam.live.MapSender.changes`, what the estimator process
+    sends the daemon) on a map of `count` static landmarks: a frame observes `per_frame` of
+    them, an update comes every `per_update` frames; beside the way it was (every landmark's
+    signature and every mapped position compared at every frame)."""
+    rng = np.random.default_rng(count)
+    book = _book(count, rng)
+    for landmark in book.live():
+        book.set_state(landmark, STATIC)
+    estimator, sender, scanned = _Mapped(book), MapSender(), _ScanningSender()
+    sender.everything(estimator)
+    scanned.changes(estimator)
+    times = {"now": 0.0, "scanned": 0.0}
+    covariance = np.eye(3) * 0.25
+    for frame in range(frames):
+        for lid in rng.choice(count, per_frame, replace=False):
+            landmark = book.landmarks[int(lid)]
+            position = landmark.history[-1].position
+            seen = Observation(
+                1.0 + frame, position, covariance, covariance, position, covariance, "buoy"
+            )
+            book.record(landmark, seen)
+        if frame % per_update == 0:
+            estimator.update(rng)
+        started = time.perf_counter()
+        now = sender.changes(estimator)
+        times["now"] += time.perf_counter() - started
+        started = time.perf_counter()
+        before = scanned.changes(estimator)
+        times["scanned"] += time.perf_counter() - started
+        assert now.landmarks.keys() == before[0].keys() and now.mapped.keys() == before[1].keys()
+    return {
+        "count": count,
+        "now_ms": times["now"] * 1e3 / frames,
+        "scanned_ms": times["scanned"] * 1e3 / frames,
+    }
+
+
+class _ScanningSender(MapSender):
+    """The sender before the book said what changed: every landmark's (state, class,
+    observations) and every mapped entry compared at every frame."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._signatures: dict[int, tuple] = {}
+
+    def changes(self, estimator) -> tuple[dict, dict]:
+        changed = {}
+        for lid, landmark in estimator.landmarks.landmarks.items():
+            signature = (landmark.state, landmark.object_class, landmark.observations)
+            if self._signatures.get(lid) != signature:
+                changed[lid] = _slim(landmark)
+                self._signatures[lid] = signature
+        mapped = estimator.mapped_landmarks()
+        moved = {lid: entry for lid, entry in mapped.items() if self._moved(lid, *entry)}
+        return changed, moved
+
+
+def _book(count: int, rng) -> LandmarkBook:
+    book = LandmarkBook(LandmarkConfig())
+    covariance = np.eye(3) * 0.25
+    for position in rng.uniform(-SIDE / 2, SIDE / 2, (count, 3)):
+        book.new_landmark(
+            Observation(0.0, position, covariance, covariance, position, covariance, "buoy")
+        )
+    return book
+
+
+def report(rows: list[dict], prefilter: list[dict], senders: list[dict]) -> str:
     lines = [
         "# Scale: queries on a large map",
         "",
@@ -164,9 +248,26 @@ def report(rows: list[dict], prefilter: list[dict]) -> str:
     ]
     lines += [
         "",
-        "Not here yet (issue #12): the estimator side of a 1,000-buoy field (association "
-        "marginals deep in the Bayes tree, benchmarks/results/landmarks.md), a 24-hour patrol, "
-        "and the daemon's load at 1,000 objects.",
+        "## The map's changes",
+        "",
+        "The estimator process sends the daemon the map's changes (`slam.live.MapSender`) "
+        "with every frame of detections. A synthetic map of static landmarks; each frame "
+        "observes 5 of them, an iSAM2 update every 5 frames moves every position by a few "
+        "mm (at random: some drift past the 1 cm the sender reports). Now: the book keeps "
+        "the ids changed since the sender last took them, and positions are compared only "
+        "when an update replaced the mapped dict; before: every landmark's signature and "
+        "every mapped position compared at every frame. The same changes either way "
+        "(asserted). Mean ms per frame over 200 frames.",
+        "",
+        "| landmarks | changes, every landmark compared (ms) | changes, now (ms) |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {r['count']:,} | {r['scanned_ms']:.2f} | {r['now_ms']:.2f} |" for r in senders]
+    lines += [
+        "",
+        "The estimator on a 1,000-buoy field: benchmarks/results/marina.md; an 11-hour patrol: "
+        "benchmarks/results/patrol.md. Not here yet (issue #12): a 24-hour patrol, and the "
+        "daemon's load at 1,000 objects.",
     ]
     return "\n".join(lines) + "\n"
 
@@ -174,8 +275,9 @@ def report(rows: list[dict], prefilter: list[dict]) -> str:
 def main() -> None:
     rows = [row(count) for count in (1000, 10000)]
     prefilter = [prefilter_row(count) for count in (100, 1000, 10000)]
+    senders = [sender_row(count) for count in (100, 1000, 10000)]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(rows, prefilter))
+    RESULTS.write_text(report(rows, prefilter, senders))
     print(RESULTS.read_text())
 
 

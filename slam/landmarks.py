@@ -180,6 +180,9 @@ class LandmarkBook:
         self.dropped_tracks: list[Landmark] = []
         self.motion = ConstantVelocity(config.track_acceleration_sigma)
         self._next_id = 0
+        # Ids changed (observed, confirmed, tracked, charted, merged, gone) since the map's
+        # sender last took them: a frame's changes cost what changed, not the map's size.
+        self.changed: set[int] = set()
         self.gate = float(chi2.ppf(config.gate_probability, 3))
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
@@ -198,6 +201,7 @@ class LandmarkBook:
         self._last_seen = None
 
     def _forget(self, landmark_id: int) -> Landmark:
+        self.changed.add(landmark_id)
         if self._last_seen is not None:
             self._last_seen.remove(landmark_id)
         return self._landmarks.pop(landmark_id)
@@ -224,6 +228,7 @@ class LandmarkBook:
         return landmark
 
     def record(self, landmark: Landmark, observation: Observation) -> None:
+        self.changed.add(landmark.id)
         landmark.history.append(observation)
         if self._last_seen is not None:
             self._last_seen.set(landmark.id, observation.position[:2])
@@ -241,6 +246,7 @@ class LandmarkBook:
     def merge(self, kept: Landmark, dropped: Landmark) -> None:
         """Two entries of one object: `dropped` leaves the book, its sightings count for `kept`."""
         self._forget(dropped.id)
+        self.changed.add(kept.id)
         kept.observations += dropped.observations
         kept.track_ids |= dropped.track_ids
         kept.sources |= dropped.sources
@@ -251,6 +257,19 @@ class LandmarkBook:
         """Observations within the confirmation window before `stamp`."""
         window = self.config.confirm_window
         return sum(1 for o in landmark.history if stamp - o.stamp <= window)
+
+    def set_state(self, landmark: Landmark, state: str) -> None:
+        self.changed.add(landmark.id)
+        landmark.state = state
+
+    def set_charted(self, landmark: Landmark, mmsi: int | None) -> None:
+        self.changed.add(landmark.id)
+        landmark.charted = mmsi
+
+    def take_changed(self) -> set[int]:
+        """The ids changed since the last call (the map sender's; there is one per book)."""
+        changed, self.changed = self.changed, set()
+        return changed
 
     def live(self, state: str | None = None) -> list[Landmark]:
         return [lm for lm in self.landmarks.values() if state is None or lm.state == state]
@@ -388,7 +407,7 @@ class LandmarkBook:
         if fit is not None:
             velocity[:2] = fit[0]
             velocity_covariance[:2, :2] = fit[1] + np.eye(2) * 0.01
-        landmark.state = MOVING
+        self.set_state(landmark, MOVING)
         landmark.became_moving = last.stamp
         landmark.track_state = np.concatenate([last.position, velocity])
         landmark.track_covariance = np.zeros((6, 6))
@@ -397,6 +416,7 @@ class LandmarkBook:
         landmark.track_stamp = last.stamp
 
     def update_track(self, landmark: Landmark, observation: Observation) -> None:
+        self.changed.add(landmark.id)
         state, covariance = self.track_at(landmark, observation.stamp)
         landmark.track_state, landmark.track_covariance = self.motion.update(
             state, covariance, observation.position, observation.covariance

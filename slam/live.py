@@ -92,33 +92,42 @@ class MapSender:
 
     def __init__(self) -> None:
         self.fresh = True  # nothing sent yet: the first send is the whole map
-        self._landmarks: dict[int, tuple] = {}  # id -> what makes a slimmed copy change
+        self._sent: set[int] = set()  # the landmarks the receiver holds
         self._mapped: dict[int, tuple[np.ndarray, float]] = {}  # id -> position, trace
+        self._mapped_from: dict | None = None  # the estimator's mapped dict last compared
         self._stations: dict[int, int] = {}  # MMSI -> its reports when last sent
 
     def everything(self, estimator: Estimator) -> tuple[dict, dict]:
         """The whole map (for a receiver starting afresh), remembered as sent."""
-        self._landmarks, self._mapped, self._stations, self.fresh = {}, {}, {}, False
+        book = estimator.landmarks
+        self._sent, self._mapped, self._mapped_from = set(), {}, None
+        self._stations, self.fresh = {}, False
+        book.changed.update(book.landmarks)
         changes = self.changes(estimator)
         return changes.landmarks, changes.mapped
 
     def changes(self, estimator: Estimator) -> MapChanges:
-        live = {lm.id: lm for lm in estimator.landmarks.live()}
-        changed = {}
-        for lid, landmark in live.items():
-            signature = (landmark.state, landmark.object_class, landmark.observations)
-            if self._landmarks.get(lid) != signature:
+        """What changed since the last send. The book says which landmarks changed (a frame's
+        few), and positions move only when the estimator recomputes its mapped dict (an
+        update): a frame between updates costs what it changed, not the map's size."""
+        book = estimator.landmarks
+        changed, removed = {}, []
+        for lid in sorted(book.take_changed()):
+            landmark = book.landmarks.get(lid)
+            if landmark is not None:
                 changed[lid] = _slim(landmark)
-                self._landmarks[lid] = signature
-        removed = tuple(lid for lid in self._landmarks if lid not in live)
-        for lid in removed:
-            del self._landmarks[lid]
-        mapped = estimator.mapped_landmarks()
-        moved = {lid: entry for lid, entry in mapped.items() if self._moved(lid, *entry)}
-        unmapped = tuple(lid for lid in self._mapped if lid not in mapped)
-        for lid in unmapped:
-            del self._mapped[lid]
-        return MapChanges(changed, removed, moved, unmapped)
+                self._sent.add(lid)
+            elif lid in self._sent:
+                removed.append(lid)
+                self._sent.discard(lid)
+        mapped, moved, unmapped = estimator.mapped_landmarks(), {}, ()
+        if mapped is not self._mapped_from:
+            self._mapped_from = mapped
+            moved = {lid: entry for lid, entry in mapped.items() if self._moved(lid, *entry)}
+            unmapped = tuple(lid for lid in self._mapped if lid not in mapped)
+            for lid in unmapped:
+                del self._mapped[lid]
+        return MapChanges(changed, tuple(removed), moved, unmapped)
 
     def ais_changes(self, estimator: Estimator) -> AisChanges | None:
         """The stations heard since the last send, or None when nothing is new."""

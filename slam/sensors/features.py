@@ -298,7 +298,7 @@ class FeatureSensor(Sensor):
                 book.start_track(landmark)
             elif not movable or span >= config.movable_confirm_time:
                 # Confirmed: only now does the object touch the graph.
-                landmark.state = STATIC
+                book.set_state(landmark, STATIC)
                 self._pending.append((landmark, observation, True))
 
     def _keep_most_informative(self, context: Context) -> None:
@@ -371,7 +371,7 @@ class FeatureSensor(Sensor):
 
     def chart(self, landmark: Landmark, mmsi: int, position: np.ndarray) -> None:
         """An aid to navigation's charted position for `landmark`: a prior at the next update."""
-        landmark.charted = mmsi
+        self.book.set_charted(landmark, mmsi)
         self._charts.append((landmark, np.array(position)))
 
     def _add_charts(self, keyframe: Keyframe, context: Context) -> None:
@@ -433,7 +433,7 @@ class FeatureSensor(Sensor):
     def update_failed(self) -> None:
         self._slots, self._placed = [], []
         for landmark in self._charting:  # its prior went with the update: matched again later
-            landmark.charted = None
+            self.book.set_charted(landmark, None)
         self._charting = []
 
     def renumbered(self, renumbering: np.ndarray, summary: dict[int, int]) -> None:
