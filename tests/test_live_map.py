@@ -116,6 +116,31 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
     assert sent["changes"] < 0.5 * sent["copies"]
 
 
+def test_the_map_sender_sends_what_the_book_changed_and_nothing_else():
+    """The sender takes the ids the book changed since its last send: a frame between updates
+    sends only the landmarks it changed, a chart without a sighting is sent, and a landmark
+    that leaves the book is sent as removed, once."""
+    config = load_vessel("nautilus")
+    run = Simulator(load_scenario("thesis-three-docks"), config).run()
+    estimator, sender = Estimator(config), MapSender()
+    for measurement in run.measurements[: len(run.measurements) // 2]:
+        estimator.add(measurement)
+    book = estimator.landmarks
+    everything, _ = sender.everything(estimator)
+    assert everything.keys() == book.landmarks.keys() and everything
+    quiet = sender.changes(estimator)
+    assert not quiet.landmarks and not quiet.removed and not quiet.mapped
+    static = next(lm for lm in book.live() if lm.state == "static")
+    book.set_charted(static, 123456789)
+    assert sender.changes(estimator).landmarks.keys() == {static.id}
+    gone = book.new_landmark(static.history[-1])
+    assert sender.changes(estimator).landmarks.keys() == {gone.id}
+    book.expire(gone.last_seen + 10 * config.landmarks.confirm_window)  # a tentative expires
+    removed = sender.changes(estimator).removed
+    assert gone.id in removed and static.id not in removed
+    assert not sender.changes(estimator).removed
+
+
 def test_an_equal_map_version_is_an_equal_map_reply():
     """The daemon answers map queries from a reply cached per `LiveMap.map_version`: wherever
     two moments of a run have the same version, their maps are the same to the byte (tracks
