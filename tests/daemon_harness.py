@@ -133,15 +133,13 @@ class DaemonProcess:
         """The daemon and every process it started (the estimator, multiprocessing's tracker)."""
         family, index = [self.process.pid], 0
         while index < len(family):
-            for task in Path(f"/proc/{family[index]}/task").glob("*/children"):
-                family += [int(pid) for pid in _read_or_empty(task).split()]
+            family += _children_of(family[index])
             index += 1
         return family
 
     def children(self) -> list[int]:
         """The processes the daemon started (its estimator, multiprocessing's tracker)."""
-        tasks = Path(f"/proc/{self.process.pid}/task").glob("*/children")
-        return [int(pid) for task in tasks for pid in _read_or_empty(task).split()]
+        return _children_of(self.process.pid)
 
     def estimator_pid(self, timeout: float = 60.0) -> int:
         """The estimator process, waited for: the watchdog may be between two of them (a loaded
@@ -205,6 +203,11 @@ def listen_diagnostics(daemon: DaemonProcess, publisher: SlamClient):
 
 class _ExitedEarly(RuntimeError):
     """The daemon process ended before it came up (e.g. its port was taken)."""
+
+
+def _children_of(pid: int) -> list[int]:
+    tasks = Path(f"/proc/{pid}/task").glob("*/children")
+    return [int(child) for task in tasks for child in _read_or_empty(task).split()]
 
 
 def _read_or_empty(path: Path) -> str:

@@ -121,7 +121,7 @@ def test_victoria_park_without_ids_finds_the_known_association_optimum():
     optimum, _ = park.batch_optimum()
     rms = park.trajectory_rms(estimator, optimum)
     score = park.association_score(estimator)
-    assert rms < 1.0  # 0.91 m; the known association's own run: 0.65 m
+    assert rms < 1.0  # 0.89 m; the known association's own run: 0.65 m
     assert score["found"] >= 0.9 * score["seen_twice"]  # 62 of 66
     assert score["duplicates"] <= 0.02 * score["found"]  # 0
     assert estimator.ledger.health["landmark_revisit_nis_per_dof"] < 1.5

@@ -467,14 +467,18 @@ class FeatureSensor(Sensor):
         return self._mapped[1]
 
     def _query_estimate(self, landmark: Landmark) -> tuple[np.ndarray, np.ndarray]:
-        fresh = self._marginals.get(landmark.id)
-        if (
-            not self._current_marginals
-            and fresh is not None
-            and fresh[1] == len(landmark.factor_indices)
-        ):
-            return self.graph.isam.calculateEstimatePoint3(L(landmark.id)), fresh[2]
+        fresh = None if self._current_marginals else self._fresh_marginal(landmark)
+        if fresh is not None:
+            return self.graph.isam.calculateEstimatePoint3(L(landmark.id)), fresh
         return self._static_estimate(landmark, self._query_marginals)
+
+    def _fresh_marginal(self, landmark: Landmark) -> np.ndarray | None:
+        """The marginal taken just after the landmark's newest factor (`_take_fresh_marginals`),
+        if it has taken none since."""
+        fresh = self._marginals.get(landmark.id)
+        if fresh is None or fresh[1] != len(landmark.factor_indices):
+            return None
+        return fresh[2]
 
     def refresh_all(self) -> None:
         """The final map with every marginal current (end of a recording): queries take
@@ -497,10 +501,9 @@ class FeatureSensor(Sensor):
         isam, updates = self.graph.isam, self.graph.updates
         key = L(landmark.id)
         factors = len(landmark.factor_indices)
-        fresh = self._marginals.get(landmark.id)
-        if self._large_map() and fresh is not None and fresh[1] == factors:
-            # Taken just after its newest factor; a refresh now could take a second.
-            return isam.calculateEstimatePoint3(key), fresh[2]
+        fresh = self._fresh_marginal(landmark) if self._large_map() else None
+        if fresh is not None:  # a refresh now could take a second
+            return isam.calculateEstimatePoint3(key), fresh
         cache = self._marginals if cache is None else cache
         cached = cache.get(landmark.id)
         refresh = self.config.landmarks.marginal_refresh
