@@ -14,10 +14,16 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from frontends.dock_model import SHIPPED_MODEL
 from frontends.docks import DockDetector, DockDetectorConfig
 from frontends.sim.lidar import OS1_128, HarborScanner
-from frontends.sim.simulator import Trajectory
+from frontends.sim.scoring import score_map
+from frontends.sim.simulator import Simulator, Trajectory
+from frontends.train.docks_data import TEST_SEED
+from frontends.train.docks_eval import RANGE_BINS, evaluate, merged, summary
 from frontends.vessels import Box, CameraCalibration, DepthFusion, VesselDetectorConfig
+from slam.estimator import Estimator
+from slam.measurements import FeatureArray
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
 
@@ -74,13 +80,34 @@ def _match(detections: list, docks: list, matches) -> tuple[list, int]:
     return found, fp
 
 
-def precision_recall(sigma: float) -> dict:
+DETECTORS = {"learned": str(SHIPPED_MODEL), "geometric": None}
+HELD_OUT_SCENES = 600
+HELD_OUT_GROUPS = {"0-0.2": (0.0, 0.2), "0.35-0.5": (0.35, 0.5), "0.75-1.0": (0.75, 1.0)}
+
+
+def held_out(model: str | None) -> dict[tuple[str, str], dict]:
+    """The detector on the held-out scenes of the training data's generator (seeds never
+    trained on), by noise group, over all ranges and within the first range bin."""
+    totals = evaluate(
+        lambda sigma: DockDetector(DockDetectorConfig(noise_sigma=max(sigma, 0.05), model=model)),
+        range(TEST_SEED, TEST_SEED + HELD_OUT_SCENES),
+    )
+    rows = {}
+    for name, (low, high) in HELD_OUT_GROUPS.items():
+        group = {key: t for key, t in totals.items() if low <= key[0] <= high}
+        rows[name, "all"] = summary(merged(list(group.values())))
+        near = [t for (_, where), t in group.items() if where == 0]
+        rows[name, f"< {RANGE_BINS[0]:.0f} m"] = summary(merged(near))
+    return rows
+
+
+def precision_recall(sigma: float, model: str | None) -> dict:
     """Two matching rules: the detection's centre on the dock's footprint (grown by 1 m), the
     usual centre-in-box rule of LiDAR detection; and within 5 m of the dock's centre, which a
     partly seen 12-20 m dock often misses even when found."""
     scenario = load_scenario("thesis-three-docks")
     scanner = HarborScanner(scenario.objects, OS1_128)
-    detector = DockDetector(DockDetectorConfig(noise_sigma=max(sigma, 0.05)))
+    detector = DockDetector(DockDetectorConfig(noise_sigma=max(sigma, 0.05), model=model))
     rng = np.random.default_rng(int(sigma * 10) + 1)
     docks = scanner.objects
     rules = {
@@ -113,10 +140,54 @@ def precision_recall(sigma: float) -> dict:
     return result
 
 
-def dock_latency(runs: int = 30) -> tuple[float, float, int]:
+MAP_SCAN_STEP = 0.5  # s between the scans fed to the estimator
+
+
+def docks_in_the_map(model: str | None, sigma: float = 0.2) -> dict:
+    """`thesis-three-docks` with the dock detector run on ray-cast scans (every
+    MAP_SCAN_STEP s, noise `sigma`, levelled with the true attitude) in place of the
+    simulator's dock detections, fed with the rest of the simulated sensors to the estimator:
+    the docks' map error and the landmarks that are no dock or one dock twice."""
+    base = load_scenario("thesis-three-docks")
+    detectors = {
+        name: sim.model_copy(update={"enabled": False}) if name == "lidar_docks" else sim
+        for name, sim in base.detectors.items()
+    }
+    scenario = base.model_copy(update={"detectors": detectors})
+    vessel = load_vessel(scenario.vessel)
+    run = Simulator(scenario, vessel).run()
+    scanner = HarborScanner(scenario.objects, OS1_128)
+    detector = DockDetector(DockDetectorConfig(noise_sigma=max(sigma, 0.05), model=model))
+    rng = np.random.default_rng(7)
+    arrays = []
+    times = np.arange(5.0, scenario.duration, MAP_SCAN_STEP)
+    for t, (rotation, position, _) in zip(times, _poses(scenario, MAP_SCAN_STEP), strict=False):
+        points, _ = scanner.scan(rotation, position, sigma, rng)
+        roll, pitch, _ = Rotation.from_matrix(rotation).as_euler("xyz")
+        features = tuple(detector.detect(points, roll, pitch))
+        arrays.append(FeatureArray(scenario.start_time + t, "lidar_docks", "lidar", features))
+    estimator = Estimator(vessel)
+    for measurement in sorted([*run.measurements, *arrays], key=lambda m: m.stamp):
+        estimator.add(measurement)
+    estimator.flush()
+    score = score_map(estimator, run, min_observations=0)
+    docks = [o.id for o in scenario.objects if o.object_class.startswith("dock")]
+    errors = [np.linalg.norm(score.errors[i][:2]) for i in docks if i in score.errors]
+    return {
+        "found": len(errors),
+        "docks": len(docks),
+        "rmse": float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan"),
+        "false": len(score.unmatched_landmarks),
+        "duplicates": len(score.duplicates),
+        "detections": sum(len(a.features) for a in arrays),
+        "scans": len(arrays),
+    }
+
+
+def dock_latency(model: str | None, runs: int = 30) -> tuple[float, float, int]:
     scenario = load_scenario("thesis-three-docks")
     scanner = HarborScanner(scenario.objects, OS1_128)
-    detector = DockDetector()
+    detector = DockDetector(DockDetectorConfig(model=model))
     rng = np.random.default_rng(0)
     rotation, position, _ = next(iter(_poses(scenario)))
     points, _ = scanner.scan(rotation, position, 0.05, rng)
@@ -146,13 +217,49 @@ def fusion_latency(runs: int = 50) -> tuple[float, float]:
     return float(np.median(times)) * 1e3, float(np.percentile(times, 95)) * 1e3
 
 
-def report(rows: dict, dock: tuple, fusion: tuple) -> str:
+def report(held: dict, rows: dict, mapped: dict, latency: dict, fusion: tuple) -> str:
     lines = [
         "# Front-end benchmark",
         "",
         "Command: `taskset -c 0 .venv/bin/python -m benchmarks.frontend_bench` (one core).",
         "",
-        "## Dock detector vs LiDAR noise",
+        "`learned`: the dock detector with the shipped model (frontends/models/docks.onnx, "
+        "docs/frontends.md; `--learned`); `geometric`: the same clustering with the face "
+        "rules and the visible box's centre (the default).",
+        "",
+        "## Docks on held-out simulated scenes",
+        "",
+        f"{HELD_OUT_SCENES} scenes of the training data's generator with seeds never trained "
+        f"on (from {TEST_SEED}: other geometries, orientations, ranges, waves and noise; "
+        "`frontends.train.docks_data`): one to four things around an OS1-128, docks (T, U, L, "
+        "straight) and what is not a dock (vessels, breakwaters, sea walls, buoys, debris, a "
+        "large ship's stern), scored by `frontends.train.docks_eval`: a dock is in view with "
+        ">= 30 hits; a detection counts if its centre is on the dock's footprint grown by 1 m; "
+        "a thing that is not a dock is rejected if no detection lands on its footprint (grown "
+        "by 1 m). Class accuracy over the detections that found a dock. Centre error: to the "
+        "footprint's centre. `range`: all, or only what lies within 40 m of the sensor (a "
+        "dock, a false detection and a distractor each count at their own range). Goals "
+        "(issue 15): P / R >= 90 / 90% at sigma <= 0.2 m and >= 80 / 80% at 1.0 m; class >= "
+        "95% at <= 0.2 m, >= 90% at 1.0 m; centre median < 1 m at <= "
+        "0.5 m; distractors rejected >= 95%.",
+        "",
+        "| sigma (m) | range | detector | docks in view | P / R | class accuracy | centre "
+        "error median (m) | not docks rejected | ship sterns rejected |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key in next(iter(held.values())):
+        for name, by_group in held.items():
+            r = by_group[key]
+            lines.append(
+                f"| {key[0]} | {key[1]} | {name} | {r['docks']} | "
+                f"{100 * r['precision']:.1f}% / "
+                f"{100 * r['recall']:.1f}% | {100 * r['class_accuracy']:.1f}% | "
+                f"{r['centre_median']:.2f} | {100 * r['rejected']:.1f}% | "
+                f"{r['sterns'][0]} / {r['sterns'][1]} |"
+            )
+    lines += [
+        "",
+        "## Dock detector vs LiDAR noise: the thesis's three docks",
         "",
         "Synthetic OS1-128 scans (open3d ray casting) every 2 s along `thesis-three-docks` "
         "(T 12 x 8 m, U 14 x 10 m, straight 20 x 3 m, 1 m above water, the LiDAR about level "
@@ -165,30 +272,55 @@ def report(rows: dict, dock: tuple, fusion: tuple) -> str:
         "detections with the right type. Centroid error: to the footprint centre. Thesis: "
         "Tables 4.3 and 4.5, high-noise training.",
         "",
-        "| sigma (m) | match | detection P / R | thesis detection P / R | classification "
-        "accuracy | thesis classification P / R | centroid error (m) |",
-        "|---|---|---|---|---|---|---|",
+        "| sigma (m) | detector | match | detection P / R | thesis detection P / R | "
+        "classification accuracy | thesis classification P / R | centroid error (m) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for sigma, row in rows.items():
+    for sigma in SIGMAS:
         (tp, tr), (cp, cr) = THESIS[sigma]
-        for name in ("footprint", "radius"):
-            r = row[name]
-            lines.append(
-                f"| {sigma:.1f} | {name} | {100 * r['precision']:.1f}% / "
-                f"{100 * r['recall']:.1f}% | {tp:.1f}% / {tr:.1f}% | "
-                f"{100 * r['class_accuracy']:.1f}% | {cp:.1f}% / {cr:.1f}% | "
-                f"{r['centroid_error']:.2f} |"
-            )
+        for detector, by_sigma in rows.items():
+            for name in ("footprint", "radius"):
+                r = by_sigma[sigma][name]
+                lines.append(
+                    f"| {sigma:.1f} | {detector} | {name} | {100 * r['precision']:.1f}% / "
+                    f"{100 * r['recall']:.1f}% | {tp:.1f}% / {tr:.1f}% | "
+                    f"{100 * r['class_accuracy']:.1f}% | {cp:.1f}% / {cr:.1f}% | "
+                    f"{r['centroid_error']:.2f} |"
+                )
+    scans = next(iter(next(iter(rows.values())).values()))["scans"]
     lines += [
         "",
-        f"Scans per noise level: {next(iter(rows.values()))['scans']}.",
+        f"Scans per noise level: {scans}.",
+        "",
+        "## Docks in the map from the detector",
+        "",
+        "`thesis-three-docks` with the simulator's own dock detections off: the dock detector "
+        f"runs on ray-cast OS1-128 scans every {MAP_SCAN_STEP} s (noise sigma 0.2 m, levelled "
+        "with the true attitude) and its features go with the simulated GPS, IMU, attitude and "
+        "camera to the estimator. Map error: horizontal, of each dock's landmark matched "
+        "within 3 sigma (benchmarks/results/landmarks.md has the same scenario with simulated "
+        "detections). False: landmarks with no object within 3 sigma (a dock's landmark far "
+        "from its centre counts here).",
+        "",
+        "| detector | docks mapped | map RMSE m | false / duplicate landmarks | features (scans) |",
+        "|---|---|---|---|---|",
+        *[
+            f"| {name} | {m['found']} / {m['docks']} | {m['rmse']:.2f} | {m['false']} / "
+            f"{m['duplicates']} | {m['detections']} ({m['scans']}) |"
+            for name, m in mapped.items()
+        ],
         "",
         "## Per-frame latency (one core)",
         "",
         "| step | median ms | p95 ms | thesis (4.2.5) | goal |",
         "|---|---|---|---|---|",
-        f"| dock detector, {dock[2]}-point OS1-128 scan | {dock[0]:.1f} | {dock[1]:.1f} | "
-        "148.8 ms | < 50 ms |",
+    ]
+    for name, (median, p95, points) in latency.items():
+        lines.append(
+            f"| dock detector ({name}), {points}-point OS1-128 scan | {median:.1f} | "
+            f"{p95:.1f} | 148.8 ms | < 50 ms |"
+        )
+    lines += [
         f"| camera fusion step (131,072 points, 5 boxes; ONNX inference excluded) | "
         f"{fusion[0]:.1f} | {fusion[1]:.1f} | 216.7 ms (whole detector) | < 10 ms |",
         "",
@@ -197,9 +329,15 @@ def report(rows: dict, dock: tuple, fusion: tuple) -> str:
 
 
 def main() -> None:
-    rows = {sigma: precision_recall(sigma) for sigma in SIGMAS}
+    held = {name: held_out(model) for name, model in DETECTORS.items()}
+    rows = {
+        name: {sigma: precision_recall(sigma, model) for sigma in SIGMAS}
+        for name, model in DETECTORS.items()
+    }
+    mapped = {name: docks_in_the_map(model) for name, model in DETECTORS.items()}
+    latency = {name: dock_latency(model) for name, model in DETECTORS.items()}
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report(rows, dock_latency(), fusion_latency()))
+    RESULTS.write_text(report(held, rows, mapped, latency, fusion_latency()))
     print(RESULTS.read_text())
 
 

@@ -11,15 +11,16 @@ parallel faces are) rather than the filled footprint, which it rarely sees."""
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import open3d as o3d
 from pydantic import Field
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
+from frontends.dock_model import NO_DOCK, OnnxDockModel
 from slam.config import StrictModel
-from slam.errors import ConfigError
 from slam.measurements import Feature
 
 
@@ -60,17 +61,12 @@ class DockDetectorConfig(StrictModel):
     u_arm_separation: float = Field(4.5, gt=0)  # m
     # Two faces meeting end to end, both at least this long: the corner of a U's base.
     u_corner_length: float = Field(4.0, gt=0)  # m
-    # Optional learned classifier (ONNX) in place of the geometric one. Its input is the
-    # cluster's top view (docs/frontends.md): float32 (1, 1, G, G), G = top_view_cells, cells
-    # of top_view_cell metres in the cluster's frame (major axis along the first index),
-    # centred on the box centre, 1 where a point fell; its output (1, C) scores for
-    # classifier_classes, softmaxed unless they already sum to one.
-    classifier_model: str | None = None
-    classifier_classes: list[str] = Field(
-        default_factory=lambda: ["dock_t", "dock_u", "dock_straight", "unknown"]
-    )
-    top_view_cells: int = Field(32, ge=4)
-    top_view_cell: float = Field(1.0, gt=0)  # m
+    # A learned dock model (ONNX, frontends.dock_model): class (or no dock) and the full
+    # footprint of each cluster, in place of the geometric rules and the visible box's centre.
+    # asv-slam ships one trained on simulated scans (`SHIPPED_MODEL`, frontends/models/docks.md;
+    # `--learned`); not the default yet: benchmarks/results/frontends.md has where it is better
+    # (what is no dock, far and noisy docks) and where not (a lone face seen broadside).
+    model: str | None = None
 
 
 @dataclass(frozen=True)
@@ -99,7 +95,8 @@ class DockCluster:
     ends: np.ndarray  # occupancy of the first and last third along the major axis
     points: int
     segments: tuple[Segment, ...] = ()  # the visible faces, longest first
-    top_view: np.ndarray | None = None  # (G, G) occupancy in the cluster frame (classifier input)
+    cloud: np.ndarray | None = None  # (N, 3) its points, levelled sensor frame
+    heights: np.ndarray | None = None  # (N,) m above the water plane (above its lowest if none)
 
 
 def level_rotation(roll: float, pitch: float) -> np.ndarray:
@@ -110,68 +107,48 @@ def level_rotation(roll: float, pitch: float) -> np.ndarray:
     return ry @ rx
 
 
-class OnnxDockClassifier:
-    """A learned dock classifier exported to ONNX, run with onnxruntime on a cluster's top view."""
-
-    def __init__(self, path: str, classes: list[str], cells: int) -> None:
-        import onnxruntime  # only needed with a model
-
-        options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads = 1
-        try:
-            self.session = onnxruntime.InferenceSession(
-                path, options, providers=["CPUExecutionProvider"]
-            )
-        except Exception as error:  # onnxruntime raises its own unrelated exception types
-            raise ConfigError(f"dock classifier {path!r} does not load: {error}") from None
-        model_input, model_output = self.session.get_inputs()[0], self.session.get_outputs()[0]
-        if list(model_input.shape[1:]) != [1, cells, cells]:
-            raise ConfigError(
-                f"dock classifier input {model_input.shape}, expected (1, 1, {cells}, {cells})"
-            )
-        if model_output.shape[-1] != len(classes):
-            raise ConfigError(
-                f"dock classifier gives {model_output.shape[-1]} scores for {len(classes)} "
-                f"classes {classes}"
-            )
-        self.input_name, self.classes = model_input.name, classes
-
-    def classify(self, top_view: np.ndarray) -> tuple[str, float]:
-        (scores,) = self.session.run(None, {self.input_name: top_view[None, None]})
-        scores = np.asarray(scores, dtype=float).ravel()
-        if not (np.all(scores >= 0) and abs(scores.sum() - 1.0) < 1e-3):
-            scores = np.exp(scores - scores.max())
-            scores /= scores.sum()
-        best = int(np.argmax(scores))
-        return self.classes[best], float(scores[best])
-
-
 class DockDetector:
     def __init__(self, config: DockDetectorConfig | None = None) -> None:
         self.config = config or DockDetectorConfig()
-        self.learned = (
-            None
-            if self.config.classifier_model is None
-            else OnnxDockClassifier(
-                self.config.classifier_model,
-                self.config.classifier_classes,
-                self.config.top_view_cells,
-            )
-        )
+        self.model = None if self.config.model is None else OnnxDockModel(self.config.model)
 
     def detect(self, points: np.ndarray, roll: float = 0.0, pitch: float = 0.0) -> list[Feature]:
         """Docks in a scan. `points` (N, 3) in the sensor frame; roll/pitch of the sensor (rad)."""
         level = level_rotation(roll, pitch)
-        clusters = self.clusters(points @ level.T)
         features = []
-        for cluster in clusters:
-            object_class, confidence = self.classify(cluster)
-            position = level.T @ cluster.center
-            covariance = level.T @ self._covariance(cluster) @ level
-            features.append(
-                Feature(object_class, position, covariance, confidence, extent=cluster.extent)
-            )
+        for cluster in self.clusters(points @ level.T):
+            feature = self._feature(cluster) if self.model else self._rule_feature(cluster)
+            if feature is not None:
+                features.append(_unlevel(feature, level))
         return features
+
+    def _rule_feature(self, cluster: DockCluster) -> Feature:
+        object_class, confidence = self.classify(cluster)
+        return Feature(
+            object_class,
+            cluster.center,
+            self._covariance(cluster),
+            confidence,
+            extent=cluster.extent,
+        )
+
+    def _feature(self, cluster: DockCluster) -> Feature | None:
+        """The model's dock at its footprint's centre (levelled frame), or None if no dock."""
+        rule_class, _ = self.classify(cluster)
+        dock = self.model.estimate(cluster, rule_class, self.config.noise_sigma)
+        if dock.object_class == NO_DOCK:
+            return None
+        covariance = np.eye(3) * 0.3**2
+        covariance[:2, :2] = dock.covariance + np.eye(2) * self.config.noise_sigma**2
+        half_yaw = 0.5 * dock.yaw
+        return Feature(
+            dock.object_class,
+            np.append(dock.center, cluster.center[2]),
+            covariance,
+            dock.confidence,
+            orientation_xyzw=np.array([0.0, 0.0, np.sin(half_yaw), np.cos(half_yaw)]),
+            extent=np.array([dock.length, dock.width, cluster.extent[2]]),
+        )
 
     def clusters(self, levelled: np.ndarray) -> list[DockCluster]:
         config = self.config
@@ -180,14 +157,14 @@ class DockDetector:
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(levelled[near]))
         if len(cloud.points) < 3:
             return []
-        above = self._remove_water(cloud)
+        above, plane = self._remove_water(cloud)
         if len(above.points) < config.cluster_min_points:
             return []
         sparse = above.voxel_down_sample(config.voxel)
         labels = np.asarray(sparse.cluster_dbscan(config.cluster_eps, config.cluster_min_points))
         xyz = np.asarray(sparse.points)
         pieces = [xyz[labels == label] for label in range(labels.max() + 1)]
-        described = [self._describe(points, faces) for points, faces in self._merge(pieces)]
+        described = [self._describe(points, faces, plane) for points, faces in self._merge(pieces)]
         return [c for c in described if c is not None]
 
     def _merge(self, pieces: list[np.ndarray]) -> list[tuple[np.ndarray, list[Segment]]]:
@@ -226,20 +203,25 @@ class DockDetector:
                 return True
         return False
 
-    def _remove_water(self, cloud: o3d.geometry.PointCloud) -> o3d.geometry.PointCloud:
+    def _remove_water(
+        self, cloud: o3d.geometry.PointCloud
+    ) -> tuple[o3d.geometry.PointCloud, tuple[np.ndarray, float] | None]:
+        """The points above the water, and the water plane (None where none is in view)."""
         # The water band widens with the point noise: noisy water must not pass as a dock.
         noise = self.config.noise_sigma
         band = self.config.water_distance + 2.0 * noise
         xyz = np.asarray(cloud.points)
         plane = water_plane(xyz, band, np.radians(self.config.water_max_tilt_deg))
         if plane is None:  # no water in view: keep everything
-            return cloud
+            return cloud, None
         normal, offset = plane
         clearance = min(self.config.water_clearance * noise, self.config.dock_freeboard)
         keep = xyz @ normal + offset > self.config.min_height_above_water + clearance
-        return cloud.select_by_index(np.flatnonzero(keep))
+        return cloud.select_by_index(np.flatnonzero(keep)), plane
 
-    def _describe(self, xyz: np.ndarray, faces: list[Segment]) -> DockCluster | None:
+    def _describe(
+        self, xyz: np.ndarray, faces: list[Segment], plane: tuple[np.ndarray, float] | None
+    ) -> DockCluster | None:
         config = self.config
         if len(xyz) < config.cluster_min_points:
             return None
@@ -266,18 +248,19 @@ class DockDetector:
         ends = np.array([grid[0].mean(), grid[-1].mean()])
         extent = np.array([size[0], max(size[1], config.voxel), np.ptp(xyz[:, 2])])
         segments = tuple(faces)
-        top_view = self._top_view(local - center_local)
+        heights = xyz[:, 2] - xyz[:, 2].min() if plane is None else xyz @ plane[0] + plane[1]
         return DockCluster(
-            center, axes, extent, float(grid.mean()), bands, ends, len(xyz), segments, top_view
+            center,
+            axes,
+            extent,
+            float(grid.mean()),
+            bands,
+            ends,
+            len(xyz),
+            segments,
+            xyz,
+            heights,
         )
-
-    def _top_view(self, centred: np.ndarray) -> np.ndarray:
-        cells = self.config.top_view_cells
-        index = np.floor(centred / self.config.top_view_cell + cells / 2).astype(int)
-        inside = np.all((index >= 0) & (index < cells), axis=1)
-        view = np.zeros((cells, cells), dtype=np.float32)
-        view[index[inside, 0], index[inside, 1]] = 1.0
-        return view
 
     def face_segments(self, xy: np.ndarray, max_segments: int = 5) -> list[Segment]:
         """Straight runs of face by sequential RANSAC lines (seeded: the same scan gives the
@@ -300,13 +283,11 @@ class DockDetector:
         return sorted(segments, key=lambda segment: -segment.length)
 
     def classify(self, cluster: DockCluster) -> tuple[str, float]:
-        """The ONNX classifier if one is configured; else from the visible faces: T where one
-        face meets another near its middle (the stem on
-        the bar); U where two parallel faces stand an arm's separation apart, or two long faces
-        meet end to end (a corner of the base); straight where the faces are one long run with
-        at most a short end face. Otherwise the footprint bands decide (see `_classify_bands`)."""
-        if self.learned is not None:
-            return self.learned.classify(cluster.top_view)
+        """The geometric rules, from the visible faces: T where one face meets another near its
+        middle (the stem on the bar); U where two parallel faces stand an arm's separation
+        apart, or two long faces meet end to end (a corner of the base); straight where the
+        faces are one long run with at most a short end face. Otherwise the footprint bands
+        decide (see `_classify_bands`). The learned model reads their answer as one input."""
         faces = cluster.segments
         config = self.config
         for a, b in itertools.combinations(faces, 2):
@@ -367,6 +348,19 @@ class DockDetector:
         covariance = np.eye(3) * 0.3**2
         covariance[:2, :2] = horizontal + np.eye(2) * 1e-4
         return covariance
+
+
+def _unlevel(feature: Feature, level: np.ndarray) -> Feature:
+    """A feature found in the levelled frame, in the sensor frame."""
+    orientation = feature.orientation_xyzw
+    if orientation is not None:
+        orientation = (Rotation.from_matrix(level.T) * Rotation.from_quat(orientation)).as_quat()
+    return replace(
+        feature,
+        position=level.T @ feature.position,
+        covariance=level.T @ feature.covariance @ level,
+        orientation_xyzw=orientation,
+    )
 
 
 def water_plane(

@@ -273,7 +273,7 @@ class EstimatorConfig(StrictModel):
     fallback_rotation_sigma: float = Field(0.5, gt=0)  # rad/s per sqrt(Hz)
 
 
-OBJECT_CLASSES = ("dock_t", "dock_u", "dock_straight", "buoy", "vessel", "unknown")
+OBJECT_CLASSES = ("dock_t", "dock_u", "dock_l", "dock_straight", "buoy", "vessel", "unknown")
 
 
 class DetectorConfig(StrictModel):
@@ -396,7 +396,7 @@ class SlamConfig(StrictModel):
     detectors: dict[str, DetectorConfig] = Field(
         default_factory=lambda: {
             "lidar_docks": DetectorConfig(
-                frame_id="lidar", classes=["dock_t", "dock_u", "dock_straight", "unknown"]
+                frame_id="lidar", classes=["dock_t", "dock_u", "dock_l", "dock_straight", "unknown"]
             ),
             "camera_objects": DetectorConfig(
                 frame_id="camera", classes=["buoy", "vessel", "unknown"], noise_floor_sigma=0.2

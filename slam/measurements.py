@@ -96,7 +96,8 @@ class Odometry:
 class Feature:
     """One detected object (thesis 3.2.3, extended), in its detector's sensor frame.
 
-    object_class: "dock_t", "dock_u", "dock_straight", "buoy", "vessel", ... or "unknown".
+    object_class: "dock_t", "dock_u", "dock_l", "dock_straight", "buoy", "vessel", ... or
+    "unknown".
     position: (3,) m in the sensor frame; covariance: 3x3 m^2 in the sensor frame.
     velocity: (3,) m/s in the sensor frame, if the detector measures it.
     extent: (3,) m, length/width/height of the bounding box, if known.

@@ -1,5 +1,7 @@
-"""Tiny ONNX models in the YOLO output layouts, generated for tests (their outputs are known)."""
+"""Tiny ONNX models in the YOLO output layouts and the dock model's, generated for tests (their
+outputs are known)."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -47,14 +49,41 @@ def _save(nodes, inputs: dict, outputs: dict, path: Path) -> str:
     return str(path)
 
 
-def linear_top_view_classifier(folder: Path, weights: np.ndarray, cells: int) -> str:
-    """A dock classifier on the (1, 1, cells, cells) top view: scores = flattened view @
-    `weights` ((cells * cells, C) logits), so which cells count for which class is known."""
+def linear_dock_model(
+    folder: Path,
+    weights: np.ndarray,
+    footprint: np.ndarray,
+    classes: list[str],
+    covariance: np.ndarray,
+    meta: dict | None = None,
+) -> str:
+    """A dock model in the shipped layout (frontends.dock_model): probabilities =
+    softmax(features @ `weights`) over `classes`, and the constant `footprint` (6,) made to
+    depend on the input; every class's centre covariance is `covariance` (2x2). `meta`
+    overrides the metadata (to make it wrong)."""
     nodes = [
-        helper.make_node("Flatten", ["top_view"], ["flat"], axis=1),
         _constant("weights", weights),
-        helper.make_node("MatMul", ["flat", "weights"], ["scores"]),
+        helper.make_node("MatMul", ["features", "weights"], ["scores"]),
+        helper.make_node("Softmax", ["scores"], ["probabilities"], axis=1),
+        helper.make_node("ReduceMean", ["features"], ["mean"], keepdims=1, axes=[1]),
+        _constant("zero", np.zeros((1, 1))),
+        helper.make_node("Mul", ["mean", "zero"], ["nothing"]),
+        _constant("constant", footprint[None]),
+        helper.make_node("Add", ["constant", "nothing"], ["footprint"]),
     ]
-    inputs = {"top_view": [1, 1, cells, cells]}
-    outputs = {"scores": [1, weights.shape[1]]}
-    return _save(nodes, inputs, outputs, Path(folder) / f"dock_classifier_{cells}.onnx")
+    inputs = {"features": [1, weights.shape[0]]}
+    outputs = {"probabilities": [1, len(classes)], "footprint": [1, 6]}
+    path = Path(folder) / f"docks_{len(list(Path(folder).glob('docks_*.onnx')))}.onnx"
+    _save(nodes, inputs, outputs, path)
+    model = onnx.load(path)
+    properties = {
+        "descriptor": "dock-descriptor/1",
+        "classes": json.dumps(classes),
+        "cells": "32",
+        "cell": "1.0",
+        "covariances": json.dumps({name: covariance.tolist() for name in classes}),
+        **(meta or {}),
+    }
+    helper.set_model_props(model, properties)
+    onnx.save(model, path)
+    return str(path)

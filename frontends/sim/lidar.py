@@ -28,25 +28,48 @@ VLP16 = LidarModel("VLP-16", 16, -15.0, 15.0, 1800, 100.0, 0.03)
 OS1_128 = LidarModel("OS1-128", 128, -22.5, 22.5, 1024, 200.0, 0.05)
 
 
-def dock_parts(obj: WorldObject) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Boxes (center in the object frame, size) of a dock's shape: T, U or straight.
+Box = tuple[np.ndarray, np.ndarray]  # centre in the object frame, size (m)
+
+
+@dataclass(frozen=True)
+class Solid:
+    """Something a LiDAR sees: boxes in its own frame, placed at `position` (map, m) turned by
+    `yaw` (rad)."""
+
+    boxes: tuple[Box, ...]
+    position: np.ndarray
+    yaw: float
+
+
+def dock_parts(obj: WorldObject) -> list[Box]:
+    """Boxes of a dock's shape: T, U, L or straight.
 
     The object's position is the center of its footprint's bounding box, as a detector sees it.
     """
     length, width, height = obj.length, obj.width, obj.height + 0.5  # 0.5 m below the waterline
+    return dock_boxes(obj.object_class, length, width, height, min(2.0, width / 3))
+
+
+def dock_boxes(object_class: str, length: float, width: float, height: float, arm: float):
+    """A dock's boxes, `height` from its keel (0.5 m under water) to its deck, arms `arm` wide."""
     z = height / 2 - 0.5
-    arm = min(2.0, width / 3)
-    if obj.object_class == "dock_t":
+    if object_class == "dock_t":
         # Stem along x, cross-bar at the +x end.
         return [
             (np.array([-arm / 2, 0, z]), np.array([length - arm, arm, height])),
             (np.array([length / 2 - arm / 2, 0, z]), np.array([arm, width, height])),
         ]
-    if obj.object_class == "dock_u":
+    if object_class == "dock_u":
         # Two arms along x and the base at -x.
         return [
             (np.array([0, width / 2 - arm / 2, z]), np.array([length, arm, height])),
             (np.array([0, -width / 2 + arm / 2, z]), np.array([length, arm, height])),
+            (np.array([-length / 2 + arm / 2, 0, z]), np.array([arm, width, height])),
+        ]
+    if object_class == "dock_l":
+        # One arm along x at +y, the foot across at -x.
+        return [
+            (np.array([0, width / 2 - arm / 2, z]), np.array([length, arm, height])),
             (np.array([-length / 2 + arm / 2, 0, z]), np.array([arm, width, height])),
         ]
     return [(np.array([0, 0, z]), np.array([length, width, height]))]
@@ -88,9 +111,15 @@ class HarborScanner:
         model: LidarModel = OS1_128,
         wave_amplitude: float = 0.15,
         wavelength: float = 12.0,
+        others: tuple[Solid, ...] = (),
     ) -> None:
+        """Scans of the docks among `objects`, and of `others` (indexed after the docks)."""
         self.model = model
         self.objects = [o for o in objects if o.object_class.startswith("dock")]
+        self.solids = [
+            Solid(tuple(dock_parts(o)), np.array(o.position), np.radians(o.yaw_deg))
+            for o in self.objects
+        ] + list(others)
         self.wave_amplitude = wave_amplitude
         self.wavelength = wavelength
         elevations = np.radians(
@@ -110,12 +139,13 @@ class HarborScanner:
         rng: np.random.Generator,
         phase: float = 0.0,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Points in the sensor frame and, per point, the index of the dock hit (WATER: water)."""
+        """Points in the sensor frame and, per point, the index of the solid hit (the dock in
+        `objects`; WATER: water)."""
         scene = o3d.t.geometry.RaycastingScene()
         ids = {}
-        for index, obj in enumerate(self.objects):
-            for center, size in dock_parts(obj):
-                mesh = _box_mesh(center, size, np.radians(obj.yaw_deg), np.array(obj.position))
+        for index, solid in enumerate(self.solids):
+            for center, size in solid.boxes:
+                mesh = _box_mesh(center, size, solid.yaw, solid.position)
                 ids[scene.add_triangles(mesh)] = index
         half = self.model.max_range
         water = scene.add_triangles(

@@ -81,7 +81,7 @@ class WorldObject(StrictModel):
     """A landmark in the harbor: docks never move, buoys are moored, vessels may move."""
 
     id: str
-    object_class: Literal["dock_t", "dock_u", "dock_straight", "buoy", "vessel"]
+    object_class: Literal["dock_t", "dock_u", "dock_l", "dock_straight", "buoy", "vessel"]
     position: Vector3  # map ENU at scenario start, m
     yaw_deg: float = 0.0
     length: float = Field(10.0, gt=0)  # m, along the object's x axis

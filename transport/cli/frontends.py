@@ -79,7 +79,10 @@ def docks_command(args: argparse.Namespace) -> None:
 
     config = load_vessel(args.config)
     clouds = _clouds(args, config) or Path(args.clouds)
-    detector = DockDetectorConfig(noise_sigma=args.noise_sigma, classifier_model=args.classifier)
+    from frontends.dock_model import SHIPPED_MODEL
+
+    model = str(SHIPPED_MODEL) if args.learned else args.model
+    detector = DockDetectorConfig(noise_sigma=args.noise_sigma, model=model)
     fallback = (args.roll, args.pitch)
     counts = dock_frontend(config, clouds, _output(args), args.detector, detector, fallback)
     print(strict_json.dumps(counts))
@@ -187,7 +190,11 @@ def add_frontend_parsers(verbs, add_client_options: Callable) -> None:
     docks.add_argument("--config", default="nautilus")
     docks.add_argument("--detector", default="lidar_docks", help="detector name in the config")
     docks.add_argument("--noise-sigma", type=float, default=0.05, help="m, LiDAR point noise")
-    docks.add_argument("--classifier", help="ONNX dock classifier on the top view (see docs)")
+    model = docks.add_mutually_exclusive_group()
+    model.add_argument("--model", help="an ONNX dock model in place of the geometric rules")
+    model.add_argument(
+        "--learned", action="store_true", help="the dock model shipped with asv-slam (see docs)"
+    )
     docks.add_argument("--roll", type=float, default=0.0, help="rad, sensor roll without a pose")
     docks.add_argument("--pitch", type=float, default=0.0, help="rad, sensor pitch")
     docks.add_argument("--record", help="write a recording here instead of publishing")
