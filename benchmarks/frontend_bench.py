@@ -20,7 +20,15 @@ from frontends.sim.lidar import OS1_128, HarborScanner
 from frontends.sim.scoring import score_map
 from frontends.sim.simulator import Simulator, Trajectory
 from frontends.train.docks_data import TEST_SEED
-from frontends.train.docks_eval import RANGE_BINS, evaluate, merged, summary
+from frontends.train.docks_eval import (
+    FOOTPRINT_MARGIN,
+    RANGE_BINS,
+    VISIBLE_POINTS,
+    evaluate,
+    in_box,
+    merged,
+    summary,
+)
 from frontends.vessels import Box, CameraCalibration, DepthFusion, VesselDetectorConfig
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
@@ -30,8 +38,6 @@ from transport.tools.simulate import load_scenario
 RESULTS = Path(__file__).resolve().parent / "results" / "frontends.md"
 SIGMAS = (0.0, 0.2, 0.5, 1.0)
 MATCH_RADIUS = 5.0  # m: a detection within this of a visible dock's centre detects it
-FOOTPRINT_MARGIN = 1.0  # m: or a detection whose centre lies on its footprint grown by this
-VISIBLE_POINTS = 30  # hits that make a dock "in view" for recall
 THESIS = {  # Table 4.3 (detection) and 4.5 (classification), high-noise training, P / R %
     0.0: ((86.97, 85.96), (94.96, 94.75)),
     0.2: ((86.13, 85.19), (91.20, 91.19)),
@@ -55,13 +61,10 @@ def _poses(scenario, step: float = 2.0):
         )
 
 
-def _in_footprint(world: np.ndarray, dock, margin: float = FOOTPRINT_MARGIN) -> bool:
-    """Whether a point lies on the dock's footprint box (grown by `margin`), top view."""
+def _in_footprint(world: np.ndarray, dock) -> bool:
+    """Whether a point lies on the dock's footprint box (grown by the margin), top view."""
     yaw = np.radians(dock.yaw_deg)
-    offset = world[:2] - np.array(dock.position[:2])
-    along = offset @ np.array([np.cos(yaw), np.sin(yaw)])
-    across = offset @ np.array([-np.sin(yaw), np.cos(yaw)])
-    return abs(along) <= dock.length / 2 + margin and abs(across) <= dock.width / 2 + margin
+    return in_box(world, dock.position, yaw, dock.length, dock.width, FOOTPRINT_MARGIN)
 
 
 def _match(detections: list, docks: list, matches) -> tuple[list, int]:

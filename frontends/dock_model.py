@@ -77,12 +77,17 @@ def cluster_frame(cluster: DockCluster) -> tuple[np.ndarray, np.ndarray]:
 
 
 def describe(
-    cluster: DockCluster, rule_class: str, noise_sigma: float, cells: int, cell: float
+    cluster: DockCluster,
+    rule_class: str,
+    noise_sigma: float,
+    cells: int,
+    cell: float,
+    frame: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The model's input: an occupancy and a height grid (cells x cells of `cell` m, centred
     on the frame's origin, in the cluster frame), their row and column profiles and the scalars
-    of `SCALARS`, float32."""
-    origin, axes = cluster_frame(cluster)
+    of `SCALARS`, float32. `frame`: the cluster's (`cluster_frame`), if already taken."""
+    origin, axes = frame or cluster_frame(cluster)
     local = (cluster.cloud[:, :2] - origin) @ axes
     index = np.floor(local / cell + cells / 2).astype(int)
     inside = np.all((index >= 0) & (index < cells), axis=1)
@@ -191,20 +196,16 @@ class OnnxDockModel:
         self.input_name = self.session.get_inputs()[0].name
 
     def estimate(self, cluster: DockCluster, rule_class: str, noise_sigma: float) -> DockEstimate:
-        features = describe(cluster, rule_class, noise_sigma, self.cells, self.cell)
-        outputs = dict(
-            zip(
-                [o.name for o in self.session.get_outputs()],
-                self.session.run(None, {self.input_name: features[None]}),
-                strict=True,
-            )
+        origin, axes = frame = cluster_frame(cluster)
+        features = describe(cluster, rule_class, noise_sigma, self.cells, self.cell, frame)
+        probabilities, footprint = self.session.run(
+            ["probabilities", "footprint"], {self.input_name: features[None]}
         )
-        scores = np.asarray(outputs["probabilities"], dtype=float).ravel()
+        scores = np.asarray(probabilities, dtype=float).ravel()
         best = int(np.argmax(scores))
         offset_x, offset_y, log_length, log_width, cos2, sin2 = np.asarray(
-            outputs["footprint"], dtype=float
+            footprint, dtype=float
         ).ravel()
-        origin, axes = cluster_frame(cluster)
         local_yaw = 0.5 * np.arctan2(sin2, cos2)
         major = axes @ np.array([np.cos(local_yaw), np.sin(local_yaw)])
         object_class = self.classes[best]

@@ -140,13 +140,12 @@ class DockDetector:
             return None
         covariance = np.eye(3) * 0.3**2
         covariance[:2, :2] = dock.covariance + np.eye(2) * self.config.noise_sigma**2
-        half_yaw = 0.5 * dock.yaw
         return Feature(
             dock.object_class,
             np.append(dock.center, cluster.center[2]),
             covariance,
             dock.confidence,
-            orientation_xyzw=np.array([0.0, 0.0, np.sin(half_yaw), np.cos(half_yaw)]),
+            orientation_xyzw=Rotation.from_euler("z", dock.yaw).as_quat(),
             extent=np.array([dock.length, dock.width, cluster.extent[2]]),
         )
 

@@ -273,7 +273,8 @@ class EstimatorConfig(StrictModel):
     fallback_rotation_sigma: float = Field(0.5, gt=0)  # rad/s per sqrt(Hz)
 
 
-OBJECT_CLASSES = ("dock_t", "dock_u", "dock_l", "dock_straight", "buoy", "vessel", "unknown")
+DOCK_CLASSES = ("dock_t", "dock_u", "dock_l", "dock_straight")
+OBJECT_CLASSES = (*DOCK_CLASSES, "buoy", "vessel", "unknown")
 
 
 class DetectorConfig(StrictModel):
@@ -395,9 +396,7 @@ class SlamConfig(StrictModel):
     ais: AisConfig = AisConfig()
     detectors: dict[str, DetectorConfig] = Field(
         default_factory=lambda: {
-            "lidar_docks": DetectorConfig(
-                frame_id="lidar", classes=["dock_t", "dock_u", "dock_l", "dock_straight", "unknown"]
-            ),
+            "lidar_docks": DetectorConfig(frame_id="lidar", classes=[*DOCK_CLASSES, "unknown"]),
             "camera_objects": DetectorConfig(
                 frame_id="camera", classes=["buoy", "vessel", "unknown"], noise_floor_sigma=0.2
             ),

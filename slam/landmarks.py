@@ -14,11 +14,10 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from slam.config import LandmarkConfig
+from slam.config import DOCK_CLASSES, LandmarkConfig
 
 STATIC, MOVING, TENTATIVE = "static", "moving", "tentative"
 AMBIGUOUS = -1  # association result: an outlier of a mapped object, used for nothing
-DOCK_CLASSES = ("dock_t", "dock_u", "dock_l", "dock_straight")
 _UNASSIGNABLE = 1e9  # cost of a pair outside the gate
 _LOG_2PI_2D = 2.0 * np.log(2.0 * np.pi)
 

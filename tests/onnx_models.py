@@ -8,6 +8,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper
 
+from frontends.dock_model import DESCRIPTOR
+
 
 def constant_yolo(folder: Path, rows: np.ndarray, layout: str = "v5") -> str:
     """A model whose output is `rows` ((N, 5 + C): cx, cy, w, h, objectness, class scores, in
@@ -77,7 +79,7 @@ def linear_dock_model(
     _save(nodes, inputs, outputs, path)
     model = onnx.load(path)
     properties = {
-        "descriptor": "dock-descriptor/1",
+        "descriptor": DESCRIPTOR,
         "classes": json.dumps(classes),
         "cells": "32",
         "cell": "1.0",

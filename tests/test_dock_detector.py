@@ -7,10 +7,10 @@ from frontends.dock_model import SHIPPED_MODEL
 from frontends.docks import DockDetector, DockDetectorConfig
 from frontends.sim.lidar import OS1_128, VLP16, HarborScanner, Solid
 from frontends.sim.scenario import WorldObject
+from slam.config import DOCK_CLASSES
 
 GEOMETRIC = DockDetector()  # the default
 LEARNED = DockDetector(DockDetectorConfig(model=str(SHIPPED_MODEL)))
-DOCK_CLASSES = ("dock_t", "dock_u", "dock_l", "dock_straight")
 
 PIER = WorldObject(
     id="pier",

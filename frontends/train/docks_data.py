@@ -28,10 +28,10 @@ from scipy.spatial import cKDTree
 from frontends.dock_model import NO_DOCK, cluster_frame
 from frontends.docks import DockCluster, DockDetector, DockDetectorConfig, Segment, level_rotation
 from frontends.sim.lidar import OS1_128, VLP16, WATER, HarborScanner, Solid, dock_boxes
+from slam.config import DOCK_CLASSES
 
 log = logging.getLogger(__name__)
 
-DOCK_KINDS = ("dock_t", "dock_u", "dock_l", "dock_straight")
 OTHER_KINDS = ("vessel", "breakwater", "sea_wall", "buoy", "debris", "ship_stern")
 NOISE_SIGMAS = (0.0, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 TEST_SEED = 1_000_000
@@ -50,7 +50,7 @@ class Thing:
 
     @property
     def is_dock(self) -> bool:
-        return self.kind in DOCK_KINDS
+        return self.kind in DOCK_CLASSES
 
 
 def _dock(kind: str, rng: np.random.Generator) -> tuple[list, float, float]:
@@ -114,7 +114,7 @@ def scene_things(rng: np.random.Generator) -> list[Thing]:
     things: list[Thing] = []
     for _ in range(int(rng.integers(1, 5))):
         dock = rng.random() < 0.55
-        kind = str(rng.choice(DOCK_KINDS if dock else OTHER_KINDS))
+        kind = str(rng.choice(DOCK_CLASSES if dock else OTHER_KINDS))
         boxes, length, width = _dock(kind, rng) if dock else _other(kind, rng)
         radius = 0.5 * np.hypot(length, width)
         bearing = rng.uniform(-np.pi, np.pi)

@@ -27,11 +27,18 @@ def range_bin(point: np.ndarray) -> int:
 
 
 def on_footprint(point: np.ndarray, thing: Thing, margin: float = FOOTPRINT_MARGIN) -> bool:
-    yaw = thing.solid.yaw
-    offset = point[:2] - thing.solid.position[:2]
+    return in_box(point, thing.solid.position, thing.solid.yaw, thing.length, thing.width, margin)
+
+
+def in_box(
+    point: np.ndarray, center, yaw: float, length: float, width: float, margin: float
+) -> bool:
+    """Whether `point` lies on the footprint box (`center`, `yaw` rad, `length` along it and
+    `width` across) grown by `margin`, top view."""
+    offset = np.asarray(point[:2]) - np.asarray(center[:2])
     along = offset @ np.array([np.cos(yaw), np.sin(yaw)])
     across = offset @ np.array([-np.sin(yaw), np.cos(yaw)])
-    return abs(along) <= thing.length / 2 + margin and abs(across) <= thing.width / 2 + margin
+    return abs(along) <= length / 2 + margin and abs(across) <= width / 2 + margin
 
 
 def evaluate(detector_for: Callable[[float], DockDetector], seeds: Iterable[int]) -> dict:

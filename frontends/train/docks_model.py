@@ -44,10 +44,13 @@ class Split:
     sigmas: np.ndarray
 
     @classmethod
-    def load(cls, path: Path, scenes: np.ndarray | None = None) -> Split:
+    def load(cls, path: Path) -> Split:
         data = dict(np.load(path))
-        clusters = unpack_clusters(data)
-        keep = np.ones(len(clusters), bool) if scenes is None else np.isin(data["scene"], scenes)
+        return cls.of(data, unpack_clusters(data), np.ones(len(data["labels"]), bool))
+
+    @classmethod
+    def of(cls, data: dict, clusters: list, keep: np.ndarray) -> Split:
+        """The clusters of a data set (`docks_data.build`) that `keep` marks."""
         picked = np.flatnonzero(keep)
         features = np.array(
             [
@@ -327,12 +330,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=SHIPPED_MODEL)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    scenes = np.unique(np.load(args.data / "train.npz")["scene"])
+    data = dict(np.load(args.data / "train.npz"))
+    clusters = unpack_clusters(data)
+    scenes = np.unique(data["scene"])
     calibration = np.random.default_rng(0).choice(
         scenes, int(CALIBRATION_SHARE * len(scenes)), replace=False
     )
-    fit = Split.load(args.data / "train.npz", np.setdiff1d(scenes, calibration))
-    held = Split.load(args.data / "train.npz", calibration)
+    held_out = np.isin(data["scene"], calibration)
+    fit, held = Split.of(data, clusters, ~held_out), Split.of(data, clusters, held_out)
     test = Split.load(args.data / "test.npz")
     chosen, tried = choose_classifier(fit, held)
     footprint = regressor().fit(fit.features[fit.docks], fit.footprints[fit.docks])
