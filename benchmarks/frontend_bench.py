@@ -30,6 +30,7 @@ from frontends.train.docks_eval import (
     summary,
 )
 from frontends.vessels import Box, CameraCalibration, DepthFusion, VesselDetectorConfig
+from slam.config import DOCK_CLASSES
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
 from transport.service.configfile import load_vessel
@@ -174,10 +175,17 @@ def docks_in_the_map(model: str | None, sigma: float = 0.2) -> dict:
         estimator.add(measurement)
     estimator.flush()
     score = score_map(estimator, run, min_observations=0)
-    docks = [o.id for o in scenario.objects if o.object_class.startswith("dock")]
+    docks = {o.id: o.object_class for o in scenario.objects if o.object_class in DOCK_CLASSES}
     errors = [np.linalg.norm(score.errors[i][:2]) for i in docks if i in score.errors]
+    landmarks = estimator.landmarks.landmarks
+    classes = [
+        landmarks[score.matched[i]].object_class == object_class
+        for i, object_class in docks.items()
+        if i in score.matched
+    ]
     return {
         "found": len(errors),
+        "classed": sum(classes),
         "docks": len(docks),
         "rmse": float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan"),
         "false": len(score.unmatched_landmarks),
@@ -305,10 +313,12 @@ def report(held: dict, rows: dict, mapped: dict, latency: dict, fusion: tuple) -
         "detections). False: landmarks with no object within 3 sigma (a dock's landmark far "
         "from its centre counts here).",
         "",
-        "| detector | docks mapped | map RMSE m | false / duplicate landmarks | features (scans) |",
-        "|---|---|---|---|---|",
+        "| detector | docks mapped | their class right | map RMSE m | false / duplicate "
+        "landmarks | features (scans) |",
+        "|---|---|---|---|---|---|",
         *[
-            f"| {name} | {m['found']} / {m['docks']} | {m['rmse']:.2f} | {m['false']} / "
+            f"| {name} | {m['found']} / {m['docks']} | {m['classed']} / {m['found']} "
+            f"| {m['rmse']:.2f} | {m['false']} / "
             f"{m['duplicates']} | {m['detections']} ({m['scans']}) |"
             for name, m in mapped.items()
         ],

@@ -29,7 +29,10 @@ def mahalanobis(offsets: np.ndarray, covariances: np.ndarray) -> np.ndarray:
 
 
 def classes_compatible(a: str, b: str) -> bool:
-    return a == b or "unknown" in (a, b)
+    """Whether a detection of class `a` may be of a landmark of class `b`. Dock shapes are one
+    family: a T seen from its side looks straight and a U from its closed end too, so the shape
+    is the landmark's vote over its views (`Landmark.vote`), not a gate on association."""
+    return a == b or "unknown" in (a, b) or (a in DOCK_CLASSES and b in DOCK_CLASSES)
 
 
 @dataclass
@@ -50,6 +53,7 @@ class Observation:
     # height prior, its detector's planar_height_sigma; None for a 3-D detection.
     height_sigma: float | None = None
     detector: str = ""  # the FeatureArray's detector
+    confidence: float = 1.0  # the detector's, in its class
 
 
 @dataclass
@@ -75,6 +79,16 @@ class Landmark:
     extent: np.ndarray | None = None
     sources: set = field(default_factory=set)  # the detectors that saw it
     charted: int | None = None  # the MMSI of the aid to navigation whose position is its prior
+    class_votes: dict[str, float] = field(default_factory=dict)  # class -> summed confidence
+
+    def vote(self, votes: dict[str, float]) -> None:
+        """Add sightings' class votes; the class is the one with the most confidence behind it
+        (ties to the earlier class), "unknown" until a sighting names one."""
+        for object_class, weight in votes.items():
+            if object_class != "unknown":
+                self.class_votes[object_class] = self.class_votes.get(object_class, 0.0) + weight
+        if self.class_votes:
+            self.object_class = max(self.class_votes, key=self.class_votes.__getitem__)
 
     def tentative_estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Information-weighted mean of the observations so far."""
@@ -239,8 +253,7 @@ class LandmarkBook:
             landmark.sources.add(observation.detector)
         if observation.extent is not None:
             landmark.extent = observation.extent
-        if landmark.object_class == "unknown":
-            landmark.object_class = observation.object_class
+        landmark.vote({observation.object_class: observation.confidence})
 
     def merge(self, kept: Landmark, dropped: Landmark) -> None:
         """Two entries of one object: `dropped` leaves the book, its sightings count for `kept`."""
@@ -249,6 +262,7 @@ class LandmarkBook:
         kept.observations += dropped.observations
         kept.track_ids |= dropped.track_ids
         kept.sources |= dropped.sources
+        kept.vote(dropped.class_votes)
         kept.first_seen = min(kept.first_seen, dropped.first_seen)
         kept.last_seen = max(kept.last_seen, dropped.last_seen)
 

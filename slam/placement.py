@@ -217,6 +217,7 @@ def observe(
         None if feature.extent is None else np.asarray(feature.extent, dtype=float),
         detector.planar_height_sigma if array.planar else None,
         array.detector,
+        feature.confidence,
     )
 
 

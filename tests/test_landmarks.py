@@ -1,6 +1,8 @@
 """Landmarks on the thesis's experiments (simulated): one landmark per object, tracks for movers,
 association in clutter, pose correction by re-observation, late detections."""
 
+import dataclasses
+
 import gtsam
 import numpy as np
 import pytest
@@ -8,7 +10,7 @@ from gtsam.symbol_shorthand import L, X
 
 from frontends.sim.scoring import LANDMARK_SCENARIOS, association_accuracy, score_map
 from frontends.sim.simulator import Simulator
-from slam.config import EstimatorConfig
+from slam.config import DOCK_CLASSES, EstimatorConfig
 from slam.estimator import Estimator
 from slam.graph import Graph
 from slam.landmarks import STATIC, Landmark
@@ -90,6 +92,45 @@ def test_false_dock_from_ship_stern_never_enters_the_graph(runs):
     false_landmarks = {lid for s, i, lid in estimator.associations if (s, i) in false_index}
     assert not (false_landmarks & set(mapped))
     assert landmarks
+
+
+def _dock_shapes_misread(run):
+    """The run's measurements with every third dock detection called the next dock shape,
+    less confidently (0.4 against 0.8): what a LiDAR sees of a T from its side."""
+    misread, count = [], 0
+    for measurement in run.measurements:
+        if isinstance(measurement, FeatureArray) and any(
+            f.object_class in DOCK_CLASSES for f in measurement.features
+        ):
+            features = []
+            for feature in measurement.features:
+                if feature.object_class in DOCK_CLASSES:
+                    count += 1
+                    wrong = count % 3 == 0
+                    shape = DOCK_CLASSES.index(feature.object_class)
+                    feature = dataclasses.replace(
+                        feature,
+                        object_class=DOCK_CLASSES[(shape + wrong) % len(DOCK_CLASSES)],
+                        confidence=0.4 if wrong else 0.8,
+                    )
+                features.append(feature)
+            measurement = dataclasses.replace(measurement, features=tuple(features))
+        misread.append(measurement)
+    return misread
+
+
+@pytest.mark.slow  # 10 s
+def test_a_dock_misread_as_another_shape_is_one_landmark_of_its_voted_shape():
+    run, estimator = _run(load_scenario("thesis-three-docks"), _dock_shapes_misread)
+    score = score_map(estimator, run)
+    docks = {o.id: o.object_class for o in run.scenario.objects if o.object_class in DOCK_CLASSES}
+    assert set(docks) <= set(score.matched), "every dock mapped"
+    assert not score.duplicates and not score.unmatched_landmarks
+    landmarks = estimator.landmarks.landmarks
+    for dock, shape in docks.items():
+        landmark = landmarks[score.matched[dock]]
+        assert landmark.object_class == shape
+        assert len(landmark.class_votes) == 2, "both shapes were seen and voted"
 
 
 @pytest.mark.slow  # 14 s: the 40-buoy field
