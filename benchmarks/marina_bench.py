@@ -7,9 +7,11 @@ time, the iSAM2 update's p50 / p99 / max and a feature frame's p50 / p99 (associ
 factors), the longest marginalization of keyframes leaving the window (a restart of iSAM2, not
 in the update times), how the association's landmark offsets were taken (joint marginal or
 conservative estimate: docs/landmarks.md), association accuracy over the newest 100,000
-associations (the decision history kept) and the map's RMSE against the true buoys.
+associations (the decision history kept) and the map's RMSE against the true buoys. The same
+runs on the 100-buoy field, with the unbounded graph beside them: what the window costs in map
+accuracy.
 
-Run: `taskset -c 0 .venv/bin/python -m benchmarks.marina_bench` (`--windows 600 60`, in s).
+Run: `taskset -c 0 .venv/bin/python -m benchmarks.marina_bench` (`--windows 600 120 60`, in s).
 Writes benchmarks/results/marina.md.
 """
 
@@ -31,7 +33,7 @@ from transport.service.configfile import load_vessel
 RESULTS = Path(__file__).resolve().parent / "results" / "marina.md"
 
 
-def replay(run, config, window: float) -> dict:
+def replay(run, config, window: float | None) -> dict:
     estimator_config = config.estimator.model_copy(update={"window": window})
     estimator = Estimator(config.model_copy(update={"estimator": estimator_config}))
     frames = []
@@ -49,7 +51,8 @@ def replay(run, config, window: float) -> dict:
     score = score_map(estimator, run)
     counts = estimator.ledger.counts
     return {
-        "window": window,
+        "window": "all" if window is None else f"{window:.0f}",
+        "qr": estimator.graph.refactorizations,
         "cpu": cpu,
         "speed": (run.measurements[-1].stamp - run.measurements[0].stamp) / cpu,
         "keyframes": estimator.num_keyframes,
@@ -67,7 +70,27 @@ def replay(run, config, window: float) -> dict:
     }
 
 
-def report(rows: list[dict], simulated: float) -> str:
+def _table(rows: list[dict]) -> list[str]:
+    lines = [
+        "| window s | CPU s | x real time | keyframes | update p50 / p99 / max ms "
+        "| frame p50 / p99 ms | longest marginalization s | QR refactorizations "
+        "| offsets joint / conservative | association | mapped | false / duplicate | map RMSE m |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        update, frame = r["update"], r["frame"]
+        lines.append(
+            f"| {r['window']} | {r['cpu']:.0f} | {r['speed']:.1f} | {r['keyframes']} "
+            f"| {update[0]:.2f} / {update[1]:.1f} / {update[2]:.0f} "
+            f"| {frame[0]:.2f} / {frame[1]:.2f} | {r['marginalization']:.2f} | {r['qr']} "
+            f"| {r['joint']} / {r['conservative']} "
+            f"| {100 * r['accuracy']:.2f}% of {r['associated']} | {r['mapped']} "
+            f"| {r['false']} / {r['duplicates']} | {r['rmse']:.3f} |"
+        )
+    return lines
+
+
+def report(rows: list[dict], field: list[dict], simulated: float) -> str:
     lines = [
         "# A marina of 1,000 objects",
         "",
@@ -75,40 +98,43 @@ def report(rows: list[dict], simulated: float) -> str:
         + (__doc__ or "").split("\n\n")[1].replace("\n", " "),
         f"The simulation took {simulated:.0f} s and is not in the times.",
         "",
-        "| window s | CPU s | x real time | keyframes | update p50 / p99 / max ms "
-        "| frame p50 / p99 ms | longest marginalization s | offsets joint / conservative "
-        "| association | mapped | false / duplicate | map RMSE m |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *_table(rows),
+        "",
+        "iSAM2 factors with Cholesky, QR only where Cholesky cannot (docs/estimator.md, "
+        '"Factorization"). With QR throughout (ef9392c), the 600 s window took 1,378 CPU s at '
+        "an update p99 of 2,477 ms (max 3,525), the 60 s window 230 s at 34.7 ms (max 86).",
+        "",
+        "## The window's cost in accuracy: the 100-buoy field",
+        "",
+        "`buoy_field_scenario(100)`, the same runs and the unbounded graph (window `all`).",
+        "",
+        *_table(field),
     ]
-    for r in rows:
-        update, frame = r["update"], r["frame"]
-        lines.append(
-            f"| {r['window']:.0f} | {r['cpu']:.0f} | {r['speed']:.1f} | {r['keyframes']} "
-            f"| {update[0]:.2f} / {update[1]:.1f} / {update[2]:.0f} "
-            f"| {frame[0]:.2f} / {frame[1]:.2f} | {r['marginalization']:.2f} "
-            f"| {r['joint']} / {r['conservative']} "
-            f"| {100 * r['accuracy']:.2f}% of {r['associated']} | {r['mapped']} "
-            f"| {r['false']} / {r['duplicates']} | {r['rmse']:.3f} |"
-        )
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--windows", type=float, nargs="+", default=[600.0, 60.0])
+    parser.add_argument("--windows", type=float, nargs="+", default=[600.0, 120.0, 60.0])
     parser.add_argument("--count", type=int, default=1000)
     args = parser.parse_args()
-    scenario = buoy_field_scenario(args.count)
-    config = load_vessel(scenario.vessel)
     started = time.perf_counter()
-    run = Simulator(scenario, config).run()
+    run, config = _simulated(args.count)
     simulated = time.perf_counter() - started
+    field, field_config = _simulated(100)
+    field_rows = [replay(field, field_config, window) for window in [None, *args.windows]]
     rows = []
     for window in args.windows:
         rows.append(replay(run, config, window))
-        text = report(rows, simulated)
+        text = report(rows, field_rows, simulated)
         RESULTS.write_text(text)
         print(text, flush=True)
+
+
+def _simulated(count: int):
+    scenario = buoy_field_scenario(count)
+    config = load_vessel(scenario.vessel)
+    return Simulator(scenario, config).run(), config
 
 
 if __name__ == "__main__":

@@ -38,9 +38,11 @@ def replay(estimator: Estimator) -> gtsam.ISAM2:
     params, tape = estimator.graph.isam_params(), estimator.graph.tape
     if tape is None:
         raise ValueError("the estimator's graph kept no tape: wrap it in recording() first")
+    params.setFactorization(estimator.graph.config.factorization.upper())
     isam = gtsam.ISAM2(params)
     for call in tape:
-        if call[0] == "new":
+        if call[0] == "new":  # the estimator's iSAM2 started again, with this factorization
+            params.setFactorization(call[1])
             isam = gtsam.ISAM2(params)
             continue
         _, factors, values, removed = call

@@ -14,7 +14,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import Counter
+from array import array
+from collections import Counter, deque
 
 import gtsam
 import numpy as np
@@ -44,7 +45,7 @@ from slam.sensors.base import Georeference, Interval, Keyframe, Sensor, Startup
 from slam.sensors.features import FeatureSensor
 from slam.sensors.imu import ImuSensor
 from slam.validation import OPTIMIZER_FAILURE, POISON, Refusal
-from slam.window import BoundedHistory, is_landmark
+from slam.window import BoundedHistory, OnlineEstimates, is_landmark
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +58,7 @@ class Estimator:
     def __init__(self, config: SlamConfig) -> None:
         self.config = config
         self.frames = vessel_frames(config)
-        self.graph = Graph(config.estimator, with_bias=config.imu.enabled)
+        self.graph = Graph(config.estimator)
         self.ledger = Ledger(config.estimator.history_kept)  # decisions, counts, refusals
         self.startup = Startup()
         self.georeference = Georeference.from_config(config)
@@ -71,10 +72,11 @@ class Estimator:
         self._buffer = ReorderBuffer.from_config(config.estimator)
         self._policy = KeyframeSchedule(config.estimator.keyframes)
         self.now = float("-inf")
-        self.keyframe_stamps: list[float] = []
+        self.keyframe_stamps = array("d")  # s since epoch, each keyframe's: 8 bytes, not 32
         self.history = BoundedHistory(config.estimator.window)
-        self.filtered: list[PoseEstimate] = []
-        self.timings: list[KeyframeTiming] = []
+        self.filtered = OnlineEstimates()
+        # The newest keyframes' update timings, as many as the decision history keeps.
+        self.timings: deque[KeyframeTiming] = deque(maxlen=config.estimator.history_kept)
         self.bias = gtsam.imuBias.ConstantBias()
         self.velocity_covariance = np.eye(3)  # (m/s)^2, of the latest keyframe
 
@@ -310,8 +312,8 @@ class Estimator:
         j, isam = keyframe.index, self.graph.isam
         # Only the newest state: a full calculateEstimate per keyframe is O(graph size).
         pose = isam.calculateEstimatePose3(X(j))
-        covariance = world_covariance(pose, isam.marginalCovariance(X(j)))
-        self.velocity_covariance = isam.marginalCovariance(V(j))
+        covariance = world_covariance(pose, self.graph.marginal_covariance(X(j)))
+        self.velocity_covariance = self.graph.marginal_covariance(V(j))
         velocity = isam.calculateEstimateVector(V(j))
         if self.config.imu.enabled:
             self.bias = isam.calculateEstimateConstantBias(B(j))
@@ -362,7 +364,7 @@ class Estimator:
     def _roll_back(self, keyframes: int) -> None:
         """Back to the first `keyframes` keyframes and the factors accepted with them."""
         del self.keyframe_stamps[keyframes:]
-        self.filtered = [p for p in self.filtered if p.keyframe < keyframes]
+        self.filtered.truncate(keyframes)
         for sensor in self.sensors.values():
             sensor.update_failed()
         self._renumbered(self.graph.rebuild(), {})
@@ -489,6 +491,8 @@ class Estimator:
             "georeferenced": self.georeferenced,
             "keyframes": self.num_keyframes,
             "keyframes_marginalized": self.history.first_kept,
+            "factorization": self.graph.factorization.lower(),  # iSAM2's, now
+            "qr_refactorizations": self.graph.refactorizations,
             "buffered": len(self._buffer),
             "caught_up": not self._buffer.has_ready(),  # everything released is processed
             "watermark": known(self._buffer.watermark),

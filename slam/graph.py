@@ -9,6 +9,11 @@ A graph pickles (a checkpoint): its factors as gtsam serializes them, or for tho
 CustomFactor) the recipe they were built from; iSAM2 starts again from them at the same
 linearization point, so the estimate goes on as it would have.
 
+iSAM2 factors with Cholesky unless the config says QR. Where Cholesky finds the system
+indeterminate, in an update or a marginal, the graph refactors with QR (`refactor_with_qr`: the
+factors keep their numbering) and stays so until its next restart (a marginalization or a
+rebuild), which tries Cholesky again, unless it has failed twice.
+
 A graph can also keep a tape of every call it makes into iSAM2 (`tape`), so that a benchmark can
 replay the same factor stream through a plain iSAM2 loop and tell iSAM2's own cost from
 everything around it.
@@ -26,15 +31,18 @@ from slam.window import Summary, summarize
 
 log = logging.getLogger(__name__)
 
+CHOLESKY_FAILURES = 2  # Cholesky failures after which the graph keeps QR (Graph._factorizations)
 VIRTUAL_BIAS_CHARACTER = "c"  # the key character of the virtual IMU's bias (slam.keyframes)
 
 
 class Graph:
     """iSAM2 plus the accepted factors and the initial guesses of every accepted variable."""
 
-    def __init__(self, config: EstimatorConfig, with_bias: bool = True) -> None:
+    def __init__(self, config: EstimatorConfig) -> None:
         self.config = config
-        self.with_bias = with_bias  # whether keyframes carry IMU bias variables
+        self.factorization = config.factorization.upper()  # the present iSAM2's: gtsam's names
+        self.refactorizations = 0  # times Cholesky failed and QR took over
+        self._in_flight: tuple | None = None  # the update made and not yet committed
         self.isam = self._new_isam()
         self._isam_updates = 0  # calls of this iSAM2's update: where its relinearization cycle is
         self._accepted = gtsam.NonlinearFactorGraph()
@@ -42,8 +50,8 @@ class Graph:
         self._guesses = gtsam.Values()
         self.updates = 0  # iSAM2 updates so far: the version of everything derived from it
         self._smoothed: tuple[int, gtsam.Values | None] = (-1, None)
-        # Each iSAM2 call in order when set: ("new",) for a fresh iSAM2, ("update", factors,
-        # values, removed factor indices). Not pickled: a restored graph records no more.
+        # Each iSAM2 call in order when set: ("new", factorization) for a fresh iSAM2, ("update",
+        # factors, values, removed factor indices). Not pickled: a restored graph records no more.
         self.tape: list[tuple] | None = None
 
     def _record(self, *call) -> None:
@@ -54,9 +62,23 @@ class Graph:
         self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values
     ) -> tuple[gtsam.ISAM2Result, int]:
         """One iSAM2 update; returns its result and where its factors will sit among the
-        accepted ones once committed. Raises RuntimeError when iSAM2 cannot solve."""
+        accepted ones once committed. Raises RuntimeError when iSAM2 cannot solve, with QR too
+        where Cholesky could not."""
+        try:
+            return self._update(factors, values)
+        except RuntimeError as error:
+            if not self.cholesky:
+                raise
+            self._log_refactor("an update", error)
+            self.refactor_with_qr(failed_update=True)
+            return self._update(factors, values)
+
+    def _update(
+        self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values
+    ) -> tuple[gtsam.ISAM2Result, int]:
         self._isam_updates += 1
         self._record("update", factors, values, [])
+        self._in_flight = (factors, values)
         return self.isam.update(factors, values), self._accepted.size()
 
     def commit(
@@ -67,11 +89,55 @@ class Graph:
     ) -> None:
         """The last update is known good (its marginals were computed): keep its factors (and
         the recipes of those at `recipes`' positions among them: Keyframe.add_rebuildable)."""
+        self._in_flight = None
         offset = self._accepted.size()
         self._recipes.update({offset + i: recipe for i, recipe in (recipes or {}).items()})
         self._accepted.push_back(factors)
         self._guesses.insert(values)
         self.updates += 1
+
+    @property
+    def cholesky(self) -> bool:
+        return self.factorization == "CHOLESKY"
+
+    def refactor_with_qr(self, failed_update: bool = False) -> None:
+        """After Cholesky failed: a new iSAM2 with QR on the accepted factors and the update not
+        yet committed (unless it is the one that failed), at the linearization point they had,
+        in their positions (holes and all: iSAM2 takes removed factors' empty slots), at the
+        same point of its relinearization cycle."""
+        point = gtsam.Values(self.isam.getLinearizationPoint())
+        factors = gtsam.NonlinearFactorGraph()
+        factors.push_back(self._accepted)
+        if self._in_flight is not None:
+            new_factors, new_values = self._in_flight
+            if failed_update:
+                for key in new_values.keys():  # noqa: SIM118 (gtsam.Values is not iterable)
+                    if point.exists(key):
+                        point.erase(key)
+                self._in_flight = None
+            else:
+                factors.push_back(new_factors)
+        cycle = self._isam_updates - failed_update  # a failed update does not count
+        self.isam = self._fresh_isam(factors, point, ("QR",))
+        self._isam_updates = 1
+        self._align_relinearization(cycle)
+        self._smoothed = (-1, None)
+
+    def marginal_covariance(self, key: int) -> np.ndarray:
+        """The marginal covariance of `key`; with QR where Cholesky cannot."""
+        try:
+            return self.isam.marginalCovariance(key)
+        except RuntimeError as error:
+            if not self.cholesky:
+                raise
+            self._log_refactor("a marginal", error)
+            self.refactor_with_qr()
+            return self.isam.marginalCovariance(key)
+
+    def _log_refactor(self, where: str, error: RuntimeError) -> None:
+        reason = " ".join(str(error).split())[:120]
+        log.warning("Cholesky failed in %s (%s): QR from here", where, reason)
+        self.refactorizations += 1
 
     def rebuild(self) -> np.ndarray:
         """Drop the uncommitted update: a new iSAM2 from every factor accepted so far (from
@@ -100,8 +166,15 @@ class Graph:
             guesses.erase(key)
         return self._restart(summary.factors, kept, guesses), summary
 
-    def _restart(self, first: gtsam.NonlinearFactorGraph, kept: list[int], guesses) -> np.ndarray:
-        """iSAM2 anew on `first` and then the accepted factors at positions `kept`."""
+    def _restart(
+        self,
+        first: gtsam.NonlinearFactorGraph,
+        kept: list[int],
+        guesses: gtsam.Values,
+        factorizations: tuple[str, ...] | None = None,
+    ) -> np.ndarray:
+        """iSAM2 anew on `first` and then the accepted factors at positions `kept`, with the
+        first of `factorizations` that can (by default the config's, then QR)."""
         accepted = gtsam.NonlinearFactorGraph()
         accepted.push_back(first)
         renumbering = np.full(self._accepted.size(), -1, dtype=np.int64)
@@ -111,14 +184,9 @@ class Graph:
             if i in self._recipes:
                 recipes[accepted.size()] = self._recipes[i]
             accepted.push_back(self._accepted.at(i))
-        isam = self._new_isam()
-        if self.tape is not None:  # copies: both grow as later updates are committed
-            replayed = gtsam.NonlinearFactorGraph()
-            replayed.push_back(accepted)
-            self._record("new")
-            self._record("update", replayed, gtsam.Values(guesses), [])
-        isam.update(accepted, guesses)  # raises before anything here has changed
+        isam = self._fresh_isam(accepted, guesses, factorizations or self._factorizations())
         self.isam, self._accepted, self._guesses = isam, accepted, guesses
+        self._in_flight = None
         self._recipes, self._isam_updates = recipes, 1
         self.updates += 1
         self._smoothed = (-1, None)
@@ -139,7 +207,14 @@ class Graph:
         """The joint marginal covariance of `keys`. It leaves shortcuts cached on the Bayes
         tree's cliques, and every later update walks them to delete them (a 100-buoy field's
         update p50: 2.2 ms with them, 1.3 without): they are dropped at once."""
-        joint = self.isam.jointMarginalCovariance(gtsam.KeyVector(keys))
+        try:
+            joint = self.isam.jointMarginalCovariance(gtsam.KeyVector(keys))
+        except RuntimeError as error:
+            if not self.cholesky:
+                raise
+            self._log_refactor("a joint marginal", error)
+            self.refactor_with_qr()
+            joint = self.isam.jointMarginalCovariance(gtsam.KeyVector(keys))
         self.isam.deleteCachedShortcuts()
         return joint
 
@@ -169,17 +244,19 @@ class Graph:
         ]
         return {
             "config": self.config,
-            "with_bias": self.with_bias,
             "updates": self.updates,
             "isam_updates": self._isam_updates,
             "factors": factors,
             "guesses": self._guesses,
+            "factorization": self.factorization,
+            "refactorizations": self.refactorizations,
             "linearization": self.isam.getLinearizationPoint(),
         }
 
     def __setstate__(self, state: dict) -> None:
         """The graph as pickled, its holes closed up: `restored` says how the factors moved."""
-        self.__init__(state["config"], state["with_bias"])
+        self.__init__(state["config"])
+        self.refactorizations = state["refactorizations"]
         self.restored = np.full(len(state["factors"]), -1, dtype=np.int64)
         for i, entry in enumerate(state["factors"]):
             if entry is None:
@@ -192,26 +269,59 @@ class Graph:
             else:
                 self._accepted.add(entry[1])
         self._guesses = state["guesses"]
-        self.isam.update(self._accepted, state["linearization"])
+        factorizations = tuple(dict.fromkeys((state["factorization"], "QR")))
+        self.isam = self._fresh_isam(self._accepted, state["linearization"], factorizations)
         self._isam_updates = 1
-        # Empty updates up to where the pickled iSAM2 stood in its relinearization cycle (every
-        # `relinearize_skip`-th update relinearizes), so the next updates relinearize as its would.
-        while self._isam_updates % self.config.relinearize_skip != state["isam_updates"] % (
-            self.config.relinearize_skip
-        ):
+        self._align_relinearization(state["isam_updates"])
+        self.updates = state["updates"]
+
+    def _align_relinearization(self, updates: int) -> None:
+        """Empty updates up to where an iSAM2 of `updates` calls stood in its relinearization
+        cycle (every `relinearize_skip`-th update relinearizes), so the next updates relinearize
+        as its would."""
+        skip = self.config.relinearize_skip
+        while self._isam_updates % skip != updates % skip:
             self.isam.update()
             self._isam_updates += 1
-        self.updates = state["updates"]
+
+    def _factorizations(self) -> tuple[str, ...]:
+        """What a restart tries: Cholesky (where configured) until it has failed
+        `CHOLESKY_FAILURES` times, then QR for good: each failure costs a refactorization of the
+        window, and a graph that fails twice (an IMU's biases) fails again."""
+        if self.config.factorization == "qr" or self.refactorizations >= CHOLESKY_FAILURES:
+            return ("QR",)
+        return ("CHOLESKY", "QR")
+
+    def _fresh_isam(
+        self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values, factorizations
+    ) -> gtsam.ISAM2:
+        """A new iSAM2 that has taken `factors` at `values`, with the first factorization of
+        `factorizations` that can; raises RuntimeError when none can, with nothing changed."""
+        previous = self.factorization
+        for attempt, factorization in enumerate(factorizations):
+            self.factorization = factorization
+            isam = self._new_isam()
+            if self.tape is not None:  # copies: both grow as later updates are committed
+                replayed = gtsam.NonlinearFactorGraph()
+                replayed.push_back(factors)
+                self._record("new", factorization)
+                self._record("update", replayed, gtsam.Values(values), [])
+            try:
+                isam.update(factors, values)
+                return isam
+            except RuntimeError as error:
+                if attempt == len(factorizations) - 1:
+                    self.factorization = previous
+                    raise
+                self._log_refactor("a restart", error)
+        raise AssertionError("no factorization given")
 
     def _new_isam(self) -> gtsam.ISAM2:
         return gtsam.ISAM2(self.isam_params())
 
     def isam_params(self) -> gtsam.ISAM2Params:
         params = gtsam.ISAM2Params()
-        # Bias random walks (~1e-6) beside metre-level GPS make the Hessian too ill-conditioned
-        # for Cholesky (IndeterminateSystem at b0); QR works on the square-root information.
-        # Without them Cholesky holds and is faster (Victoria Park's updates: 5.1 s -> 3.3 s).
-        params.setFactorization("QR" if self.with_bias else "CHOLESKY")
+        params.setFactorization(self.factorization)
         params.setRelinearizeThreshold(relinearize_thresholds(self.config.relinearize_thresholds))
         params.relinearizeSkip = self.config.relinearize_skip
         # Check for relinearization only where the update reached, not all of a 10k-keyframe

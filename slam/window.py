@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from slam.placement import PoseEstimate
+
 # Information added on the summary's diagonal before it is inverted: directions the old factors
 # do not observe (a planar landmark's height, held by a prior that stays in the graph) come out
 # with a variance of 1e8 instead of a singular matrix.
@@ -109,12 +111,12 @@ def is_landmark(key: int) -> bool:
 
 class BoundedHistory:
     """Which keyframes the graph still holds, and the poses of those marginalized (their last
-    smoothed estimate, as 4x4 arrays: a day at one keyframe a second is 11 MB)."""
+    smoothed estimate, as position and quaternion: a day at three keyframes a second is 15 MB)."""
 
     def __init__(self, window: float | None) -> None:
         self.window = window  # s of keyframes kept in full; None: all
         self.first_kept = 0  # the oldest keyframe still in the graph
-        self._poses: list[np.ndarray] = []  # chunks of (n, 4, 4)
+        self._poses: list[np.ndarray] = []  # chunks of (n, 7): pose_rows
         self.marginalizations: list[tuple[int, float]] = []  # (keyframes, seconds it took)
         self._retry_after = float("-inf")  # s since epoch: after a failed marginalization
 
@@ -130,7 +132,7 @@ class BoundedHistory:
 
     def keep(self, poses: list[gtsam.Pose3], seconds: float) -> None:
         """`poses` (the next keyframes in order) were marginalized in `seconds`."""
-        self._poses.append(np.array([pose.matrix() for pose in poses]).reshape(-1, 4, 4))
+        self._poses.append(pose_rows(poses))
         self.first_kept += len(poses)
         self.marginalizations.append((len(poses), seconds))
 
@@ -141,7 +143,101 @@ class BoundedHistory:
     def marginalized_poses(self) -> list[gtsam.Pose3]:
         if not self._poses:
             return []
-        return [gtsam.Pose3(matrix) for matrix in np.concatenate(self._poses)]
+        return [pose_of(row) for row in np.concatenate(self._poses)]
 
 
 _SLACK = 1.25
+
+
+class OnlineEstimates:
+    """Each keyframe's online estimate (its state as the update that added it left it), oldest
+    first, as a sequence of PoseEstimates. The newest `recent` are kept as they are; older ones
+    are packed (stamp, keyframe, position and quaternion, velocity, the covariance's upper
+    triangle in float32): 180 bytes a keyframe instead of about 900, a day's mission at three
+    keyframes a second 47 MB instead of 230."""
+
+    def __init__(self, recent: int = 1024) -> None:
+        self.recent = recent
+        self._newest: list[PoseEstimate] = []
+        self._packed: list[dict[str, np.ndarray]] = []
+        self._packed_count = 0
+
+    def append(self, estimate: PoseEstimate) -> None:
+        self._newest.append(estimate)
+        if len(self._newest) >= 2 * self.recent:
+            self._packed.append(_pack(self._newest[: self.recent]))
+            self._packed_count += self.recent
+            del self._newest[: self.recent]
+
+    def pop(self) -> PoseEstimate:
+        if not self._newest:
+            self._unpack_last()
+        return self._newest.pop()
+
+    def truncate(self, keyframes: int) -> None:
+        """Only the estimates of keyframes before `keyframes` stay (a roll-back)."""
+        while self._packed and self._packed[-1]["keyframe"][-1] >= keyframes:
+            self._unpack_last()
+        self._newest = [p for p in self._newest if p.keyframe < keyframes]
+
+    def _unpack_last(self) -> None:
+        chunk = self._packed.pop()
+        self._packed_count -= len(chunk["stamp"])
+        self._newest[:0] = _unpack(chunk)
+
+    def __len__(self) -> int:
+        return self._packed_count + len(self._newest)
+
+    def __iter__(self):
+        for chunk in self._packed:
+            yield from _unpack(chunk)
+        yield from self._newest
+
+    def __getitem__(self, index):
+        if isinstance(index, int) and -len(self._newest) <= index < 0:
+            return self._newest[index]
+        return list(self)[index]
+
+
+_UPPER = np.triu_indices(6)
+
+
+def _pack(estimates: list[PoseEstimate]) -> dict[str, np.ndarray]:
+    covariances = np.array([p.covariance for p in estimates])
+    return {
+        "stamp": np.array([p.stamp for p in estimates]),
+        "keyframe": np.array([p.keyframe for p in estimates], dtype=np.int64),
+        "pose": pose_rows([p.pose for p in estimates]),
+        "velocity": np.array([p.velocity for p in estimates], dtype=float).reshape(-1, 3),
+        "covariance": covariances[:, _UPPER[0], _UPPER[1]].astype(np.float32),
+    }
+
+
+def _unpack(chunk: dict[str, np.ndarray]) -> list[PoseEstimate]:
+    estimates = []
+    for stamp, keyframe, pose, velocity, upper in zip(
+        chunk["stamp"],
+        chunk["keyframe"],
+        chunk["pose"],
+        chunk["velocity"],
+        chunk["covariance"],
+        strict=True,
+    ):
+        covariance = np.zeros((6, 6))
+        covariance[_UPPER] = upper
+        covariance = covariance + np.triu(covariance, 1).T
+        estimates.append(
+            PoseEstimate(float(stamp), pose_of(pose), velocity, covariance, int(keyframe))
+        )
+    return estimates
+
+
+def pose_rows(poses: list[gtsam.Pose3]) -> np.ndarray:
+    """Poses as rows of position (m) and quaternion (x, y, z, w)."""
+    rows = [[*pose.translation(), *pose.rotation().toQuaternion().coeffs()] for pose in poses]
+    return np.array(rows, dtype=float).reshape(-1, 7)
+
+
+def pose_of(row: np.ndarray) -> gtsam.Pose3:
+    x, y, z, w = row[3:]
+    return gtsam.Pose3(gtsam.Rot3.Quaternion(w, x, y, z), row[:3])

@@ -10,7 +10,8 @@ from frontends.sim.scoring import association_accuracy, score_map
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
-from slam.window import is_landmark, summarize
+from slam.placement import PoseEstimate
+from slam.window import OnlineEstimates, is_landmark, summarize
 from tests.factories import errors, gps_lost_at, with_leaving_vessel
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
@@ -122,3 +123,30 @@ def test_mapped_vessel_that_leaves_after_its_sightings_were_summarized_becomes_a
     ]
     assert moved and all(not lm.factor_indices for lm in moved)
     assert errors(estimator, run).horizontal_rmse < 0.1
+
+
+def _estimates(count: int, seed: int = 0) -> list[PoseEstimate]:
+    rng = np.random.default_rng(seed)
+    estimates = []
+    for k in range(count):
+        spread = rng.normal(size=(6, 6))
+        rotation = gtsam.Rot3.RzRyRx(*rng.uniform(-np.pi, np.pi, 3))
+        pose = gtsam.Pose3(rotation, rng.normal(size=3) * 5000.0)  # km from the datum
+        estimates.append(PoseEstimate(1.7e9 + k, pose, rng.normal(size=3), spread @ spread.T, k))
+    return estimates
+
+
+def test_online_estimates_packed_keep_poses_exactly_and_covariances_to_float32():
+    log, estimates = OnlineEstimates(recent=4), _estimates(23)
+    for estimate in estimates:
+        log.append(estimate)
+    assert len(log) == 23 and log[-1] is estimates[-1]
+    for kept, original in zip(log, estimates, strict=True):
+        assert (kept.stamp, kept.keyframe) == (original.stamp, original.keyframe)
+        assert kept.pose.equals(original.pose, 1e-7)
+        np.testing.assert_allclose(kept.velocity, original.velocity)
+        np.testing.assert_allclose(kept.covariance, original.covariance, rtol=1e-6, atol=1e-6)
+        np.testing.assert_array_equal(kept.covariance, kept.covariance.T)
+    log.truncate(10)  # a roll-back into the packed part
+    assert [p.keyframe for p in log] == list(range(10))
+    assert log.pop().keyframe == 9 and log[-1].keyframe == 8

@@ -423,10 +423,10 @@ class FeatureSensor(Sensor):
         millisecond (a 1,000-buoy field: 0.5 ms p50, 1.2 ms p99 for the update's six or so);
         later, below a large map's dense separators, up to a second. As information only grows
         it stays an upper bound of the landmark's marginal until its next factor."""
-        isam, updates = self.graph.isam, self.graph.updates
+        updates = self.graph.updates
         for landmark in self._placed:
             if landmark.state == STATIC and landmark.id in self.book.landmarks:
-                marginal = isam.marginalCovariance(L(landmark.id))
+                marginal = self.graph.marginal_covariance(L(landmark.id))
                 self._marginals[landmark.id] = (updates, len(landmark.factor_indices), marginal)
         self._placed = []
 
@@ -512,7 +512,7 @@ class FeatureSensor(Sensor):
         # for them all at once (they were cached together); at twice the period regardless.
         due = (age >= refresh and (updates + landmark.id) % refresh == 0) or age >= 2 * refresh
         if cached is None or cached[1] != factors or due:
-            cached = (updates, factors, isam.marginalCovariance(key))
+            cached = (updates, factors, self.graph.marginal_covariance(key))
             cache[landmark.id] = cached
         return isam.calculateEstimatePoint3(key), cached[2]
 

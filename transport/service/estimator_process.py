@@ -13,6 +13,7 @@ What the two processes say to each other: `transport.service.messages`.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import multiprocessing
 import os
@@ -98,7 +99,8 @@ def percentiles(values) -> dict:
 
 
 def _update_ms(estimator: Estimator) -> dict:
-    return percentiles([t.update_seconds * 1e3 for t in estimator.timings[-1000:]])
+    newest = itertools.islice(reversed(estimator.timings), 1000)
+    return percentiles([t.update_seconds * 1e3 for t in newest])
 
 
 class _Worker:
