@@ -35,10 +35,10 @@ def replay_seconds(estimator: Estimator) -> float:
 
 def replay(estimator: Estimator) -> gtsam.ISAM2:
     """The plain iSAM2 loop on `estimator`'s tape; the iSAM2 it ends with."""
-    params, tape = estimator.graph.isam_params(), estimator.graph.tape
+    graph = estimator.graph
+    params, tape = graph.isam_params(graph.config.factorization.upper()), graph.tape
     if tape is None:
         raise ValueError("the estimator's graph kept no tape: wrap it in recording() first")
-    params.setFactorization(estimator.graph.config.factorization.upper())
     isam = gtsam.ISAM2(params)
     for call in tape:
         if call[0] == "new":  # the estimator's iSAM2 started again, with this factorization

@@ -267,10 +267,10 @@ class EstimatorConfig(StrictModel):
     # Relinearizing on every update costs O(graph) per keyframe; every 10th is the GTSAM default.
     relinearize_skip: int = Field(10, ge=1)
     # iSAM2's factorization. Cholesky is several times faster where landmarks tie many keyframes
-    # together (a 1,000-buoy survey's update p99: 7 ms against 46 ms for QR,
+    # together (a 1,000-buoy survey's update p99 at a 60 s window: 10.0 ms against 34.7 for QR,
     # benchmarks/results/marina.md); where it finds the system indeterminate (a direction held by
     # a 1e-9 sigma beside 1e3 squares past double precision) the graph refactors with QR until
-    # its next restart (docs/estimator.md). "qr": QR always.
+    # its next restart, for good after two failures (docs/estimator.md). "qr": QR always.
     factorization: Literal["cholesky", "qr"] = "cholesky"
     # Fallback motion model between keyframes that no IMU or odometry covers: constant velocity
     # with white acceleration and rotation rate noise (a boat turns and speeds up slowly).

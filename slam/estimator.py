@@ -309,11 +309,13 @@ class Estimator:
             self._recover(error, keyframe.index if new_keyframe else keyframe.index + 1)
 
     def _after_update(self, keyframe: Keyframe, seconds: float) -> None:
-        j, isam = keyframe.index, self.graph.isam
+        j = keyframe.index
+        pose_covariance = self.graph.marginal_covariance(X(j))
+        self.velocity_covariance = self.graph.marginal_covariance(V(j))
+        isam = self.graph.isam  # after the marginals: one may have refactored it (slam.graph)
         # Only the newest state: a full calculateEstimate per keyframe is O(graph size).
         pose = isam.calculateEstimatePose3(X(j))
-        covariance = world_covariance(pose, self.graph.marginal_covariance(X(j)))
-        self.velocity_covariance = self.graph.marginal_covariance(V(j))
+        covariance = world_covariance(pose, pose_covariance)
         velocity = isam.calculateEstimateVector(V(j))
         if self.config.imu.enabled:
             self.bias = isam.calculateEstimateConstantBias(B(j))

@@ -10,7 +10,7 @@ CustomFactor) the recipe they were built from; iSAM2 starts again from them at t
 linearization point, so the estimate goes on as it would have.
 
 iSAM2 factors with Cholesky unless the config says QR. Where Cholesky finds the system
-indeterminate, in an update or a marginal, the graph refactors with QR (`refactor_with_qr`: the
+indeterminate, in an update or a marginal, the graph refactors with QR (`_with_qr_fallback`: the
 factors keep their numbering) and stays so until its next restart (a marginalization or a
 rebuild), which tries Cholesky again, unless it has failed twice.
 
@@ -64,14 +64,9 @@ class Graph:
         """One iSAM2 update; returns its result and where its factors will sit among the
         accepted ones once committed. Raises RuntimeError when iSAM2 cannot solve, with QR too
         where Cholesky could not."""
-        try:
-            return self._update(factors, values)
-        except RuntimeError as error:
-            if not self.cholesky:
-                raise
-            self._log_refactor("an update", error)
-            self.refactor_with_qr(failed_update=True)
-            return self._update(factors, values)
+        return self._with_qr_fallback(
+            "an update", lambda: self._update(factors, values), failed_update=True
+        )
 
     def _update(
         self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values
@@ -100,7 +95,19 @@ class Graph:
     def cholesky(self) -> bool:
         return self.factorization == "CHOLESKY"
 
-    def refactor_with_qr(self, failed_update: bool = False) -> None:
+    def _with_qr_fallback(self, what: str, call, failed_update: bool = False):
+        """`call()` (on self.isam); where Cholesky fails it, iSAM2 refactored with QR and
+        `call()` again. `failed_update`: the call is an update, which the refactoring leaves out."""
+        try:
+            return call()
+        except RuntimeError as error:
+            if not self.cholesky:
+                raise
+            self._cholesky_failed(what, error)
+            self._refactor_with_qr(failed_update)
+            return call()
+
+    def _refactor_with_qr(self, failed_update: bool) -> None:
         """After Cholesky failed: a new iSAM2 with QR on the accepted factors and the update not
         yet committed (unless it is the one that failed), at the linearization point they had,
         in their positions (holes and all: iSAM2 takes removed factors' empty slots), at the
@@ -108,15 +115,13 @@ class Graph:
         point = gtsam.Values(self.isam.getLinearizationPoint())
         factors = gtsam.NonlinearFactorGraph()
         factors.push_back(self._accepted)
-        if self._in_flight is not None:
-            new_factors, new_values = self._in_flight
-            if failed_update:
-                for key in new_values.keys():  # noqa: SIM118 (gtsam.Values is not iterable)
-                    if point.exists(key):
-                        point.erase(key)
-                self._in_flight = None
-            else:
-                factors.push_back(new_factors)
+        in_flight, self._in_flight = self._in_flight, None if failed_update else self._in_flight
+        if in_flight is not None and not failed_update:
+            factors.push_back(in_flight[0])
+        elif in_flight is not None:  # its variables out too
+            for key in in_flight[1].keys():  # noqa: SIM118 (gtsam.Values is not iterable)
+                if point.exists(key):
+                    point.erase(key)
         cycle = self._isam_updates - failed_update  # a failed update does not count
         self.isam = self._fresh_isam(factors, point, ("QR",))
         self._isam_updates = 1
@@ -125,16 +130,9 @@ class Graph:
 
     def marginal_covariance(self, key: int) -> np.ndarray:
         """The marginal covariance of `key`; with QR where Cholesky cannot."""
-        try:
-            return self.isam.marginalCovariance(key)
-        except RuntimeError as error:
-            if not self.cholesky:
-                raise
-            self._log_refactor("a marginal", error)
-            self.refactor_with_qr()
-            return self.isam.marginalCovariance(key)
+        return self._with_qr_fallback("a marginal", lambda: self.isam.marginalCovariance(key))
 
-    def _log_refactor(self, where: str, error: RuntimeError) -> None:
+    def _cholesky_failed(self, where: str, error: RuntimeError) -> None:
         reason = " ".join(str(error).split())[:120]
         log.warning("Cholesky failed in %s (%s): QR from here", where, reason)
         self.refactorizations += 1
@@ -167,14 +165,10 @@ class Graph:
         return self._restart(summary.factors, kept, guesses), summary
 
     def _restart(
-        self,
-        first: gtsam.NonlinearFactorGraph,
-        kept: list[int],
-        guesses: gtsam.Values,
-        factorizations: tuple[str, ...] | None = None,
+        self, first: gtsam.NonlinearFactorGraph, kept: list[int], guesses: gtsam.Values
     ) -> np.ndarray:
-        """iSAM2 anew on `first` and then the accepted factors at positions `kept`, with the
-        first of `factorizations` that can (by default the config's, then QR)."""
+        """iSAM2 anew on `first` and then the accepted factors at positions `kept`, with
+        Cholesky where it may still be tried and can (`_factorizations`), else QR."""
         accepted = gtsam.NonlinearFactorGraph()
         accepted.push_back(first)
         renumbering = np.full(self._accepted.size(), -1, dtype=np.int64)
@@ -184,7 +178,7 @@ class Graph:
             if i in self._recipes:
                 recipes[accepted.size()] = self._recipes[i]
             accepted.push_back(self._accepted.at(i))
-        isam = self._fresh_isam(accepted, guesses, factorizations or self._factorizations())
+        isam = self._fresh_isam(accepted, guesses, self._factorizations())
         self.isam, self._accepted, self._guesses = isam, accepted, guesses
         self._in_flight = None
         self._recipes, self._isam_updates = recipes, 1
@@ -207,14 +201,9 @@ class Graph:
         """The joint marginal covariance of `keys`. It leaves shortcuts cached on the Bayes
         tree's cliques, and every later update walks them to delete them (a 100-buoy field's
         update p50: 2.2 ms with them, 1.3 without): they are dropped at once."""
-        try:
-            joint = self.isam.jointMarginalCovariance(gtsam.KeyVector(keys))
-        except RuntimeError as error:
-            if not self.cholesky:
-                raise
-            self._log_refactor("a joint marginal", error)
-            self.refactor_with_qr()
-            joint = self.isam.jointMarginalCovariance(gtsam.KeyVector(keys))
+        joint = self._with_qr_fallback(
+            "a joint marginal", lambda: self.isam.jointMarginalCovariance(gtsam.KeyVector(keys))
+        )
         self.isam.deleteCachedShortcuts()
         return joint
 
@@ -297,31 +286,35 @@ class Graph:
     ) -> gtsam.ISAM2:
         """A new iSAM2 that has taken `factors` at `values`, with the first factorization of
         `factorizations` that can; raises RuntimeError when none can, with nothing changed."""
-        previous = self.factorization
-        for attempt, factorization in enumerate(factorizations):
-            self.factorization = factorization
-            isam = self._new_isam()
-            if self.tape is not None:  # copies: both grow as later updates are committed
-                replayed = gtsam.NonlinearFactorGraph()
-                replayed.push_back(factors)
-                self._record("new", factorization)
-                self._record("update", replayed, gtsam.Values(values), [])
+        *fallible, last = factorizations
+        for factorization in fallible:
             try:
-                isam.update(factors, values)
-                return isam
+                return self._isam_on(factorization, factors, values)
             except RuntimeError as error:
-                if attempt == len(factorizations) - 1:
-                    self.factorization = previous
-                    raise
-                self._log_refactor("a restart", error)
-        raise AssertionError("no factorization given")
+                self._cholesky_failed("a restart", error)
+        return self._isam_on(last, factors, values)
+
+    def _isam_on(
+        self, factorization: str, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values
+    ) -> gtsam.ISAM2:
+        isam = gtsam.ISAM2(self.isam_params(factorization))
+        if self.tape is not None:  # copies: both grow as later updates are committed
+            replayed = gtsam.NonlinearFactorGraph()
+            replayed.push_back(factors)
+            self._record("new", factorization)
+            self._record("update", replayed, gtsam.Values(values), [])
+        isam.update(factors, values)
+        self.factorization = factorization
+        return isam
 
     def _new_isam(self) -> gtsam.ISAM2:
         return gtsam.ISAM2(self.isam_params())
 
-    def isam_params(self) -> gtsam.ISAM2Params:
+    def isam_params(self, factorization: str | None = None) -> gtsam.ISAM2Params:
+        """iSAM2's parameters, with `factorization` ("CHOLESKY", "QR"; by default the graph's
+        present one)."""
         params = gtsam.ISAM2Params()
-        params.setFactorization(self.factorization)
+        params.setFactorization(factorization or self.factorization)
         params.setRelinearizeThreshold(relinearize_thresholds(self.config.relinearize_thresholds))
         params.relinearizeSkip = self.config.relinearize_skip
         # Check for relinearization only where the update reached, not all of a 10k-keyframe

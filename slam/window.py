@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from slam.frames import pose_from
 from slam.placement import PoseEstimate
 
 # Information added on the summary's diagonal before it is inverted: directions the old factors
@@ -239,5 +240,4 @@ def pose_rows(poses: list[gtsam.Pose3]) -> np.ndarray:
 
 
 def pose_of(row: np.ndarray) -> gtsam.Pose3:
-    x, y, z, w = row[3:]
-    return gtsam.Pose3(gtsam.Rot3.Quaternion(w, x, y, z), row[:3])
+    return pose_from(row[:3], row[3:])

@@ -498,12 +498,11 @@ class FeatureSensor(Sensor):
         Association uses its own cache, queries theirs (`cache`): the moment a query arrives
         must not change what the estimator decides, or a live run would differ from its replay.
         """
-        isam, updates = self.graph.isam, self.graph.updates
-        key = L(landmark.id)
+        updates, key = self.graph.updates, L(landmark.id)
         factors = len(landmark.factor_indices)
         fresh = self._fresh_marginal(landmark) if self._large_map() else None
         if fresh is not None:  # a refresh now could take a second
-            return isam.calculateEstimatePoint3(key), fresh
+            return self.graph.isam.calculateEstimatePoint3(key), fresh
         cache = self._marginals if cache is None else cache
         cached = cache.get(landmark.id)
         refresh = self.config.landmarks.marginal_refresh
@@ -514,7 +513,8 @@ class FeatureSensor(Sensor):
         if cached is None or cached[1] != factors or due:
             cached = (updates, factors, self.graph.marginal_covariance(key))
             cache[landmark.id] = cached
-        return isam.calculateEstimatePoint3(key), cached[2]
+        # After the marginal: it may have refactored iSAM2 (slam.graph).
+        return self.graph.isam.calculateEstimatePoint3(key), cached[2]
 
     def _in_reach(self, landmarks: list[Landmark], observations: list[Observation]) -> list:
         """The landmarks some observation could be, by the cheap conservative test (cached
