@@ -15,8 +15,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/slam demo
 
+# Single-process tests two at a time (a file per worker), then those that spawn processes or
+# pace in real time alone: they wait on other processes, and a busy core would make them late.
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	@status=0; \
+	$(VENV)/bin/python -m pytest -q -n 2 --dist loadfile -m "not processes" || status=1; \
+	$(VENV)/bin/python -m pytest -q -m processes || status=1; \
+	exit $$status
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -147,11 +147,12 @@ def live_tail(daemon: DaemonProcess, sim: Path, after: float, seconds: float = 3
     return probe.latencies(published)
 
 
-def _poll_map(endpoint: str, stop, results, poll_after: float) -> None:
+def _poll_map(endpoint: str, stop, results, poll_after: float | None) -> None:
     """The autopilot: its own process (as on the vessel, and so that the publisher's Python
     does not delay it). It notes when each feature frame first shows: pushed on
     slam/map/changes, among the live detections of a map query polled every 5 ms from
-    `poll_after` seconds on (both by detector and stamp), and as a landmark's last_seen."""
+    `poll_after` seconds on, never when None (both by detector and stamp), and as a landmark's
+    last_seen."""
     live: dict[tuple[str, float], float] = {}
     pushed: dict[tuple[str, float], float] = {}
     committed: dict[float, float] = {}
@@ -163,8 +164,8 @@ def _poll_map(endpoint: str, stop, results, poll_after: float) -> None:
 
     with SlamClient([endpoint], PREFIX) as client:
         subscription = client.subscribe_map_changes(on_change)
-        stop.wait(poll_after)
-        while not stop.is_set():
+        stop.wait(poll_after)  # None: pushed changes only, never polled
+        while poll_after is not None and not stop.is_set():
             snapshot = client.map()
             now = time.monotonic()  # CLOCK_MONOTONIC: the same clock in every process
             for detection in snapshot.get("live_detections", []):
@@ -177,7 +178,7 @@ def _poll_map(endpoint: str, stop, results, poll_after: float) -> None:
 
 
 class MapProbe:
-    def __init__(self, client: SlamClient, endpoint: str, poll_after: float = 0.0) -> None:
+    def __init__(self, client: SlamClient, endpoint: str, poll_after: float | None = 0.0) -> None:
         context = multiprocessing.get_context("spawn")
         self._stop = context.Event()
         self._results = context.Queue()

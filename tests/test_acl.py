@@ -14,7 +14,7 @@ from transport.service.daemon import segment_paths
 from transport.wire.recording import read_messages
 from transport.wire.schema import encode, from_measurement
 
-pytestmark = pytest.mark.slow  # real daemon processes
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # real daemon processes
 
 EXAMPLE = CONFIG_DIR / "examples" / "secure-nautilus.toml"
 CERTS = "/etc/asv-slam/certs"

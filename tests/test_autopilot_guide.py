@@ -14,7 +14,7 @@ from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
 from tests.factories import harbor_with_landmarks
 from transport.service.client import SlamClient
 
-pytestmark = pytest.mark.slow  # a real daemon process
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # a real daemon process
 GUIDE = Path(__file__).parents[1] / "docs" / "autopilot.md"
 
 

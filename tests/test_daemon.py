@@ -27,7 +27,7 @@ from transport.tools.replay import run_recording
 from transport.tools.simulate import simulate
 from transport.wire.recording import RECORDING_NAME, read_messages
 
-pytestmark = pytest.mark.slow  # real daemon processes
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # real daemon processes
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +42,14 @@ def _trajectory(snapshot: dict) -> np.ndarray:
     return np.array(snapshot["trajectory"])
 
 
-def _offline(recording_path) -> np.ndarray:
+@pytest.fixture(scope="module")
+def offline(recording) -> np.ndarray:
     """What `slam replay --no-flush` makes of the same messages."""
-    estimator = run_recording(recording_path, vessel(), flush=False).estimator
+    estimator = run_recording(recording[0], vessel(), flush=False).estimator
     return np.array([[s, *p.translation()] for s, p in estimator.trajectory()])
 
 
-def test_published_run_equals_offline_replay(tmp_path, recording):
+def test_published_run_equals_offline_replay(tmp_path, recording, offline):
     path, count = recording
     with DaemonProcess(tmp_path / "data") as daemon, SlamClient([daemon.endpoint], PREFIX) as pub:
         poses = []
@@ -60,7 +61,6 @@ def test_published_run_equals_offline_replay(tmp_path, recording):
         wait_until(lambda: len(poses) > 5, 10, "pose publications")
         subscription.undeclare()
     live = _trajectory(snapshot)[:, :4]
-    offline = _offline(path)
     assert live.shape == offline.shape
     assert np.abs(live - offline).max() < 1e-6
     assert pose.propagated and pose.wgs84 is not None
@@ -83,7 +83,7 @@ def _half_published(tmp_path, path, half: int) -> DaemonProcess:
     return daemon
 
 
-def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
+def test_kill_9_and_restart_loses_nothing(tmp_path, recording, offline):
     path, count = recording
     half = count // 2
     daemon = _half_published(tmp_path, path, half)
@@ -101,14 +101,13 @@ def test_kill_9_and_restart_loses_nothing(tmp_path, recording):
     finally:
         daemon.kill(signal.SIGTERM)
     live = _trajectory(snapshot)[:, :4]
-    offline = _offline(path)
     assert live.shape == offline.shape
     assert np.abs(live[:, 1:] - offline[:, 1:]).max() < 1e-3
 
 
 @pytest.mark.parametrize("fault", ["killed", "hung"])
 def test_the_watchdog_restarts_a_dead_or_hung_estimator_and_nothing_is_lost(
-    tmp_path, recording, fault
+    tmp_path, recording, offline, fault
 ):
     """The estimator process killed, or stopped (SIGSTOP: alive, silent) mid-mission: the daemon
     stays up, says so (status `degraded` and `stale`, an `estimator_restarted` diagnostic),
@@ -146,7 +145,6 @@ def test_the_watchdog_restarts_a_dead_or_hung_estimator_and_nothing_is_lost(
     assert [d["reason"] for d in diagnostics].count("estimator_restarted") >= 1
     assert status["daemon"]["degraded"] is None and not status["estimator"]["stale"]
     live = _trajectory(snapshot)[:, :4]
-    offline = _offline(path)
     assert live.shape == offline.shape
     assert np.abs(live - offline).max() < 1e-6
 

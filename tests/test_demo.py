@@ -8,7 +8,7 @@ from tests.factories import scenario
 from transport.service.configfile import dump_toml
 from transport.tools.demo import run_demo
 
-pytestmark = pytest.mark.slow  # real daemon processes
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # real daemon processes
 
 
 def test_demo_runs_and_reports(tmp_path):

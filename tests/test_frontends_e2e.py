@@ -23,7 +23,7 @@ from transport.tools.simulate import simulate
 from transport.wire.raw import encode_cloud, encode_image
 from transport.wire.recording import RECORDING_NAME, read_messages
 
-pytestmark = pytest.mark.slow  # real daemon processes
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # real daemon processes
 
 PIER = WorldObject(
     id="pier",

@@ -23,6 +23,8 @@ from slam.measurements import Attitude, GpsFix
 from tests.daemon_harness import DaemonProcess, run_cli, wait_until
 from tests.shared_data import shared_file
 
+pytestmark = pytest.mark.processes  # processes of its own, or real-time pacing
+
 LOG = "nmea/ublox-zed-f9p-nmea.log"
 
 

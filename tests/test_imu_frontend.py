@@ -20,6 +20,8 @@ from transport.service.pacing import Pacer
 from transport.wire.recording import read_messages
 from transport.wire.schema import encode, from_measurement, key_for, to_measurements
 
+pytestmark = pytest.mark.processes  # processes of its own, or real-time pacing
+
 
 @pytest.fixture(scope="module")
 def run():

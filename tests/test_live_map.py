@@ -96,6 +96,9 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
         by_copies.admit(measurement)
         if not isinstance(measurement, FeatureArray) or not estimator.initialized:
             continue
+        frames += 1
+        if frames % 2:  # a snapshot every other frame: the changes in between add up
+            continue
         changes, copy = (
             pickle.dumps(snapshot_of(estimator, sender)),
             pickle.dumps(snapshot_of(estimator)),
@@ -104,8 +107,7 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
         sent["copies"] += len(copy)
         by_changes.update(pickle.loads(changes))
         by_copies.update(pickle.loads(copy))
-        frames += 1
-        if frames % 25 == 0:  # the daemon's entry cache gives what a fresh rendering gives
+        if frames % 50 == 0:  # the daemon's entry cache gives what a fresh rendering gives
             assert landmark_entries(by_changes, cache=cache) == landmark_entries(by_changes)
     a, b = by_changes.mapped_landmarks(), by_copies.mapped_landmarks()
     assert len(a) >= 25 and a.keys() == b.keys()

@@ -19,7 +19,7 @@ from transport.service.client import SlamClient
 from transport.service.configfile import dump_toml
 from transport.view.live_view import COLORS
 
-pytestmark = pytest.mark.slow  # a real daemon process
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # a real daemon process
 TOPICS = ("/slam/scene", "/slam/pose", "/slam/fix", "/slam/status")
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk's server speaks (and the Foxglove app asks)
 MESSAGE_DATA = 0x01  # the protocol's binary opcode of a subscribed message

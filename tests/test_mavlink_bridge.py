@@ -22,13 +22,17 @@ from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
 from tests.factories import vessel
 from transport.mavlink.autopilot import StandInAutopilot
 from transport.mavlink.outbound import obstacle_fields, odometry_fields
+from transport.service.configfile import dump_toml
 from transport.service.session import free_port
 from transport.tools.replay import run_recording
 from transport.tools.simulate import load_scenario
 from transport.wire.recording import write_measurements
 from transport.wire.schema import PoseMsg, encode, from_measurement, key_for
 
-pytestmark = pytest.mark.slow  # a daemon, a bridge and an autopilot, each its own process
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.processes,
+]  # a daemon, a bridge and an autopilot, each its own process
 
 
 def _mission():
@@ -50,10 +54,23 @@ def _mission():
     return run
 
 
+def _lagged(tmp_path):
+    """The vessel with a 5 s reorder lag: the mission plays at 5x, so the default 1 s would
+    leave the bridge's path (MAVLink, then Zenoh) 0.2 s of wall time behind the docks' direct
+    one before an input is late; a busy core stalls a process longer than that."""
+    config = vessel().model_copy(
+        update={"estimator": vessel().estimator.model_copy(update={"lag": 5.0})}
+    )
+    path = tmp_path / "lag5.toml"
+    path.write_text(dump_toml(config))
+    return config, path
+
+
 def test_an_autopilot_over_mavlink_drives_the_daemon_as_the_json_path_does(tmp_path):
     run = _mission()
     port = free_port()
-    with DaemonProcess(tmp_path / "daemon") as daemon:
+    config, config_path = _lagged(tmp_path)
+    with DaemonProcess(tmp_path / "daemon", config=str(config_path)) as daemon:
         bridge = subprocess.Popen(
             [sys.executable, "-m", "transport.cli", "bridge", "mavlink",
              "--connect", f"udp:127.0.0.1:{port}", "--daemon", daemon.endpoint, "--prefix", PREFIX],
@@ -105,7 +122,7 @@ def test_an_autopilot_over_mavlink_drives_the_daemon_as_the_json_path_does(tmp_p
     # The JSON path: the same mission as a recording, replayed where the daemon stands.
     recording = tmp_path / "json.jsonl"
     write_measurements(recording, "nautilus", run.measurements)
-    replay = run_recording(recording, vessel(), flush=False).estimator
+    replay = run_recording(recording, config, flush=False).estimator
     replayed = replay.trajectory()
     # Each map starts at its own first fix (the wire's 1e-7 deg apart): compared in one frame,
     # at the keyframes both made (one GPS quantum can move a keyframe by a measurement).

@@ -18,7 +18,7 @@ from transport.tools.simulate import load_scenario, simulate
 from transport.wire.recording import RECORDING_NAME, read_messages
 from transport.wire.schema import encode, from_measurement, key_for, to_measurements
 
-pytestmark = pytest.mark.slow  # real daemon processes
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # real daemon processes
 
 LIVE_CASES = 1_000
 

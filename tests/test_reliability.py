@@ -5,7 +5,7 @@ import pytest
 
 from benchmarks import reliability_bench as bench
 
-pytestmark = pytest.mark.slow  # real daemon processes, restarted
+pytestmark = [pytest.mark.slow, pytest.mark.processes]  # real daemon processes, restarted
 
 
 @pytest.fixture(scope="module")

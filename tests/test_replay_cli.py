@@ -20,6 +20,8 @@ from transport.tools.simulate import load_scenario, scenario_names
 from transport.wire.recording import RECORDING_NAME, read_messages, write_measurements
 from transport.wire.tum import read_tum
 
+pytestmark = pytest.mark.processes  # processes of its own, or real-time pacing
+
 STABLE_SCENARIOS = {
     "open-water",
     "gps-outage",

@@ -39,6 +39,8 @@ from transport.view import legend
 from transport.wire.recording import RecordingWriter, read_messages
 from transport.wire.schema import SchemaError, from_measurement, to_measurements
 
+pytestmark = pytest.mark.processes  # processes of its own, or real-time pacing
+
 STAMP = 1_760_000_000
 
 

@@ -12,6 +12,8 @@ from transport.service.client import SlamClient
 from transport.service.estimator_process import segment_paths
 from transport.wire import strict_json
 
+pytestmark = pytest.mark.processes  # processes of its own, or real-time pacing
+
 QUERIES = ("status", "map", "obstacles", "graph", "map?trajectory=true&graph=true")
 
 

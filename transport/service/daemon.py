@@ -108,14 +108,19 @@ class Daemon:
         self.max_depth = 0
         self._published_landmarks: dict[int, dict] = {}
         self._changes_version = -1
-        # Recent latencies (ms): callback -> input buffered; query wait and service in the worker.
+        # Recent latencies (ms): callback -> input buffered; query wait and service in the
+        # worker; an estimator snapshot applied to the live map.
         self.latencies: dict[str, deque] = {
-            name: deque(maxlen=2000) for name in ("intake", "query_wait", "query_service")
+            name: deque(maxlen=2000)
+            for name in ("intake", "query_wait", "query_service", "snapshot_apply")
         }
         self.recovered = 0
         self.replayed = 0  # of the recovered, those replayed after the checkpoint it started from
         self._consumed = 0  # inputs the estimator process has taken in
-        self._update_ms: dict = percentiles([])
+        self._estimator_ms: dict[str, dict] = {
+            "update": percentiles([]),
+            "snapshot": percentiles([]),
+        }
         self._waiting: dict[int, tuple[zenoh.Query, str, float, float]] = {}
         self._graph_request: int | None = None  # the graph asked for the markers and the view
         self._graph_version = -1
@@ -331,9 +336,11 @@ class Daemon:
                 self.replayed = replayed
                 self._degraded = None
                 self.live.update(snapshot)
-            case Results(snapshot, consumed, update_ms):
-                self._consumed, self._update_ms = consumed, update_ms
+            case Results(snapshot, consumed, timings_ms):
+                self._consumed, self._estimator_ms = consumed, timings_ms
+                started = time.perf_counter()
                 self.live.update(snapshot)
+                self.latencies["snapshot_apply"].append((time.perf_counter() - started) * 1e3)
             case Refusals(decisions):
                 for decision in decisions:
                     self._diagnose(
@@ -583,7 +590,7 @@ class Daemon:
                 "counts": dict(self.counts),
                 "recovered_messages": self.recovered,
                 "replayed_messages": self.replayed,
-                "update_ms": self._update_ms,
+                **{f"{name}_ms": values for name, values in self._estimator_ms.items()},
                 **{f"{name}_ms": percentiles(values) for name, values in self.latencies.items()},
                 "recording": str(self._writer.path) if self._writer else None,
                 "live_view": self._live_view,

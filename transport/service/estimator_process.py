@@ -21,6 +21,7 @@ import queue
 import signal
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,10 @@ def _update_ms(estimator: Estimator) -> dict:
     return percentiles([t.update_seconds * 1e3 for t in newest])
 
 
+def _timings_ms(estimator: Estimator, snapshots_ms: deque) -> dict[str, dict]:
+    return {"update": _update_ms(estimator), "snapshot": percentiles(snapshots_ms)}
+
+
 class _Worker:
     """The estimator side: one loop, one estimator."""
 
@@ -115,7 +120,11 @@ class _Worker:
         self.period = 1.0 / config.daemon.snapshot_rate
         self.sent: tuple = ()  # (map_version, processed_until, consumed) of the last snapshot
         self.sent_at = float("-inf")
-        self.update_ms, self.timed_at = _update_ms(self.estimator), float("-inf")
+        self.snapshots_ms: deque = deque(maxlen=1000)  # what taking a snapshot costs, recently
+        self.timings_ms, self.timed_at = (
+            _timings_ms(self.estimator, self.snapshots_ms),
+            float("-inf"),
+        )
         self.map_sent: tuple = ()  # map_version of the last snapshot with the map
         self.sender = MapSender()  # the map goes as changes to what the daemon holds
         self.checkpointed = (time.monotonic(), 0)  # (when, messages taken) of the last checkpoint
@@ -249,11 +258,14 @@ class _Worker:
 
     def _send_snapshot(self) -> None:
         version = self.estimator.map_version
+        started = time.perf_counter()
         snapshot = snapshot_of(self.estimator, self.sender, with_map=version != self.map_sent)
+        self.snapshots_ms.append((time.perf_counter() - started) * 1e3)
         self.map_sent = version
         if time.monotonic() - self.timed_at >= 1.0:
-            self.update_ms, self.timed_at = _update_ms(self.estimator), time.monotonic()
-        self.outbox.put(Results(snapshot, self.consumed, self.update_ms))
+            self.timings_ms = _timings_ms(self.estimator, self.snapshots_ms)
+            self.timed_at = time.monotonic()
+        self.outbox.put(Results(snapshot, self.consumed, self.timings_ms))
         self._mark_sent()
 
     def _mark_sent(self) -> None:

@@ -48,11 +48,12 @@ class Recovered:
 
 @dataclass(frozen=True)
 class Results:
-    """The latest results; `consumed`: wire messages taken in; `update_ms`: percentiles."""
+    """The latest results; `consumed`: wire messages taken in; `timings_ms`: percentiles of the
+    estimator process's recent iSAM2 updates ("update") and snapshots taken ("snapshot")."""
 
     snapshot: EstimatorSnapshot
     consumed: int
-    update_ms: dict
+    timings_ms: dict[str, dict]
 
 
 @dataclass(frozen=True)
