@@ -6,16 +6,19 @@ daemon took to come up on the recording, then over the live minute the daemon's 
 processes, one core), the pushed latency of a detection frame (publish -> its detections on
 `slam/map/changes`, seen by an autopilot in its own process), the cost of a result snapshot
 (taken in the estimator process, applied in the Zenoh-facing one: it should not grow with the
-map), the iSAM2 update and the receive callback. The daemon and its estimator process on
-core 0, the publisher and the autopilot on core 1.
+map), the iSAM2 update and the receive callback, for each window asked for (`estimator.window`,
+600 s by default). The daemon and its estimator process on core 0, the publisher and the
+autopilot on core 1.
 
-Run: `.venv/bin/python -m benchmarks.daemon_marina_bench` (`--buoys 100 1000`, `--live 60`).
+Run: `.venv/bin/python -m benchmarks.daemon_marina_bench` (`--buoys 100 1000`,
+`--windows 600`, `--live 60`).
 Writes benchmarks/results/daemon_marina.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -30,8 +33,7 @@ from benchmarks.daemon_bench import (
     start_daemon,
 )
 from benchmarks.landmark_bench import buoy_field_scenario
-from tests.daemon_harness import wait_until
-from transport.service.configfile import load_vessel
+from transport.service.configfile import dump_toml, load_vessel
 from transport.tools.simulate import simulate
 from transport.wire.recording import RECORDING_NAME, read_messages
 from transport.wire.schema import FeatureArrayMsg
@@ -55,22 +57,50 @@ def _split_recording(sim: Path, data: Path, live: float) -> tuple[float, int]:
     return cut, len(kept)
 
 
-def _recovered(daemon) -> int:
-    status = daemon.client.status()
-    return status["daemon"]["recovered_messages"] if status["estimator"]["caught_up"] else 0
+def _wait_recovered(daemon, lines: int) -> None:
+    """Until the daemon has recovered `lines` messages; asked once a second, since a status
+    query is work for the core the recovery runs on."""
+    while True:
+        status = daemon.client.status()
+        if status["estimator"]["caught_up"] and status["daemon"]["recovered_messages"] >= lines:
+            return
+        time.sleep(1.0)
 
 
-def marina_daemon(folder: Path, buoys: int, live: float) -> dict:
+def marina_daemon(folder: Path, buoys: int, window: float, live: float) -> dict:
     scenario = buoy_field_scenario(buoys)
+    config = load_vessel(scenario.vessel)
     sim = folder / f"sim-{buoys}"
-    simulate(scenario, load_vessel(scenario.vessel), sim)
-    cut, recovered = _split_recording(sim, folder / f"daemon-{buoys}", live)
+    if not (sim / RECORDING_NAME).exists():
+        simulate(scenario, config, sim)
+    data = folder / f"daemon-{buoys}-{window:.0f}"
+    cut, recovered = _split_recording(sim, data, live)
+    windowed = config.model_copy(
+        update={"estimator": config.estimator.model_copy(update={"window": window})}
+    )
+    config_path = folder / f"window-{window:.0f}.toml"
+    config_path.write_text(dump_toml(windowed))
     started = time.monotonic()
-    daemon = start_daemon(folder / f"daemon-{buoys}")
-    wait_until(lambda: _recovered(daemon) >= recovered, 3600, "the recording recovered")
-    came_up = time.monotonic() - started
+    daemon = start_daemon(data, str(config_path))
+    try:
+        _wait_recovered(daemon, recovered)
+        came_up = time.monotonic() - started
+        tail = [(r, m) for r, m in read_messages(sim / RECORDING_NAME) if r > cut]
+        measured = _live_part(daemon, tail)
+    finally:
+        daemon.stop()
+    return {
+        "buoys": buoys,
+        "window": window,
+        "came_up": came_up,
+        "recovered": recovered,
+        **measured,
+    }
+
+
+def _live_part(daemon, tail: list) -> dict:
+    """The recording's tail published at its pace into the recovered daemon."""
     landmarks_before = len(daemon.client.map(timeout=60)["landmarks"])
-    tail = [(r, m) for r, m in read_messages(sim / RECORDING_NAME) if r > cut]
     probe = MapProbe(daemon.client, daemon.endpoint, poll_after=None)
     published: dict[tuple[str, float], float] = {}
     cpu, rss = [(time.monotonic(), cpu_seconds(daemon))], []
@@ -88,14 +118,9 @@ def marina_daemon(folder: Path, buoys: int, live: float) -> dict:
     }
     published = {key: at for key, at in published.items() if key in seeing}  # the others never show
     status = daemon.client.status()
-    landmarks = len(daemon.client.map(timeout=60)["landmarks"])
-    daemon.stop()
     return {
-        "buoys": buoys,
-        "came_up": came_up,
-        "recovered": recovered,
         "landmarks_before": landmarks_before,
-        "landmarks": landmarks,
+        "landmarks": len(daemon.client.map(timeout=60)["landmarks"]),
         "live": cpu[-1][0] - cpu[0][0],
         "cpu_percent": _cpu_percent(cpu),
         "rss_mb_max": max(rss),
@@ -117,9 +142,11 @@ def report(rows: list[dict], live: float) -> str:
         "",
         f"The live part is the survey's last {live:.0f} s: RTK GPS, IMU, AHRS and the camera and "
         "LiDAR buoy detections as the simulator recorded them, published at their receive "
-        "times. Default vessel config (`nautilus`: a 600 s window).",
+        "times. The vessel config `nautilus`, with the window of each column.",
         "",
-        "| quantity | " + " | ".join(f"{row['buoys']} buoys" for row in rows) + " | goal |",
+        "| quantity | "
+        + " | ".join(f"{row['buoys']} buoys, {row['window']:.0f} s window" for row in rows)
+        + " | goal |",
         "|---|" + "---|" * len(rows) + "---|",
     ]
     cells = {
@@ -157,10 +184,16 @@ def report(rows: list[dict], live: float) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--buoys", type=int, nargs="+", default=[100, 1000])
+    parser.add_argument("--windows", type=float, nargs="+", default=[600.0])
     parser.add_argument("--live", type=float, default=60.0, help="seconds played live")
     arguments = parser.parse_args()
+    os.sched_setaffinity(0, {1})  # the publisher and the autopilot (spawned) off the daemon's core
     with tempfile.TemporaryDirectory() as folder:
-        rows = [marina_daemon(Path(folder), n, arguments.live) for n in arguments.buoys]
+        rows = [
+            marina_daemon(Path(folder), buoys, window, arguments.live)
+            for buoys in arguments.buoys
+            for window in arguments.windows
+        ]
     RESULTS.write_text(report(rows, arguments.live))
     print(RESULTS.read_text())
 

@@ -109,6 +109,34 @@ def test_landmarks_past_the_window_still_associate_and_correct_the_pose():
 
 
 @pytest.mark.slow
+def test_a_map_query_after_the_window_moved_takes_no_landmark_marginal_again():
+    """A large map's query (past `joint_marginal_max_landmarks`) answers each landmark with the
+    marginal taken just after its newest factor. Marginalizing the poses that saw it moves
+    their information into the summary, not out of the landmark: the query after the window
+    moved takes no marginal again (each cost up to a second on a 1,000-buoy survey), and no
+    landmark's covariance grows (information only grows)."""
+    config = _windowed(20.0)
+    large = config.landmarks.model_copy(update={"joint_marginal_max_landmarks": 0})
+    estimator = Estimator(config.model_copy(update={"landmarks": large}))
+    run = Simulator(load_scenario("thesis-three-docks"), load_vessel("nautilus")).run()
+    taken, marginal = [], estimator.graph.marginal_covariance
+    estimator.graph.marginal_covariance = lambda key: taken.append(key) or marginal(key)
+    kept, queried, answered = 0, 0, {}
+    for measurement in run.measurements:
+        estimator.add(measurement)
+        if estimator.history.first_kept == kept:
+            answered = {lid: cov for lid, (_, cov) in estimator.mapped_landmarks().items()}
+            continue
+        kept, before = estimator.history.first_kept, len(taken)
+        mapped = estimator.mapped_landmarks()
+        assert len(taken) == before, "a query after the marginalization took marginals"
+        for lid in mapped.keys() & answered.keys():
+            assert np.trace(mapped[lid][1]) <= np.trace(answered[lid]) * (1 + 1e-6)
+        queried += bool(mapped.keys() & answered.keys())
+    assert queried > 10, "queries after many marginalizations, with landmarks mapped"
+
+
+@pytest.mark.slow
 def test_mapped_vessel_that_leaves_after_its_sightings_were_summarized_becomes_a_track():
     """Its first sightings are in the summary by the time it moves: their prior goes too."""
     scenario = with_leaving_vessel(load_scenario("thesis-manual-L"))

@@ -440,14 +440,26 @@ class FeatureSensor(Sensor):
         """The graph restarted: each landmark's factors where they are now (the marginalized
         ones gone, the summary's prior on it in their place)."""
         for landmark in self.book.landmarks.values():
+            before = len(landmark.factor_indices)
             indices = [int(renumbering[i]) for i in landmark.factor_indices]
             landmark.factor_indices = [i for i in indices if i >= 0]
             if L(landmark.id) in summary:
                 landmark.factor_indices.append(summary[L(landmark.id)])
+            self._renumber_marginal(landmark, before)
         # The association's marginals stay: each landmark's summary keeps its marginal, and a
         # large map's would cost up to a second each to take again.
         self._query_marginals.clear()
         self._mapped = (-1, {})
+
+    def _renumber_marginal(self, landmark: Landmark, factors_before: int) -> None:
+        """A marginal taken after the landmark's newest factor stays that: marginalizing the
+        poses that saw it moves their information into the summary, not out of the landmark.
+        Counted against its factors as they are now, it stays fresh (on a 1,000-buoy survey
+        every marginalization otherwise left the next map query to take each landmark's
+        marginal again, up to a second each: snapshots 222 s over 120 s of mission)."""
+        kept = self._marginals.get(landmark.id)
+        if kept is not None and kept[1] == factors_before:
+            self._marginals[landmark.id] = (kept[0], len(landmark.factor_indices), kept[2])
 
     # ---------------------------------------------------------------- the map
 
