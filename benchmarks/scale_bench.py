@@ -265,9 +265,9 @@ def report(rows: list[dict], prefilter: list[dict], senders: list[dict]) -> str:
     lines += [f"| {r['count']:,} | {r['scanned_ms']:.2f} | {r['now_ms']:.2f} |" for r in senders]
     lines += [
         "",
-        "The estimator on a 1,000-buoy field: benchmarks/results/marina.md; an 11-hour patrol: "
-        "benchmarks/results/patrol.md. Not here yet (issue #12): a 24-hour patrol, and the "
-        "daemon's load at 1,000 objects.",
+        "The estimator on a 1,000-buoy field: benchmarks/results/marina.md; a 24-hour patrol "
+        "with its checkpoints: benchmarks/results/patrol.md (and patrol.png); the daemon on the "
+        "100- and 1,000-buoy fields: benchmarks/results/daemon_marina.md.",
     ]
     return "\n".join(lines) + "\n"
 
