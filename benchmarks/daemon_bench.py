@@ -62,6 +62,21 @@ def rss_mb(daemon: DaemonProcess) -> float:
     return sum(resident_mb(pid) for pid in daemon.processes())
 
 
+def _received(line: str) -> float:
+    return float(line.split('"received":')[1].split(",")[0])
+
+
+def write_head(sim: Path, data: Path, cut) -> tuple[float, int]:
+    """The simulated recording's lines received up to `cut(first, last)` (of its receive
+    times) into the daemon's data folder, for it to recover; returns the cut and the lines."""
+    header, *body = (sim / RECORDING_NAME).read_text().splitlines(keepends=True)
+    until = cut(_received(body[0]), _received(body[-1]))
+    kept = [line for line in body if _received(line) <= until]
+    data.mkdir(parents=True)
+    (data / "recording-000001.jsonl").write_text(header + "".join(kept))
+    return until, len(kept)
+
+
 def publish_paced(
     daemon: DaemonProcess,
     messages: list[tuple[float, object]],
@@ -342,21 +357,11 @@ def query_latency(folder: Path, keyframes: int) -> dict:
     sim = folder / f"sim-{keyframes}"
     simulate(scenario, vessel, sim)
     data = folder / f"daemon-{keyframes}"
-    data.mkdir()
-    # Keep as many lines as give `keyframes` keyframes (about 0.6 s each at 5 Hz GPS).
-    lines = (sim / RECORDING_NAME).read_text().splitlines(keepends=True)
-    header, body = lines[0], lines[1:]
-    seconds = keyframes * 0.6
-    start = float(body[0].split('"received":')[1].split(",")[0])
-    kept = [
-        line
-        for line in body
-        if float(line.split('"received":')[1].split(",")[0]) - start <= seconds
-    ]
-    (data / "recording-000001.jsonl").write_text(header + "".join(kept))
+    # As many seconds as give `keyframes` keyframes (about 0.6 s each at 5 Hz GPS).
+    cut, _ = write_head(sim, data, lambda first, last: first + keyframes * 0.6)
     daemon = start_daemon(data)
     results = {"keyframes": daemon.client.status()["estimator"]["keyframes"]}
-    results["latency"] = live_tail(daemon, sim, after=start + seconds)
+    results["latency"] = live_tail(daemon, sim, after=cut)
     for what, parameters in (
         ("pose", ""),
         ("obstacles", "radius=200"),

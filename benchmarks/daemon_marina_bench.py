@@ -31,6 +31,7 @@ from benchmarks.daemon_bench import (
     publish_paced,
     rss_mb,
     start_daemon,
+    write_head,
 )
 from benchmarks.landmark_bench import buoy_field_scenario
 from transport.service.configfile import dump_toml, load_vessel
@@ -39,22 +40,6 @@ from transport.wire.recording import RECORDING_NAME, read_messages
 from transport.wire.schema import FeatureArrayMsg
 
 RESULTS = Path(__file__).resolve().parent / "results" / "daemon_marina.md"
-
-
-def _split_recording(sim: Path, data: Path, live: float) -> tuple[float, int]:
-    """The recording up to `live` s before its end into the daemon's data directory (what it
-    recovers); returns where the cut is (receive time) and how many lines it kept."""
-    lines = (sim / RECORDING_NAME).read_text().splitlines(keepends=True)
-    header, body = lines[0], lines[1:]
-
-    def received(line: str) -> float:
-        return float(line.split('"received":')[1].split(",")[0])
-
-    cut = received(body[-1]) - live
-    kept = [line for line in body if received(line) <= cut]
-    data.mkdir(parents=True)
-    (data / "recording-000001.jsonl").write_text(header + "".join(kept))
-    return cut, len(kept)
 
 
 def _wait_recovered(daemon, lines: int) -> None:
@@ -74,7 +59,7 @@ def marina_daemon(folder: Path, buoys: int, window: float, live: float) -> dict:
     if not (sim / RECORDING_NAME).exists():
         simulate(scenario, config, sim)
     data = folder / f"daemon-{buoys}-{window:.0f}"
-    cut, recovered = _split_recording(sim, data, live)
+    cut, recovered = write_head(sim, data, lambda first, last: last - live)
     windowed = config.model_copy(
         update={"estimator": config.estimator.model_copy(update={"window": window})}
     )

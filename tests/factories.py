@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -15,7 +16,7 @@ from slam.estimator import Estimator
 from slam.evaluation import TrajectoryErrors, trajectory_errors
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import FeatureArray
-from transport.service.configfile import load_vessel
+from transport.service.configfile import dump_toml, load_vessel
 
 LEGS = [
     Leg(duration=25, speed=2.0),
@@ -36,6 +37,17 @@ def scenario(name: str = "test", **overrides) -> Scenario:
 @cache
 def vessel(name: str = "nautilus") -> SlamConfig:
     return load_vessel(name)
+
+
+def lagged_vessel_file(folder: Path, lag: float) -> tuple[SlamConfig, Path]:
+    """The vessel with a reorder lag of `lag` s, and its TOML in `folder` for a daemon: for a
+    test that paces its inputs from more than one process, where a busy core delays one."""
+    config = vessel().model_copy(
+        update={"estimator": vessel().estimator.model_copy(update={"lag": lag})}
+    )
+    path = folder / f"lag{lag:g}.toml"
+    path.write_text(dump_toml(config))
+    return config, path
 
 
 def with_sensors(config: SlamConfig, **enabled: bool) -> SlamConfig:

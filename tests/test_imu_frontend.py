@@ -13,9 +13,8 @@ from frontends.sources import open_source
 from slam.estimator import Estimator
 from slam.measurements import Attitude, ImuSample
 from tests.daemon_harness import PREFIX, DaemonProcess, run_cli, wait_until
-from tests.factories import scenario, simulate, vessel
+from tests.factories import lagged_vessel_file, scenario, simulate, vessel
 from transport.service.client import SlamClient
-from transport.service.configfile import dump_toml
 from transport.service.pacing import Pacer
 from transport.wire.recording import read_messages
 from transport.wire.schema import encode, from_measurement, key_for, to_measurements
@@ -157,11 +156,7 @@ def test_paced_imu_file_and_gps_feed_a_live_daemon(tmp_path, run):
     Two wall-clock pacers in two processes share 2 cores here: a 5 s lag (not the default 1 s)
     keeps a scheduling hiccup from making an input late."""
     pace = 3.0
-    config = vessel().model_copy(
-        update={"estimator": vessel().estimator.model_copy(update={"lag": 5.0})}
-    )
-    config_path = tmp_path / "lag5.toml"
-    config_path.write_text(dump_toml(config))
+    config, config_path = lagged_vessel_file(tmp_path, 5.0)
     samples = _samples(run)
     path = tmp_path / "imu.csv"
     path.write_text("\n".join(_csv(samples)) + "\n")

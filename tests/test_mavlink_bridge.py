@@ -19,20 +19,17 @@ from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
 from slam.measurements import Attitude, FeatureArray
 from tests.daemon_harness import PREFIX, DaemonProcess, wait_until
-from tests.factories import vessel
+from tests.factories import lagged_vessel_file, vessel
 from transport.mavlink.autopilot import StandInAutopilot
 from transport.mavlink.outbound import obstacle_fields, odometry_fields
-from transport.service.configfile import dump_toml
 from transport.service.session import free_port
 from transport.tools.replay import run_recording
 from transport.tools.simulate import load_scenario
 from transport.wire.recording import write_measurements
 from transport.wire.schema import PoseMsg, encode, from_measurement, key_for
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.processes,
-]  # a daemon, a bridge and an autopilot, each its own process
+# A daemon, a bridge and an autopilot, each its own process.
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
 
 
 def _mission():
@@ -54,22 +51,12 @@ def _mission():
     return run
 
 
-def _lagged(tmp_path):
-    """The vessel with a 5 s reorder lag: the mission plays at 5x, so the default 1 s would
-    leave the bridge's path (MAVLink, then Zenoh) 0.2 s of wall time behind the docks' direct
-    one before an input is late; a busy core stalls a process longer than that."""
-    config = vessel().model_copy(
-        update={"estimator": vessel().estimator.model_copy(update={"lag": 5.0})}
-    )
-    path = tmp_path / "lag5.toml"
-    path.write_text(dump_toml(config))
-    return config, path
-
-
 def test_an_autopilot_over_mavlink_drives_the_daemon_as_the_json_path_does(tmp_path):
     run = _mission()
     port = free_port()
-    config, config_path = _lagged(tmp_path)
+    # The mission plays at 5x: the default 1 s lag would leave the bridge's path (MAVLink, then
+    # Zenoh) 0.2 s of wall time behind the docks' direct one, less than a busy core stalls it.
+    config, config_path = lagged_vessel_file(tmp_path, 5.0)
     with DaemonProcess(tmp_path / "daemon", config=str(config_path)) as daemon:
         bridge = subprocess.Popen(
             [sys.executable, "-m", "transport.cli", "bridge", "mavlink",

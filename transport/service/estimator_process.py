@@ -99,13 +99,13 @@ def percentiles(values) -> dict:
     return {"p50": float(p50), "p99": float(p99), "max": float(top)}
 
 
-def _update_ms(estimator: Estimator) -> dict:
-    newest = itertools.islice(reversed(estimator.timings), 1000)
-    return percentiles([t.update_seconds * 1e3 for t in newest])
-
-
 def _timings_ms(estimator: Estimator, snapshots_ms: deque) -> dict[str, dict]:
-    return {"update": _update_ms(estimator), "snapshot": percentiles(snapshots_ms)}
+    """Percentiles of the newest 1,000 iSAM2 updates and of the snapshots taken recently."""
+    updates = itertools.islice(reversed(estimator.timings), 1000)
+    return {
+        "update": percentiles([t.update_seconds * 1e3 for t in updates]),
+        "snapshot": percentiles(snapshots_ms),
+    }
 
 
 class _Worker:
@@ -121,10 +121,8 @@ class _Worker:
         self.sent: tuple = ()  # (map_version, processed_until, consumed) of the last snapshot
         self.sent_at = float("-inf")
         self.snapshots_ms: deque = deque(maxlen=1000)  # what taking a snapshot costs, recently
-        self.timings_ms, self.timed_at = (
-            _timings_ms(self.estimator, self.snapshots_ms),
-            float("-inf"),
-        )
+        self.timings_ms = _timings_ms(self.estimator, self.snapshots_ms)
+        self.timed_at = float("-inf")
         self.map_sent: tuple = ()  # map_version of the last snapshot with the map
         self.sender = MapSender()  # the map goes as changes to what the daemon holds
         self.checkpointed = (time.monotonic(), 0)  # (when, messages taken) of the last checkpoint
