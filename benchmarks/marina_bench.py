@@ -28,14 +28,14 @@ from frontends.sim.scoring import association_accuracy, score_map
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
+from tests.factories import with_estimator
 from transport.service.configfile import load_vessel
 
 RESULTS = Path(__file__).resolve().parent / "results" / "marina.md"
 
 
 def replay(run, config, window: float | None) -> dict:
-    estimator_config = config.estimator.model_copy(update={"window": window})
-    estimator = Estimator(config.model_copy(update={"estimator": estimator_config}))
+    estimator = Estimator(with_estimator(config, window=window))
     frames = []
     started = time.process_time()
     for measurement in run.measurements:

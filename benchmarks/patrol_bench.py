@@ -32,6 +32,7 @@ from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.evaluation import trajectory_errors
 from slam.geodesy import Datum, LocalFrame
+from tests.factories import with_estimator
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
 
@@ -96,10 +97,7 @@ def _row(estimator: Estimator, mission_s: float, baseline_mb: float, replay_s: f
 
 
 def _unbounded_first_hour(config, measurements) -> tuple[list, LocalFrame]:
-    unbounded = config.model_copy(
-        update={"estimator": config.estimator.model_copy(update={"window": None})}
-    )
-    estimator = Estimator(unbounded)
+    estimator = Estimator(with_estimator(config, window=None))
     for measurement in measurements:
         estimator.add(measurement)
     return estimator.trajectory(), estimator.local_frame

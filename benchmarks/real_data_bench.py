@@ -225,10 +225,15 @@ def sensitivity_report(rows: list[dict]) -> str:
     lines = [
         "How far this holds: the same runs with other added heading noise. One association "
         "taken wrongly on a return drags the map onto it and the next returns fail too, so "
-        "the result is all or nothing. With the new-object hypothesis the range that closes "
-        "its loops moved rather than widened: at 0.015 both lengths close; at 0.0125, which "
-        "closed both before, the 1,000 steps end 11.2 m and the 2,000 43.3 m off; at 2,000 "
-        "steps 0.0175 and 0.02 still fail, as before.",
+        "the result is all or nothing. Each return turned on single sightings seen from a "
+        "loose pose: just outside their gates (mapped again) or inside one only through the "
+        "drift (a neighbour taken). Held and decided together (`landmarks.revisit_hold`, "
+        "docs/landmarks.md), with the drift as the sightings' shared unknown, and tentatives "
+        "compared through the dead reckoning between their sightings, the 1,000 steps close "
+        "from 0.01 to 0.02 and the 2,000 from 0.01 to 0.0175. Before, with the new-object "
+        "hypothesis alone, only 0.015 closed both lengths: at 0.01 and 0.0125 the 2,000 steps "
+        "ended 42.7 and 43.3 m off, at 0.0175 and 0.02 30.2 and 30.1 m, and the 1,000 steps "
+        "at 0.01 and 0.0125 11.5 and 11.2 m.",
         "",
         "| steps | heading noise added | revisit NIS per dof | trajectory RMS | trees found / "
         "seen twice | duplicates |",

@@ -87,7 +87,7 @@ def row(count: int) -> dict:
 
 
 def prefilter_row(count: int, detections: int = 20) -> dict:
-    """The association's pre-filter (`LandmarkBook._nearby`: landmarks last seen within
+    """The association's pre-filter (`LandmarkBook.nearby`: landmarks last seen within
     `association_radius` of a frame's detections), numpy over every landmark, on a book of
     `count` landmarks spread over the marina."""
     rng = np.random.default_rng(count)
@@ -100,12 +100,12 @@ def prefilter_row(count: int, detections: int = 20) -> dict:
         )
         for xy in centre + rng.uniform(-100, 100, (detections, 2))
     ]
-    assert [lm.id for lm in book._nearby(frame)] == [lm.id for lm in _gathered(book, frame)]
+    assert [lm.id for lm in book.nearby(frame)] == [lm.id for lm in _gathered(book, frame)]
     return {
         "count": count,
-        "candidates": len(book._nearby(frame)),
+        "candidates": len(book.nearby(frame)),
         "gathered_ms": _ms(lambda: _gathered(book, frame), 20),
-        "prefilter_ms": _ms(lambda: book._nearby(frame), 20),
+        "prefilter_ms": _ms(lambda: book.nearby(frame), 20),
     }
 
 
@@ -232,7 +232,7 @@ def report(rows: list[dict], prefilter: list[dict], senders: list[dict]) -> str:
         "",
         "## The association's pre-filter",
         "",
-        "A frame of 20 detections within 100 m of each other; `LandmarkBook._nearby` keeps the "
+        "A frame of 20 detections within 100 m of each other; `LandmarkBook.nearby` keeps the "
         "landmarks last seen within `association_radius` (25 m) of any: now from the "
         "last-sighting array the book keeps up as sightings come (`slam.landmarks.LastSeen`) "
         "and a KD-tree on the frame's detections, beside the way it was (every landmark's "
@@ -267,7 +267,8 @@ def report(rows: list[dict], prefilter: list[dict], senders: list[dict]) -> str:
         "",
         "The estimator on a 1,000-buoy field: benchmarks/results/marina.md; a 24-hour patrol "
         "with its checkpoints: benchmarks/results/patrol.md (and patrol.png); the daemon on the "
-        "100- and 1,000-buoy fields: benchmarks/results/daemon_marina.md.",
+        "100- and 1,000-buoy fields: benchmarks/results/daemon_marina.md; landmarks revisited "
+        "after 6 hours: benchmarks/results/revisit.md.",
     ]
     return "\n".join(lines) + "\n"
 

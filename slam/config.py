@@ -348,6 +348,15 @@ class LandmarkConfig(StrictModel):
     # from 1e-4 to 1e-3 and fail from 2e-3; at 1e-3 a dock seen through a GPS outage lands
     # 3 sigma off (tests/test_window.py).
     new_object_density: float = Field(1e-4, gt=0, lt=1)  # 1/m^2
+    # Sightings near mapped objects but outside their gates are held this long and matched
+    # together, with the pose's drift as their shared unknown (slam/revisits.py): a return
+    # whose drift puts each old landmark just outside its gate still closes its loop once
+    # `revisit_min_sightings` sightings of at least two landmarks agree. 0 s: never. A loose
+    # revisit (a landmark unseen for `revisit_after`, whose offset's largest horizontal
+    # variance is over `revisit_pose_ratio` times the sighting's) waits for the same agreement.
+    revisit_hold: float = Field(5.0, ge=0)  # s
+    revisit_min_sightings: int = Field(3, ge=2)
+    revisit_pose_ratio: float = Field(4.0, ge=0)
     # Duplicates: every `merge_interval` updates, static landmarks this close whose difference
     # is known to merge_max_sigma and is zero at merge_probability are merged into one
     # (slam/merging.py); 0 m: never. Two buoys 2 m apart are 4 sigma apart at 0.5 m: never one.

@@ -40,3 +40,10 @@ def world_covariance(pose: gtsam.Pose3, tangent_covariance: np.ndarray) -> np.nd
     jacobian[:3, 3:] = rotation  # translation perturbation R*dv
     jacobian[3:, :3] = rotation  # rotation perturbation R*dw
     return jacobian @ tangent_covariance @ jacobian.T
+
+
+def pose_part(lever: np.ndarray, pose_covariance: np.ndarray) -> np.ndarray:
+    """What a pose's uncertainty (6x6, map axes, position first) adds to a point at `lever`
+    (m, map axes) from it: the position's, and the rotation's swung through the lever."""
+    swing = skew(lever)
+    return pose_covariance[:3, :3] + swing @ pose_covariance[3:, 3:] @ swing.T

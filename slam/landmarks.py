@@ -15,11 +15,15 @@ from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from slam.config import DOCK_CLASSES, LandmarkConfig
+from slam.frames import pose_part, skew
 
 STATIC, MOVING, TENTATIVE = "static", "moving", "tentative"
 AMBIGUOUS = -1  # association result: an outlier of a mapped object, used for nothing
 _UNASSIGNABLE = 1e9  # cost of a pair outside the gate
 _LOG_2PI_2D = 2.0 * np.log(2.0 * np.pi)
+# A pose's uncertainty counts as having only grown when no direction of it shrank by more than
+# this part of its largest: iSAM2's relinearization moves a marginal a little either way.
+_SHRUNK = 0.05
 
 
 def mahalanobis(offsets: np.ndarray, covariances: np.ndarray) -> np.ndarray:
@@ -54,6 +58,9 @@ class Observation:
     height_sigma: float | None = None
     detector: str = ""  # the FeatureArray's detector
     confidence: float = 1.0  # the detector's, in its class
+    origin: np.ndarray | None = None  # map, m: where base_link was, as it was placed
+    # 6x6, map axes, position first: that pose's uncertainty, in `covariance` at the lever
+    pose_covariance: np.ndarray | None = None
 
 
 @dataclass
@@ -92,10 +99,46 @@ class Landmark:
 
     def tentative_estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Information-weighted mean of the observations so far."""
-        information = sum(np.linalg.inv(o.covariance) for o in self.history)
-        weighted = sum(np.linalg.inv(o.covariance) @ o.position for o in self.history)
-        covariance = np.linalg.inv(information)
-        return covariance @ weighted, covariance
+        return _weighted_mean(
+            [o.position for o in self.history], [o.covariance for o in self.history]
+        )
+
+    def seen_from(self, now: Observation) -> tuple[np.ndarray, np.ndarray] | None:
+        """The tentative's position as `now`'s pose places it, and its covariance relative to
+        that pose: each sighting's own, plus what the pose's uncertainty gained since (the part
+        they share cancels). None where that is unknown (see `relative_covariance`)."""
+        covariances = [relative_covariance(seen, now) for seen in self.history]
+        if any(covariance is None for covariance in covariances):
+            return None
+        return _weighted_mean([o.position for o in self.history], covariances)
+
+
+def _weighted_mean(positions, covariances) -> tuple[np.ndarray, np.ndarray]:
+    informations = [np.linalg.inv(covariance) for covariance in covariances]
+    covariance = np.linalg.inv(sum(informations))
+    return covariance @ sum(i @ p for i, p in zip(informations, positions, strict=True)), covariance
+
+
+def relative_covariance(seen: Observation, now: Observation) -> np.ndarray | None:
+    """The covariance of `seen`'s placement relative to `now`'s pose: `seen`'s own, plus the pose
+    uncertainty that dead reckoning added between the two (the pose's error at `seen` moves
+    both placements alike, its heading swung through the vessel's displacement). None when the
+    pose's uncertainty did not only grow in between (a fix or a loop closure came): how much
+    of it the two share is then unknown, and both placements count it whole.
+
+    Without this a tentative seen 0.2 s earlier from a pose that has drifted for minutes is
+    placed with that drift twice over, and its gate takes the trees beside it."""
+    if seen.pose_covariance is None or now.pose_covariance is None:
+        return None
+    carried = np.eye(6)
+    carried[:3, 3:] = -skew(now.origin - seen.origin)  # dt_now = dt + dtheta x displacement
+    gained = now.pose_covariance - carried @ seen.pose_covariance @ carried.T
+    gained = 0.5 * (gained + gained.T)
+    values, vectors = np.linalg.eigh(gained)
+    if values[0] < -_SHRUNK * max(values[-1], np.linalg.eigvalsh(now.pose_covariance)[-1]):
+        return None
+    gained = (vectors * np.clip(values, 0.0, None)) @ vectors.T
+    return seen.sensor_covariance + pose_part(now.position - now.origin, gained)
 
 
 class ConstantVelocity:
@@ -199,6 +242,7 @@ class LandmarkBook:
         self.gate = float(chi2.ppf(config.gate_probability, 3))
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
+        self.exclusion_2d = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 2))
         self._moving_gate = float(chi2.ppf(config.moving_probability, 2))
         # A new object's cost beside a match's (both -2 log of a density per m^2, horizontal).
         self._new_cost = -2.0 * np.log(config.new_object_density)
@@ -308,7 +352,7 @@ class LandmarkBook:
         """
         if not self.landmarks or not observations:
             return [None] * len(observations)
-        candidates = self._nearby(observations)
+        candidates = self.nearby(observations)
         if not candidates:
             return [None] * len(observations)
         estimates = self._candidate_estimates(candidates, observations, static_estimates)
@@ -341,14 +385,14 @@ class LandmarkBook:
         known = [j for j, estimate in enumerate(estimates) if estimate is not None]
         if not known:
             return cost, mapped_distance
-        means = np.array([estimates[j][0] for j in known])
-        covariances = np.array([estimates[j][1] for j in known])
-        # A static landmark's covariance already holds the pose's part (relative).
-        static = np.array([candidates[j].state == STATIC for j in known])
+        means, covariances, relative = self._pair_estimates(
+            observations, [candidates[j] for j in known], [estimates[j] for j in known]
+        )
+        # A relative estimate already holds the pose's part: only the detection's own is added.
         own = np.array([[o.sensor_covariance, o.covariance] for o in observations])
-        own = np.where(static[None, :, None, None], own[:, None, 0], own[:, None, 1])
-        innovation = np.array([o.position for o in observations])[:, None, :] - means[None]
-        innovation_covariance = own + covariances[None]
+        own = np.where(relative[..., None, None], own[:, None, 0], own[:, None, 1])
+        innovation = np.array([o.position for o in observations])[:, None, :] - means
+        innovation_covariance = own + covariances
         distance = mahalanobis(innovation, innovation_covariance)
         _, log_det_xy = np.linalg.slogdet(innovation_covariance[..., :2, :2])
         for column, j in enumerate(known):
@@ -369,7 +413,29 @@ class LandmarkBook:
                 cost[i, j] = likelihood_cost
         return cost, mapped_distance
 
-    def _nearby(self, observations: list[Observation]) -> list[Landmark]:
+    @staticmethod
+    def _pair_estimates(observations, candidates, estimates):
+        """Each (detection, candidate) pair's candidate position and covariance, and whether
+        that covariance is relative to the detection's pose. A static landmark's is (its joint
+        with the pose); a tentative's is where `Landmark.seen_from` knows it, a moving one's
+        never (a track is filtered in the map frame)."""
+        shape = (len(observations), len(candidates))
+        means = np.broadcast_to(np.array([mean for mean, _ in estimates]), (*shape, 3)).copy()
+        covariances = np.array([covariance for _, covariance in estimates])
+        covariances = np.broadcast_to(covariances, (*shape, 3, 3)).copy()
+        relative = np.zeros(shape, dtype=bool)
+        for j, landmark in enumerate(candidates):
+            if landmark.state == STATIC:
+                relative[:, j] = True
+            elif landmark.state == TENTATIVE:
+                for i, observation in enumerate(observations):
+                    seen = landmark.seen_from(observation)
+                    if seen is not None:
+                        means[i, j], covariances[i, j] = seen
+                        relative[i, j] = True
+        return means, covariances, relative
+
+    def nearby(self, observations: list[Observation]) -> list[Landmark]:
         """Landmarks last seen within `association_radius` of any detection (in the book's
         order): a cheap pre-filter so a frame is not compared with every object of a large
         map."""

@@ -14,7 +14,7 @@ import gtsam
 import numpy as np
 
 from slam.config import SlamConfig
-from slam.frames import skew
+from slam.frames import pose_part
 from slam.landmarks import AMBIGUOUS, LandmarkBook, Observation
 from slam.measurements import FeatureArray, ImuSample
 
@@ -218,14 +218,9 @@ def observe(
         detector.planar_height_sigma if array.planar else None,
         array.detector,
         feature.confidence,
+        pose.translation(),
+        pose_covariance,
     )
-
-
-def pose_part(lever: np.ndarray, pose_covariance: np.ndarray) -> np.ndarray:
-    """What a pose's uncertainty (6x6, map axes, position first) adds to a point at `lever`
-    (m, map axes) from it: the position's, and the rotation's swung through the lever."""
-    swing = skew(lever)
-    return pose_covariance[:3, :3] + swing @ pose_covariance[3:, 3:] @ swing.T
 
 
 def place_frame(

@@ -42,12 +42,15 @@ def vessel(name: str = "nautilus") -> SlamConfig:
 def lagged_vessel_file(folder: Path, lag: float) -> tuple[SlamConfig, Path]:
     """The vessel with a reorder lag of `lag` s, and its TOML in `folder` for a daemon: for a
     test that paces its inputs from more than one process, where a busy core delays one."""
-    config = vessel().model_copy(
-        update={"estimator": vessel().estimator.model_copy(update={"lag": lag})}
-    )
+    config = with_estimator(vessel(), lag=lag)
     path = folder / f"lag{lag:g}.toml"
     path.write_text(dump_toml(config))
     return config, path
+
+
+def with_estimator(config: SlamConfig, **fields) -> SlamConfig:
+    """`config` with the named `estimator` fields replaced (window, lag, ...)."""
+    return config.model_copy(update={"estimator": config.estimator.model_copy(update=fields)})
 
 
 def with_sensors(config: SlamConfig, **enabled: bool) -> SlamConfig:

@@ -46,5 +46,5 @@ def test_the_prefilter_follows_the_book_as_it_changes():
         if step == 300:  # a whole book put in its place, as the live map does
             book.landmarks = dict(book.landmarks)
         frame = [_observation(stamp, xy) for xy in rng.uniform(-300, 300, (8, 2))]
-        assert [lm.id for lm in book._nearby(frame)] == _looked_at_every_one(book, frame)
+        assert [lm.id for lm in book.nearby(frame)] == _looked_at_every_one(book, frame)
     assert len(book.landmarks) > 50 and any(lm.state == TENTATIVE for lm in book.landmarks.values())

@@ -8,7 +8,7 @@ import pytest
 
 from slam.estimator import Estimator
 from slam.measurements import FeatureArray
-from tests.factories import as_radar, radar_config, scenario, simulate, vessel
+from tests.factories import as_radar, radar_config, scenario, simulate, vessel, with_estimator
 from transport.service.checkpoint import checkpoint_paths, load_checkpoint, write_checkpoint
 from transport.tools.simulate import load_scenario
 
@@ -33,10 +33,7 @@ def _radar_run():
         update={"odometry": docks.odometry.model_copy(update={"enabled": True})}
     )
     run = simulate(docks)
-    config = radar_config()
-    config = config.model_copy(
-        update={"estimator": config.estimator.model_copy(update={"window": 30.0})}
-    )
+    config = with_estimator(radar_config(), window=30.0)
     stream = [as_radar(m) if isinstance(m, FeatureArray) else m for m in run.measurements]
     return config, stream
 

@@ -9,6 +9,7 @@ from benchmarks.plain_replay import replay
 from slam.config import RelinearizeThresholds
 from slam.graph import threshold_vectors
 from slam.validation import GPS_OUTLIER, GPS_RESET
+from tests.factories import with_estimator
 from tests.real_data import (
     CALIBRATED_SIGHTINGS,
     EPOCH,
@@ -111,19 +112,22 @@ def test_victoria_park_revisits_say_the_logs_odometry_is_optimistic():
     assert health["landmark_revisit_nis_per_dof"] > 1.5  # 2.1: the drift is under-stated
 
 
-def test_victoria_park_without_ids_finds_the_known_association_optimum():
+@pytest.mark.parametrize("heading_sigma", [0.01, 0.0125, HEADING_SIGMAS[1]])
+def test_victoria_park_without_ids_finds_the_known_association_optimum(heading_sigma):
     """Sightings and odometry heading noise calibrated (benchmarks/real_data_bench.py), the
     first 2,000 steps (two returns): the trajectory within 1 m of the known-association batch
     optimum, at least 90% of the trees seen twice found, at most 2% duplicates. With a gate
     alone (no new-object hypothesis in the assignment) it ended 30.5 m from the optimum with
-    37 duplicates: a tree 6.7 m from a tentative was taken for it, then the returns failed."""
-    park, estimator = _victoria(HEADING_SIGMAS[1], steps=2000)
+    37 duplicates at 0.015: a tree 6.7 m from a tentative was taken for it, then the returns
+    failed. Without the revisit hold (slam/revisits.py) 0.01 and 0.0125 ended 43 m off: each
+    return's first sightings fell just outside their gates and were mapped again."""
+    park, estimator = _victoria(heading_sigma, steps=2000)
     optimum, _ = park.batch_optimum()
     rms = park.trajectory_rms(estimator, optimum)
     score = park.association_score(estimator)
-    assert rms < 1.0  # 0.89 m; the known association's own run: 0.65 m
-    assert score["found"] >= 0.9 * score["seen_twice"]  # 62 of 66
-    assert score["duplicates"] <= 0.02 * score["found"]  # 0
+    assert rms < 1.0  # 0.73 / 0.72 / 0.84 m; the known association's own run at 0.015: 0.65 m
+    assert score["found"] >= 0.9 * score["seen_twice"]  # 62-63 of 66
+    assert score["duplicates"] <= 0.02 * score["found"]  # 0-1
     assert estimator.ledger.health["landmark_revisit_nis_per_dof"] < 1.5
 
 
@@ -132,10 +136,7 @@ def test_plain_replay_of_the_factor_tape_ends_at_the_estimators_own_estimate():
     recorded iSAM2 calls; on a window short enough to marginalize (fresh iSAM2s from summaries)
     it must end exactly where the estimator's iSAM2 did, or it is not the same factors."""
     park = VictoriaPark.load().first(300)
-    config = park.config()
-    config = config.model_copy(
-        update={"estimator": config.estimator.model_copy(update={"window": 20.0})}
-    )
+    config = with_estimator(park.config(), window=20.0)
     estimator, _ = replayed(config, park.measurements(), record=True)
     assert estimator.history.first_kept > 0  # the window did marginalize
     assert any(call[0] == "new" for call in estimator.graph.tape)

@@ -12,7 +12,7 @@ from slam.estimator import Estimator
 from slam.measurements import FeatureArray
 from slam.placement import PoseEstimate
 from slam.window import OnlineEstimates, is_landmark, summarize
-from tests.factories import errors, gps_lost_at, with_leaving_vessel
+from tests.factories import errors, gps_lost_at, with_estimator, with_leaving_vessel
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
 
@@ -66,10 +66,7 @@ def test_summary_keeps_the_marginals_of_what_it_replaces():
 
 
 def _windowed(window: float | None):
-    vessel = load_vessel("nautilus")
-    return vessel.model_copy(
-        update={"estimator": vessel.estimator.model_copy(update={"window": window})}
-    )
+    return with_estimator(load_vessel("nautilus"), window=window)
 
 
 def _estimate(run, config, keep=lambda m: True) -> Estimator:

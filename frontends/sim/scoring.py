@@ -76,17 +76,27 @@ def score_positions(
     return MapScore(matched, errors, sigmas, unmatched, duplicates, expected)
 
 
-def association_accuracy(estimator: Estimator, run: SimulatedRun) -> tuple[float, int]:
-    """Share of associated detections whose landmark is (by majority) their true object."""
-    by_stamp = {}
+def labelled_associations(estimator: Estimator, run: SimulatedRun):
+    """(stamp, landmark id, true object id) of each association the estimator kept whose
+    capture time holds one frame (the truth cannot tell two detectors' frames of one stamp
+    apart); the landmark id is AMBIGUOUS for a refused outlier, the object None for a false
+    detection."""
+    by_stamp: dict[float, list] = {}
     for t in run.detection_truth:
         by_stamp.setdefault(t.stamp, []).append(t)
-    labelled = []
     for stamp, index, landmark_id in estimator.associations:
         frames = by_stamp.get(stamp, [])
-        if len(frames) != 1 or landmark_id < 0:
-            continue
-        labelled.append((landmark_id, frames[0].object_ids[index]))
+        if len(frames) == 1:
+            yield stamp, landmark_id, frames[0].object_ids[index]
+
+
+def association_accuracy(estimator: Estimator, run: SimulatedRun) -> tuple[float, int]:
+    """Share of associated detections whose landmark is (by majority) their true object."""
+    labelled = [
+        (landmark_id, object_id)
+        for _, landmark_id, object_id in labelled_associations(estimator, run)
+        if landmark_id >= 0
+    ]
     votes: dict[int, Counter] = defaultdict(Counter)
     for landmark_id, object_id in labelled:
         votes[landmark_id][object_id] += 1

@@ -11,7 +11,7 @@ import numpy as np
 from gtsam.symbol_shorthand import L, X
 
 from slam.config import DetectorConfig, SlamConfig
-from slam.frames import skew
+from slam.frames import pose_part, skew
 from slam.hull import planar_factor
 from slam.landmarks import (
     AMBIGUOUS,
@@ -24,7 +24,8 @@ from slam.landmarks import (
 )
 from slam.measurements import Feature, FeatureArray
 from slam.merging import duplicate_pairs, same_object_factor
-from slam.placement import LiveDetection, WaitingFrames, observe, place_frame, pose_part
+from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
+from slam.revisits import MappedPoint, RevisitHold
 from slam.sensors.base import Context, Keyframe, Sensor
 from slam.validation import (
     BAD_SHAPE,
@@ -183,6 +184,10 @@ class FeatureSensor(Sensor):
     def __init__(self, config: SlamConfig, frames: dict[str, gtsam.Pose3], graph) -> None:
         super().__init__(config, frames, graph)
         self.book = LandmarkBook(config.landmarks)
+        landmarks = config.landmarks
+        self.revisits = RevisitHold(
+            landmarks.revisit_hold, landmarks.revisit_min_sightings, landmarks.gate_probability
+        )
         # (stamp, feature index, landmark), the newest of them
         self.associations: deque[tuple[float, int, int]] = deque(
             maxlen=config.estimator.history_kept
@@ -226,6 +231,7 @@ class FeatureSensor(Sensor):
                 self._in_reach(landmarks, seen), seen, context
             ),
         )
+        matches = self._decide_held(observations, matches, context)
         allowed = self._factors_allowed(array.stamp, pose)
         for observation, match in zip(observations, matches, strict=True):
             self._take(array, observation, match, allowed, context)
@@ -235,6 +241,69 @@ class FeatureSensor(Sensor):
         if self._pending:
             self._last_landmark_keyframe = (array.stamp, pose.translation())
             context.add_update(array.stamp)
+
+    def _decide_held(self, observations: list[Observation], matches: list, context) -> list:
+        """The frame's ambiguous sightings, and its loose revisits (`_loose`), go to the revisit
+        hold with the static landmarks each may be; those a jointly compatible hypothesis pairs
+        take their landmark, the rest are used for nothing."""
+        if self.revisits.window <= 0:
+            return matches
+        matches = list(matches)
+        loose = [i for i, match in enumerate(matches) if self._loose(observations[i], match)]
+        held = [i for i, match in enumerate(matches) if match == AMBIGUOUS or i in loose]
+        if not held:
+            return matches
+        for i in loose:
+            matches[i] = AMBIGUOUS
+        taken = {match for match in matches if match not in (None, AMBIGUOUS)}
+        statics = [lm for lm in self.book.nearby(observations) if lm.state == STATIC]
+        points = {lm.id: self._mapped_point(lm) for lm in statics}
+        frame = [
+            (observations[i], self._within_reach(observations[i], points, taken)) for i in held
+        ]
+        decided = self.revisits.decide(frame, points)
+        counts = context.ledger.counts
+        counts["revisits_deferred"] += len(loose)
+        counts["detections_matched_jointly"] += len(decided)
+        counts["revisit_searches_cut"] += int(self.revisits.cut)
+        for k, landmark_id in decided.items():
+            matches[held[k]] = landmark_id
+        return matches
+
+    def _loose(self, observation: Observation, match) -> bool:
+        """A static landmark unseen for `revisit_after`, matched through an offset known far
+        worse than the sighting itself (`revisit_pose_ratio`, largest horizontal variance to
+        largest): the vessel's drift since, not the sighting, made it fit, and a neighbour of
+        the true object fits as well. One such match drags map and pose onto it; it is taken
+        only with others that agree (the hold)."""
+        if match in (None, AMBIGUOUS):
+            return False
+        landmark = self.book.landmarks[match]
+        if landmark.state != STATIC:
+            return False
+        if observation.stamp - landmark.last_seen < self.config.landmarks.revisit_after:
+            return False
+        estimate = self._relative[1].get(match)
+        if estimate is None:
+            return False
+        offset = np.linalg.eigvalsh(estimate[1][:2, :2])[-1]
+        own = np.linalg.eigvalsh(observation.sensor_covariance[:2, :2])[-1]
+        return offset > self.config.landmarks.revisit_pose_ratio * own
+
+    def _mapped_point(self, landmark: Landmark) -> MappedPoint:
+        mean, covariance = self._bounding_estimate(landmark)
+        return MappedPoint(np.asarray(mean)[:2], covariance[:2, :2])
+
+    def _within_reach(self, observation: Observation, points: dict, taken: set) -> tuple:
+        """The static landmarks this sighting may be, by its absolute covariance (the pose's
+        whole uncertainty counted) at the level that made it ambiguous."""
+        ids = [landmark_id for landmark_id in points if landmark_id not in taken]
+        if not ids:
+            return ()
+        offsets = observation.position[:2] - np.array([points[i].position for i in ids])
+        covariances = observation.covariance[:2, :2] + np.array([points[i].covariance for i in ids])
+        near = mahalanobis(offsets, covariances) <= self.book.exclusion_2d
+        return tuple(i for i, keep in zip(ids, near, strict=True) if keep)
 
     def _take(self, array, observation, match, allowed: bool, context: Context) -> None:
         movable = observation.object_class in self.config.detectors[array.detector].movable_classes
