@@ -44,9 +44,10 @@ READING = [
 ]
 
 
-def start_daemon(data_dir: Path, config: str = "nautilus") -> DaemonProcess:
-    """The daemon on core 0 (its estimator process too), as the tests run it."""
-    return DaemonProcess(data_dir, config=config, cpus="0", ready_timeout=600).start()
+def start_daemon(data_dir: Path, config: str = "nautilus", ready_s: float = 600) -> DaemonProcess:
+    """The daemon on core 0 (its estimator process too), as the tests run it; `ready_s` for it
+    to come up (a recovery from a long recording)."""
+    return DaemonProcess(data_dir, config=config, cpus="0", ready_timeout=ready_s).start()
 
 
 def cpu_seconds(daemon: DaemonProcess) -> float:

@@ -11,14 +11,14 @@ map), the iSAM2 update and the receive callback, for each window asked for (`est
 autopilot on core 1.
 
 Run: `.venv/bin/python -m benchmarks.daemon_marina_bench` (`--buoys 100 1000`,
-`--windows 600`, `--live 60`).
-Writes benchmarks/results/daemon_marina.md.
+`--windows 600`, `--live 60`, `--out benchmarks/results/daemon_marina.md`).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,6 +34,8 @@ from benchmarks.daemon_bench import (
     write_head,
 )
 from benchmarks.landmark_bench import buoy_field_scenario
+from tests.daemon_harness import wait_until
+from tests.factories import with_estimator
 from transport.service.configfile import dump_toml, load_vessel
 from transport.tools.simulate import simulate
 from transport.wire.recording import RECORDING_NAME, read_messages
@@ -42,14 +44,9 @@ from transport.wire.schema import FeatureArrayMsg
 RESULTS = Path(__file__).resolve().parent / "results" / "daemon_marina.md"
 
 
-def _wait_recovered(daemon, lines: int) -> None:
-    """Until the daemon has recovered `lines` messages; asked once a second, since a status
-    query is work for the core the recovery runs on."""
-    while True:
-        status = daemon.client.status()
-        if status["estimator"]["caught_up"] and status["daemon"]["recovered_messages"] >= lines:
-            return
-        time.sleep(1.0)
+def _recovered(daemon, lines: int) -> bool:
+    status = daemon.client.status()
+    return status["estimator"]["caught_up"] and status["daemon"]["recovered_messages"] >= lines
 
 
 def marina_daemon(folder: Path, buoys: int, window: float, live: float) -> dict:
@@ -60,15 +57,14 @@ def marina_daemon(folder: Path, buoys: int, window: float, live: float) -> dict:
         simulate(scenario, config, sim)
     data = folder / f"daemon-{buoys}-{window:.0f}"
     cut, recovered = write_head(sim, data, lambda first, last: last - live)
-    windowed = config.model_copy(
-        update={"estimator": config.estimator.model_copy(update={"window": window})}
-    )
     config_path = folder / f"window-{window:.0f}.toml"
-    config_path.write_text(dump_toml(windowed))
+    config_path.write_text(dump_toml(with_estimator(config, window=window)))
     started = time.monotonic()
-    daemon = start_daemon(data, str(config_path))
+    # The 1,000-buoy survey's recovery took 546 s once: near the default limit.
+    daemon = start_daemon(data, str(config_path), ready_s=1800)
     try:
-        _wait_recovered(daemon, recovered)
+        # Asked once a second: a status query is work for the core the recovery runs on.
+        wait_until(lambda: _recovered(daemon, recovered), 3600, "the recording recovered", 1.0)
         came_up = time.monotonic() - started
         tail = [(r, m) for r, m in read_messages(sim / RECORDING_NAME) if r > cut]
         measured = _live_part(daemon, tail)
@@ -118,11 +114,11 @@ def _live_part(daemon, tail: list) -> dict:
     }
 
 
-def report(rows: list[dict], live: float) -> str:
+def report(rows: list[dict], live: float, options: str = "") -> str:
     lines = [
         "# The daemon on a marina",
         "",
-        "Command: `.venv/bin/python -m benchmarks.daemon_marina_bench`. "
+        f"Command: `.venv/bin/python -m benchmarks.daemon_marina_bench{options}`. "
         + __doc__.split("\n\n")[1].replace("\n", " "),
         "",
         f"The live part is the survey's last {live:.0f} s: RTK GPS, IMU, AHRS and the camera and "
@@ -171,6 +167,7 @@ def main() -> None:
     parser.add_argument("--buoys", type=int, nargs="+", default=[100, 1000])
     parser.add_argument("--windows", type=float, nargs="+", default=[600.0])
     parser.add_argument("--live", type=float, default=60.0, help="seconds played live")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="the report's file")
     arguments = parser.parse_args()
     os.sched_setaffinity(0, {1})  # the publisher and the autopilot (spawned) off the daemon's core
     with tempfile.TemporaryDirectory() as folder:
@@ -179,8 +176,9 @@ def main() -> None:
             for buoys in arguments.buoys
             for window in arguments.windows
         ]
-    RESULTS.write_text(report(rows, arguments.live))
-    print(RESULTS.read_text())
+    options = "".join(f" {argument}" for argument in sys.argv[1:])
+    arguments.out.write_text(report(rows, arguments.live, options))
+    print(arguments.out.read_text())
 
 
 if __name__ == "__main__":

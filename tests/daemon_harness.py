@@ -4,6 +4,7 @@ with a deadline (never a fixed sleep)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -28,13 +29,14 @@ def run_cli(*args: str, timeout: float = 120) -> str:
     ).stdout
 
 
-def wait_until(predicate, timeout: float = 30.0, what: str = "condition"):
+def wait_until(predicate, timeout: float = 30.0, what: str = "condition", every: float = 0.02):
+    """`predicate()` once it is true, asked `every` s until `timeout` s have passed."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
-        time.sleep(0.02)  # polling interval of a condition with a deadline
+        time.sleep(every)  # polling interval of a condition with a deadline
     raise TimeoutError(f"{what} not reached within {timeout} s")
 
 
@@ -114,7 +116,11 @@ class DaemonProcess:
                 "daemon alive",
             )
         except BaseException:
-            self.process.kill()  # a daemon that never came up must not outlive the test
+            # A daemon that never came up must not outlive the test, nor its estimator process
+            # (orphaned, it went on replaying the recording on the benchmark's core).
+            for pid in reversed(self.processes()):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
             self.process.wait()
             raise
         if self.process.poll() is not None:
