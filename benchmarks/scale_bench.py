@@ -127,12 +127,17 @@ class _Mapped:
     def __init__(self, book: LandmarkBook) -> None:
         self.landmarks = book
         self.mapped = {lm.id: (lm.history[-1].position, np.eye(3) * 0.25) for lm in book.live()}
+        self.serial = 0
 
     def mapped_landmarks(self) -> dict:
         return self.mapped
 
+    def mapped_changes(self, since: int) -> tuple[int, None]:
+        return self.serial, None  # every entry made again at each update
+
     def update(self, rng) -> None:
         """An update: every position moves a little (a few past the sender's 1 cm)."""
+        self.serial += 1
         self.mapped = {
             lid: (position + rng.normal(0, 0.003, 3), covariance)
             for lid, (position, covariance) in self.mapped.items()

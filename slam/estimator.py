@@ -15,7 +15,7 @@ import logging
 import math
 import time
 from array import array
-from collections import Counter, deque
+from collections import deque
 
 import gtsam
 import numpy as np
@@ -462,6 +462,12 @@ class Estimator:
         """Every static landmark's position and marginal covariance (map frame)."""
         return self._features.mapped_landmarks()
 
+    def mapped_changes(self, since: int) -> tuple[int, set[int] | None]:
+        """Of the map as `mapped_landmarks` made it last: its refresh count, and the ids made
+        again or gone after refresh `since` (None: too long ago, every one may have)."""
+        mapped = self._features.mapped
+        return mapped.serial, mapped.changed_since(since)
+
     def motion_state(self) -> MotionState | None:
         """The latest optimized state, carried to the capture time processed last."""
         latest = self.latest()
@@ -500,5 +506,5 @@ class Estimator:
             "watermark": known(self._buffer.watermark),
             "processed_until": known(self.now),
             **self.ledger.summary(),
-            "landmarks": dict(Counter(lm.state for lm in self.landmarks.live())),
+            "landmarks": {state: n for state, n in self.landmarks.state_counts.items() if n},
         }

@@ -6,7 +6,7 @@ iSAM2 side (factors, marginals, removal). Positions are in the map frame (ENU), 
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -236,9 +236,11 @@ class LandmarkBook:
         self.dropped_tracks: list[Landmark] = []
         self.motion = ConstantVelocity(config.track_acceleration_sigma)
         self._next_id = 0
-        # Ids changed (observed, confirmed, tracked, charted, merged, gone) since the map's
-        # sender last took them: a frame's changes cost what changed, not the map's size.
-        self.changed: set[int] = set()
+        # For each watcher (`watch`), the ids changed (observed, confirmed, tracked, charted,
+        # merged, gone) since it last took them: a consumer of the map's changes costs what
+        # changed, not the map's size.
+        self._changed: dict[str, set[int]] = {}
+        self._state_counts: Counter[str] | None = Counter()  # None: counted when next asked
         self.gate = float(chi2.ppf(config.gate_probability, 3))
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
@@ -256,11 +258,34 @@ class LandmarkBook:
         """A whole book from elsewhere (the live map's copy of the estimator's)."""
         self._landmarks = landmarks
         self._last_seen = None
+        self._state_counts = None
+
+    @property
+    def state_counts(self) -> Counter[str]:
+        """Live landmarks by state, kept as they change (status asks after every update)."""
+        if self._state_counts is None:
+            self._state_counts = Counter(lm.state for lm in self._landmarks.values())
+        return self._state_counts
+
+    def watch(self, watcher: str) -> None:
+        """Keep for `watcher` the ids of the landmarks changed from now on, starting with every
+        landmark the book holds (`take_changed`); a second call starts it afresh."""
+        self._changed[watcher] = set(self._landmarks)
+
+    def take_changed(self, watcher: str) -> set[int]:
+        """The ids changed since `watcher` last took them (or began to `watch`)."""
+        changed, self._changed[watcher] = self._changed[watcher], set()
+        return changed
+
+    def _touch(self, landmark_id: int) -> None:
+        for changed in self._changed.values():
+            changed.add(landmark_id)
 
     def _forget(self, landmark_id: int) -> Landmark:
-        self.changed.add(landmark_id)
+        self._touch(landmark_id)
         if self._last_seen is not None:
             self._last_seen.remove(landmark_id)
+        self.state_counts[self._landmarks[landmark_id].state] -= 1
         return self._landmarks.pop(landmark_id)
 
     def last_seen(self) -> LastSeen:
@@ -280,12 +305,13 @@ class LandmarkBook:
             history=deque(maxlen=self.config.history),
         )
         self._next_id += 1
+        self.state_counts[state] += 1
         self.landmarks[landmark.id] = landmark
         self.record(landmark, observation)
         return landmark
 
     def record(self, landmark: Landmark, observation: Observation) -> None:
-        self.changed.add(landmark.id)
+        self._touch(landmark.id)
         landmark.history.append(observation)
         if self._last_seen is not None:
             self._last_seen.set(landmark.id, observation.position[:2])
@@ -302,7 +328,7 @@ class LandmarkBook:
     def merge(self, kept: Landmark, dropped: Landmark) -> None:
         """Two entries of one object: `dropped` leaves the book, its sightings count for `kept`."""
         self._forget(dropped.id)
-        self.changed.add(kept.id)
+        self._touch(kept.id)
         kept.observations += dropped.observations
         kept.track_ids |= dropped.track_ids
         kept.sources |= dropped.sources
@@ -316,17 +342,14 @@ class LandmarkBook:
         return sum(1 for o in landmark.history if stamp - o.stamp <= window)
 
     def set_state(self, landmark: Landmark, state: str) -> None:
-        self.changed.add(landmark.id)
+        self._touch(landmark.id)
+        self.state_counts[landmark.state] -= 1
+        self.state_counts[state] += 1
         landmark.state = state
 
     def set_charted(self, landmark: Landmark, mmsi: int | None) -> None:
-        self.changed.add(landmark.id)
+        self._touch(landmark.id)
         landmark.charted = mmsi
-
-    def take_changed(self) -> set[int]:
-        """The ids changed since the last call (the map sender's; there is one per book)."""
-        changed, self.changed = self.changed, set()
-        return changed
 
     def live(self, state: str | None = None) -> list[Landmark]:
         return [lm for lm in self.landmarks.values() if state is None or lm.state == state]
@@ -495,7 +518,7 @@ class LandmarkBook:
         landmark.track_stamp = last.stamp
 
     def update_track(self, landmark: Landmark, observation: Observation) -> None:
-        self.changed.add(landmark.id)
+        self._touch(landmark.id)
         state, covariance = self.track_at(landmark, observation.stamp)
         landmark.track_state, landmark.track_covariance = self.motion.update(
             state, covariance, observation.position, observation.covariance

@@ -83,6 +83,7 @@ class AisChanges:
 # A static landmark is sent again when it moved this far from where it was last sent, or its
 # uncertainty changed by this share (so what was sent never lags by more).
 MOVED = 0.01  # m
+SENDER = "sender"  # the book's watcher for the map's sender
 RESIZED = 0.1  # of the covariance's trace
 
 
@@ -94,25 +95,24 @@ class MapSender:
         self.fresh = True  # nothing sent yet: the first send is the whole map
         self._sent: set[int] = set()  # the landmarks the receiver holds
         self._mapped: dict[int, tuple[np.ndarray, float]] = {}  # id -> position, trace
-        self._mapped_from: dict | None = None  # the estimator's mapped dict last compared
+        self._mapped_from = -1  # the refresh of the estimator's mapped landmarks last compared
         self._stations: dict[int, int] = {}  # MMSI -> its reports when last sent
 
     def everything(self, estimator: Estimator) -> tuple[dict, dict]:
         """The whole map (for a receiver starting afresh), remembered as sent."""
-        book = estimator.landmarks
-        self._sent, self._mapped, self._mapped_from = set(), {}, None
+        self._sent, self._mapped, self._mapped_from = set(), {}, -1
         self._stations, self.fresh = {}, False
-        book.changed.update(book.landmarks)
+        estimator.landmarks.watch(SENDER)
         changes = self.changes(estimator)
         return changes.landmarks, changes.mapped
 
     def changes(self, estimator: Estimator) -> MapChanges:
         """What changed since the last send. The book says which landmarks changed (a frame's
-        few), and positions move only when the estimator recomputes its mapped dict (an
-        update): a frame between updates costs what it changed, not the map's size."""
+        few), and the estimator which mapped positions it made again (an update's): a frame
+        or an update costs what it changed, not the map's size."""
         book = estimator.landmarks
         changed, removed = {}, []
-        for lid in sorted(book.take_changed()):
+        for lid in sorted(book.take_changed(SENDER)):
             landmark = book.landmarks.get(lid)
             if landmark is not None:
                 changed[lid] = _slim(landmark)
@@ -121,10 +121,18 @@ class MapSender:
                 removed.append(lid)
                 self._sent.discard(lid)
         mapped, moved, unmapped = estimator.mapped_landmarks(), {}, ()
-        if mapped is not self._mapped_from:
-            self._mapped_from = mapped
-            moved = {lid: entry for lid, entry in mapped.items() if self._moved(lid, *entry)}
-            unmapped = tuple(lid for lid in self._mapped if lid not in mapped)
+        serial, ids = estimator.mapped_changes(self._mapped_from)
+        if serial != self._mapped_from:
+            self._mapped_from = serial
+            ids = set(mapped) | set(self._mapped) if ids is None else ids
+            moved = {
+                lid: mapped[lid]
+                for lid in sorted(ids)
+                if lid in mapped and self._moved(lid, *mapped[lid])
+            }
+            unmapped = tuple(
+                lid for lid in sorted(ids) if lid in self._mapped and lid not in mapped
+            )
             for lid in unmapped:
                 del self._mapped[lid]
         return MapChanges(changed, tuple(removed), moved, unmapped)
@@ -231,6 +239,8 @@ class LiveMap:
         self.local_frame: LocalFrame | None = None
         self.ais_targets = AisTargets(config)
         self.identities = AisIdentities(config)
+        self._changed: set[int] | None = None  # since `take_changed`; None: every landmark
+        self._moving: set[int] = set()  # the tracks' ids
 
     # ---------------------------------------------------------------- inputs
 
@@ -261,7 +271,11 @@ class LiveMap:
             landmarks, mapped = self._snapshot.landmarks, self._snapshot.mapped
             if snapshot.changes is not None:
                 _apply(snapshot.changes, landmarks, mapped)
+                self._note(snapshot.changes)
             snapshot = dataclasses.replace(snapshot, landmarks=landmarks, mapped=mapped)
+        else:
+            self._changed = None
+            self._moving = {lid for lid, lm in snapshot.landmarks.items() if lm.state == MOVING}
         if snapshot.motion is not None:
             self._propagation = Propagation(self._imu_params, snapshot.motion)
         self._snapshot = snapshot
@@ -274,10 +288,33 @@ class LiveMap:
             self.local_frame is None or self.local_frame.datum != snapshot.datum
         ):
             self.local_frame = LocalFrame(snapshot.datum)
+            self._changed = None  # every entry's latitude and longitude
         now = self.processed_until
         # Samples stay until the state has moved past them (the last one is held until then).
         while len(self._imu) > 1 and self._imu[1].stamp <= now:
             self._imu.popleft()
+
+    def _note(self, changes: MapChanges) -> None:
+        for lid, landmark in changes.landmarks.items():
+            if landmark.state == MOVING:
+                self._moving.add(lid)
+            else:
+                self._moving.discard(lid)
+        self._moving.difference_update(changes.removed)
+        if self._changed is not None:
+            self._changed.update(changes.landmarks, changes.removed)
+            self._changed.update(changes.mapped, changes.unmapped)
+
+    def take_changed(self) -> set[int] | None:
+        """The ids of the landmarks new, changed, moved or gone since the last call (tracks
+        move between updates too: `tracks`); None: every landmark may have."""
+        changed, self._changed = self._changed, set()
+        return changed
+
+    @property
+    def tracks(self) -> set[int]:
+        """The ids of the moving landmarks."""
+        return self._moving
 
     # ---------------------------------------------------------------- what queries read
 
@@ -289,8 +326,9 @@ class LiveMap:
         """What the map's reply depends on: the estimator's update, the detection frames
         waiting for it, (tracks and AIS stations being predicted to it) the newest capture time
         while there are any, and the AIS reports heard. Equal versions, equal maps."""
-        tracking = any(lm.state == MOVING for lm in self.landmarks.landmarks.values())
-        tracking = tracking or bool(self.ais_targets.targets)  # stations are predicted too
+        tracking = bool(self._moving) or bool(
+            self.ais_targets.targets
+        )  # stations are predicted too
         waiting = self._waiting.version(self.processed_until)
         heard = None if self._snapshot is None else self._snapshot.status["counts"].get("ais_used")
         return self.updates, waiting, self.newest_stamp if tracking else None, heard

@@ -6,14 +6,17 @@ import pickle
 
 import numpy as np
 import pytest
+from gtsam.symbol_shorthand import L
 
 from frontends.sim.simulator import Simulator
 from slam.estimator import Estimator
 from slam.live import MOVED, RESIZED, LiveMap, MapSender, snapshot_of
 from slam.measurements import FeatureArray, ImuSample
+from tests.factories import with_estimator
 from transport.service.configfile import load_vessel
 from transport.service.views import (
     EntryCache,
+    PublishedLandmarks,
     landmark_entries,
     live_entries,
     map_snapshot,
@@ -85,11 +88,13 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
     """The estimator process sends the map as changes (new, moved more than 1 cm, gone): the
     live map they build is the one full copies give, to within that, and far smaller to send;
     the daemon's cache of landmark entries (made again only when one changed) renders it the
-    same as it would afresh."""
+    same as it would afresh, and its change messages, comparing only the landmarks the
+    snapshots changed, tell a subscriber the map, each landmark within 1 cm."""
     config = load_vessel("nautilus")
     run = Simulator(load_scenario("cluttered-buoys"), config).run()
     estimator, by_changes, by_copies = Estimator(config), LiveMap(config), LiveMap(config)
     sender, sent, cache, frames = MapSender(), {"changes": 0, "copies": 0}, EntryCache(), 0
+    published, subscriber = PublishedLandmarks(cache), {}
     for measurement in run.measurements:
         estimator.add(measurement)
         by_changes.admit(measurement)
@@ -107,8 +112,15 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
         sent["copies"] += len(copy)
         by_changes.update(pickle.loads(changes))
         by_copies.update(pickle.loads(copy))
+        told, removed = published.changes(by_changes, by_changes.take_changed())
+        subscriber.update((entry["id"], entry) for entry in told)
+        for lid in removed:
+            del subscriber[lid]
         if frames % 50 == 0:  # the daemon's entry cache gives what a fresh rendering gives
-            assert landmark_entries(by_changes, cache=cache) == landmark_entries(by_changes)
+            fresh = landmark_entries(by_changes)
+            assert landmark_entries(by_changes, cache=cache) == fresh
+            _assert_told(subscriber, fresh)
+    assert published.entries == subscriber and len(subscriber) >= 25
     a, b = by_changes.mapped_landmarks(), by_copies.mapped_landmarks()
     assert len(a) >= 25 and a.keys() == b.keys()
     for lid, (position, covariance) in a.items():
@@ -116,6 +128,40 @@ def test_a_live_map_fed_changes_holds_the_map_a_full_copy_gives():
         assert abs(np.trace(covariance) - np.trace(b[lid][1])) <= RESIZED * np.trace(b[lid][1])
     assert by_changes.landmarks.landmarks.keys() == by_copies.landmarks.landmarks.keys()
     assert sent["changes"] < 0.5 * sent["copies"]
+
+
+def _assert_told(subscriber: dict, entries: list[dict]) -> None:
+    assert subscriber.keys() == {entry["id"] for entry in entries}
+    for entry in entries:
+        gap = np.subtract(entry["position"], subscriber[entry["id"]]["position"])
+        assert np.linalg.norm(gap) <= 0.01 and entry["state"] == subscriber[entry["id"]]["state"]
+
+
+def test_mapped_landmarks_made_again_where_an_update_changed_them_are_made_afresh():
+    """After each update (marginalizations, merges and landmarks turning into tracks among
+    them) the mapped landmarks, made again only where the update changed a landmark's delta,
+    its sightings or its marginal, are those made afresh: the static landmarks, each at its
+    estimate exactly; and an update makes few of them again."""
+    config = with_estimator(load_vessel("nautilus"), window=30.0)
+    run = Simulator(load_scenario("cluttered-buoys"), config).run()
+    estimator, seen, remade, kept = Estimator(config), -1, 0, 0
+    isam_of = lambda: estimator.graph.isam  # noqa: E731 (a restart replaces it)
+    for measurement in run.measurements:
+        estimator.add(measurement)
+        if estimator.updates == seen:
+            continue
+        seen = estimator.updates
+        serial_before = estimator.mapped_changes(-1)[0]
+        mapped = estimator.mapped_landmarks()
+        serial, changed = estimator.mapped_changes(serial_before)
+        static = {lm.id for lm in estimator.landmarks.live() if lm.state == "static"}
+        assert mapped.keys() == static
+        for lid, (position, _) in mapped.items():
+            assert (position == isam_of().calculateEstimatePoint3(L(lid))).all()
+        if changed is not None and serial == serial_before + 1:
+            remade, kept = remade + len(changed & static), kept + len(static - changed)
+    assert estimator.history.first_kept > 0  # the window marginalized keyframes
+    assert len(mapped) >= 25 and remade < kept
 
 
 def test_the_map_sender_sends_what_the_book_changed_and_nothing_else():

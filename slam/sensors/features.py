@@ -22,6 +22,7 @@ from slam.landmarks import (
     Observation,
     mahalanobis,
 )
+from slam.mapped import MappedTable
 from slam.measurements import Feature, FeatureArray
 from slam.merging import duplicate_pairs, same_object_factor
 from slam.placement import LiveDetection, WaitingFrames, observe, place_frame
@@ -149,6 +150,8 @@ FREE_SIGMA = 1e3  # m: an axis a prior leaves free
 # The reach test's gate, in multiples of the association gate: its covariance leaves out the
 # pose-landmark correlation, which can make the true offset's covariance smaller or larger.
 REACH_MARGIN = 4.0
+MAPPED = "mapped"  # the book's watcher for the mapped landmarks
+LANDMARK_KEY = np.uint64(ord("l") << 56)  # gtsam.Symbol("l", 0): L(i) is this plus i
 
 
 def _add_detection_factor(keyframe: Keyframe, landmark: int, observation: Observation, kernel):
@@ -202,7 +205,10 @@ class FeatureSensor(Sensor):
         # Set by refresh_all (the end of a recording): queries then take current marginals.
         self._current_marginals = False
         self._slots: list[tuple[int, Landmark, int]] = []
-        self._mapped: tuple[int, dict] = (-1, {})
+        self.mapped = MappedTable()
+        self.book.watch(MAPPED)
+        self._touched: set[int] = set()  # landmarks whose marginal changed since `mapped`'s
+        self._unbounded: set[int] = set()  # mapped without a fresh marginal: asked every update
         self._relative: tuple[tuple, dict] = ((), {})  # (update, keyframe) -> offsets, by id
         self._map_size: tuple[int, int] = (-1, 0)  # (update, static landmarks)
         self._placed: list[Landmark] = []  # the landmarks that took factors in the last update
@@ -496,8 +502,13 @@ class FeatureSensor(Sensor):
         for landmark in self._placed:
             if landmark.state == STATIC and landmark.id in self.book.landmarks:
                 marginal = self.graph.marginal_covariance(L(landmark.id))
-                self._marginals[landmark.id] = (updates, len(landmark.factor_indices), marginal)
+                self._keep_marginal(landmark, marginal, updates)
         self._placed = []
+
+    def _keep_marginal(self, landmark: Landmark, marginal: np.ndarray, updates: int) -> None:
+        """The association's marginal of `landmark`, as of `updates` and its factors now."""
+        self._marginals[landmark.id] = (updates, len(landmark.factor_indices), marginal)
+        self._touched.add(landmark.id)
 
     def update_failed(self) -> None:
         self._slots, self._placed = [], []
@@ -518,7 +529,7 @@ class FeatureSensor(Sensor):
         # The association's marginals stay: each landmark's summary keeps its marginal, and a
         # large map's would cost up to a second each to take again.
         self._query_marginals.clear()
-        self._mapped = (-1, {})
+        self.mapped.stale = True
 
     def _renumber_marginal(self, landmark: Landmark, factors_before: int) -> None:
         """A marginal taken after the landmark's newest factor stays that: marginalizing the
@@ -538,19 +549,42 @@ class FeatureSensor(Sensor):
         grows), or after `refresh_all` the current marginal. Refreshing queries' marginals as
         the graph grew cost the daemon's estimator process 6 ms a frame on a 29-buoy harbor
         (a marginal 23 ms, deep in a 600 s window's Bayes tree), for covariances that had
-        shrunk by what other landmarks' sightings told the poses."""
+        shrunk by what other landmarks' sightings told the poses. Made again after an update
+        only where it can have changed (`slam.mapped`)."""
         # Every map, obstacle and graph query asks; the answer changes only with an update.
-        if self._mapped[0] != self.graph.updates:
-            self._mapped = (
-                self.graph.updates,
-                {lm.id: self._query_estimate(lm) for lm in self.book.live(STATIC)},
-            )
-        return self._mapped[1]
+        mapped, updates = self.mapped, self.graph.updates
+        if mapped.version == updates and not mapped.stale:
+            return mapped.entries
+        touched = self.book.take_changed(MAPPED) | self._touched | self._unbounded
+        self._touched = set()
+        if mapped.stale:
+            self._unbounded = set()
+            static = [lm.id for lm in self.book.live(STATIC)]
+            mapped.remake(self._mapped_entries(static), updates, self._deltas)
+        else:
+            mapped.refresh(updates, touched, self._is_mapped, self._mapped_entries, self._deltas)
+        self._unbounded.intersection_update(mapped.entries)
+        return mapped.entries
+
+    def _is_mapped(self, landmark_id: int) -> bool:
+        landmark = self.book.landmarks.get(landmark_id)
+        return landmark is not None and landmark.state == STATIC
+
+    def _mapped_entries(self, ids: list[int]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        return {i: self._query_estimate(self.book.landmarks[i]) for i in ids}
+
+    def _deltas(self, ids: list[int]) -> np.ndarray:
+        """iSAM2's delta of each landmark in `ids`, one row each (a landmark's estimate is its
+        linearization point plus this: where neither changed, nor did the estimate)."""
+        keys = (LANDMARK_KEY + np.array(ids, dtype=np.uint64)).tolist()
+        return self.graph.isam.getDelta().vector(keys).reshape(-1, 3)
 
     def _query_estimate(self, landmark: Landmark) -> tuple[np.ndarray, np.ndarray]:
         fresh = None if self._current_marginals else self._fresh_marginal(landmark)
         if fresh is not None:
+            self._unbounded.discard(landmark.id)
             return self.graph.isam.calculateEstimatePoint3(L(landmark.id)), fresh
+        self._unbounded.add(landmark.id)  # its marginal refreshes by age: asked every update
         return self._static_estimate(landmark, self._query_marginals)
 
     def _fresh_marginal(self, landmark: Landmark) -> np.ndarray | None:
@@ -565,7 +599,7 @@ class FeatureSensor(Sensor):
         """The final map with every marginal current (end of a recording): queries take
         current marginals from now on."""
         self._query_marginals.clear()
-        self._mapped = (-1, {})
+        self.mapped.stale = True
         self._current_marginals = True
 
     def _static_estimate(
@@ -594,6 +628,7 @@ class FeatureSensor(Sensor):
         if cached is None or cached[1] != factors or due:
             cached = (updates, factors, self.graph.marginal_covariance(key))
             cache[landmark.id] = cached
+            self._touched.add(landmark.id)
         # After the marginal: it may have refactored iSAM2 (slam.graph).
         return self.graph.isam.calculateEstimatePoint3(key), cached[2]
 
@@ -648,7 +683,7 @@ class FeatureSensor(Sensor):
     def _large_map(self) -> bool:
         updates = self.graph.updates
         if self._map_size[0] != updates:
-            self._map_size = (updates, len(self.book.live(STATIC)))
+            self._map_size = (updates, self.book.state_counts[STATIC])
         return self._map_size[1] > self.config.landmarks.joint_marginal_max_landmarks
 
     def _conservative(self, landmarks: list[Landmark], observations, latest) -> dict:
@@ -697,11 +732,7 @@ class FeatureSensor(Sensor):
             covariance = jacobian @ pose_covariance @ jacobian.T + cross + cross.T
             marginal = joint.at(key, key)
             # The joint holds each landmark's fresh marginal: the bound for reach tests.
-            self._marginals[landmark.id] = (
-                self.graph.updates,
-                len(landmark.factor_indices),
-                marginal,
-            )
+            self._keep_marginal(landmark, marginal, self.graph.updates)
             covariance = covariance + marginal
             out[landmark.id] = (mean, 0.5 * (covariance + covariance.T))
         return out

@@ -22,7 +22,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from slam.errors import DaemonError
@@ -49,6 +48,7 @@ from transport.service.session import json_encoding, session_config
 from transport.service.views import (
     EntryCache,
     EntryIndex,
+    PublishedLandmarks,
     landmark_entries,
     live_entries,
     map_snapshot,
@@ -75,14 +75,6 @@ log = logging.getLogger(__name__)
 ACCEPTED_ENCODINGS = ("application/json", "text/json", "zenoh/bytes", "zenoh/string", "text/plain")
 
 
-def _landmark_changed(before: dict | None, after: dict) -> bool:
-    if before is None or (before["state"], before["class"]) != (after["state"], after["class"]):
-        return True
-    moved = np.linalg.norm(np.subtract(after["position"], before["position"]))
-    sped = np.linalg.norm(np.subtract(after["velocity"], before["velocity"]))
-    return bool(moved > 0.01 or sped > 0.01)
-
-
 class Daemon:
     """One vessel's SLAM service: `run(stop)` recovers and serves; `stop.set()` ends it cleanly."""
 
@@ -106,7 +98,7 @@ class Daemon:
         self.dropped: Counter = Counter()
         self.counts: Counter = Counter()
         self.max_depth = 0
-        self._published_landmarks: dict[int, dict] = {}
+        self._published = PublishedLandmarks(self.entries)  # what slam/map/changes told
         self._changes_version = -1
         # Recent latencies (ms): callback -> input buffered; query wait and service in the
         # worker; an estimator snapshot applied to the live map.
@@ -505,22 +497,15 @@ class Daemon:
             self._put_changes(message.stamp, live=live_entries(self.live, frame))
 
     def _publish_landmark_changes(self) -> bool:
-        """Landmarks new, changed (state, class, moved > 1 cm, velocity) or removed since the last
-        change message; returns whether there was a new map to compare."""
+        """Landmarks new, changed or removed since the last change message
+        (`views.PublishedLandmarks`); returns whether there was a new map to compare."""
         if self.live.updates == self._changes_version:
             return False
         self._changes_version = self.live.updates
-        current = {entry["id"]: entry for entry in landmark_entries(self.live, cache=self.entries)}
-        changed = [
-            entry
-            for lid, entry in current.items()
-            if _landmark_changed(self._published_landmarks.get(lid), entry)
-        ]
-        removed = sorted(set(self._published_landmarks) - set(current))
+        changed, removed = self._published.changes(self.live, self.live.take_changed())
         if changed or removed:
             self._put_changes(self.live.newest_stamp, landmarks=changed, removed=removed)
-        self._published_landmarks = current
-        self._show_map(list(current.values()))
+        self._show_map(list(self._published.entries.values()) if self._outlets.shows_map else None)
         return True
 
     def _show_map(self, landmarks: list[dict] | None = None) -> None:

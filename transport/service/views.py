@@ -6,6 +6,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from slam.estimator import Estimator
+from slam.live import LiveMap
 from slam.mapview import MapView
 from slam.placement import LiveDetection, PoseEstimate
 from slam.reorder import known
@@ -114,17 +115,64 @@ class EntryCache:
         for lid in [lid for lid in self._entries if lid not in ids]:
             del self._entries[lid]
 
+    def forget(self, ids: set[int]) -> None:
+        """Forget these landmarks (gone from the map, or no longer static)."""
+        for lid in ids:
+            self._entries.pop(lid, None)
+
+
+class PublishedLandmarks:
+    """The landmarks as the change messages have told them (`entries`): a landmark is told
+    again when its state or class changed, or it moved or changed speed by more than 1 cm
+    (per s), against what was told."""
+
+    def __init__(self, cache: EntryCache) -> None:
+        self.entries: dict[int, dict] = {}
+        self._cache = cache
+
+    def changes(self, view: LiveMap, ids: set[int] | None) -> tuple[list[dict], list[int]]:
+        """The entries to tell and the ids removed, of the landmarks among `ids` (changed since
+        the last call; None: every landmark may have) and the tracks (predicted to the newest
+        capture time). Comparing only those: on a map of 600 buoys every entry cost 27 ms."""
+        if ids is not None:
+            ids = ids | view.tracks
+        current = {
+            entry["id"]: entry for entry in landmark_entries(view, cache=self._cache, ids=ids)
+        }
+        told = self.entries
+        changed = [entry for lid, entry in current.items() if _changed(told.get(lid), entry)]
+        compared = told.keys() if ids is None else ids & told.keys()
+        removed = sorted(lid for lid in compared if lid not in current)
+        told.update((entry["id"], entry) for entry in changed)
+        for lid in removed:
+            del told[lid]
+        return changed, removed
+
+
+def _changed(before: dict | None, after: dict) -> bool:
+    if before is None or (before["state"], before["class"]) != (after["state"], after["class"]):
+        return True
+    moved = np.linalg.norm(np.subtract(after["position"], before["position"]))
+    sped = np.linalg.norm(np.subtract(after["velocity"], before["velocity"]))
+    return bool(moved > 0.01 or sped > 0.01)
+
 
 def landmark_entries(
-    estimator: MapView, stamp: float | None = None, cache: EntryCache | None = None
+    estimator: MapView,
+    stamp: float | None = None,
+    cache: EntryCache | None = None,
+    ids: set[int] | None = None,
 ) -> list[dict]:
-    """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`); with
-    a `cache`, a static landmark's entry is reused while it is unchanged."""
+    """Static landmarks and moving tracks of the live map (tracks predicted to `stamp`), or
+    those of them among `ids`; with a `cache`, a static landmark's entry is reused while it is
+    unchanged."""
     stamp = estimator.newest_stamp if stamp is None else stamp
     cache = EntryCache() if cache is None else cache  # without one, every entry made afresh
     mapped = estimator.mapped_landmarks()
+    book = estimator.landmarks.landmarks
+    chosen = book.values() if ids is None else (book[i] for i in sorted(ids) if i in book)
     entries = []
-    for landmark in estimator.landmarks.live():
+    for landmark in chosen:
         if landmark.state == "tentative":
             continue
         if landmark.state != "static":
@@ -145,7 +193,11 @@ def landmark_entries(
         if entry is None:
             entry = cache.put(key, _static_entry(estimator, landmark, position, covariance))
         entries.append(entry)
-    cache.keep({entry["id"] for entry in entries})
+    present = {entry["id"] for entry in entries}
+    if ids is None:
+        cache.keep(present)
+    else:
+        cache.forget(ids - present)
     return entries
 
 
