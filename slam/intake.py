@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter, deque
+from itertools import islice
 
 from slam.config import SlamConfig
 from slam.measurements import Decision, FeatureArray, Measurement
@@ -89,7 +90,8 @@ class Ledger:
     def since(self, taken: int) -> list[Decision]:
         """The decisions after the first `taken` ones, as far as they are still kept."""
         missing = min(self.decided - taken, len(self.decisions))
-        return list(self.decisions)[len(self.decisions) - missing :] if missing > 0 else []
+        # From the newest end: the status report asks after every step, of 100,000 kept.
+        return list(islice(reversed(self.decisions), max(missing, 0)))[::-1]
 
     def use(self, input_name: str) -> None:
         """An input contributed to the estimate (a measurement, or a part of one)."""
