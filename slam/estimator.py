@@ -71,6 +71,12 @@ class Estimator:
         self._identified = float("-inf")  # capture time of the last identification
         self._buffer = ReorderBuffer.from_config(config.estimator)
         self._policy = KeyframeSchedule(config.estimator.keyframes)
+        self._pacers = [  # the sensors that may pace keyframes (`Sensor.paces_keyframes`)
+            (kind, sensor)
+            for kind, sensor in self.sensors.items()
+            if type(sensor).paces_keyframes is not Sensor.paces_keyframes
+        ]
+        self._speed: tuple[PoseEstimate | None, float] = (None, 0.0)  # latest's, kept
         self.now = float("-inf")
         self.keyframe_stamps = array("d")  # s since epoch, each keyframe's: 8 bytes, not 32
         self.history = BoundedHistory(config.estimator.window)
@@ -254,11 +260,21 @@ class Estimator:
     # ------------------------------------------------------------------ keyframes
 
     def _keyframe_due(self, measurement: Measurement) -> bool:
+        """Asked after every IMU sample: only the sensors that may pace keyframes are asked
+        whether they do (the GPS), and the speed is the latest keyframe's, kept with it."""
         elapsed = measurement.stamp - self.keyframe_stamps[-1]
-        pacing = [kind for kind, s in self.sensors.items() if s.paces_keyframes(measurement.stamp)]
+        if elapsed < 1e-3:
+            return False
+        pacing = [kind for kind, s in self._pacers if s.paces_keyframes(measurement.stamp)]
         paced_elsewhere = bool(pacing) and type(measurement) not in pacing
-        speed = math.hypot(*self.latest().velocity)  # per sample: math, not numpy, on 3 floats
+        speed = self._keyframe_speed()
         return self._policy.due(elapsed, paced_elsewhere, speed, self._travelled)
+
+    def _keyframe_speed(self) -> float:
+        latest = self.latest()
+        if self._speed[0] is not latest:
+            self._speed = (latest, math.hypot(*latest.velocity))
+        return self._speed[1]
 
     def _travelled(self) -> float:
         return math.dist(self.predicted().position(), self.latest().position)

@@ -110,6 +110,16 @@ def check_field_bounds(measurement: Measurement) -> None:
                 raise Refusal(OUT_OF_BOUNDS, f"{name} {value} is not {op} {limit}", name)
 
 
+def plainly_within(value, limit: float) -> bool:
+    """Whether `value` is a numeric 3-vector no longer than `limit`, so that `check_vector` and
+    `check_magnitude` pass it; in Python floats (an IMU sample's two vectors took 12 us through
+    them, a third of its cost around the preintegration). False says only that they must run
+    (NaN and inf fail here too) and name what is wrong."""
+    if type(value) is not np.ndarray or value.shape != (3,) or value.dtype.kind not in "fi":
+        return False
+    return math.hypot(*value.tolist()) <= limit
+
+
 def check_vector(name: str, value: np.ndarray | None, size: int) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
@@ -189,7 +199,10 @@ def check_enabled(flag: bool, name: str) -> None:
 
 
 def check_frame(config: SlamConfig, frame_id: str, expected: str) -> None:
-    known = set(config.vessel.frames) | {config.vessel.base_frame}
+    vessel = config.vessel
+    if frame_id == expected and (expected in vessel.frames or expected == vessel.base_frame):
+        return  # every IMU sample asks: no set of the frames made for it
+    known = set(vessel.frames) | {vessel.base_frame}
     if frame_id not in known:
         raise Refusal(UNKNOWN_FRAME, f"frame {frame_id!r} is not among {sorted(known)}")
     if frame_id != expected:

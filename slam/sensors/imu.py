@@ -19,12 +19,18 @@ from slam.validation import (
     check_frame,
     check_magnitude,
     check_vector,
+    plainly_within,
 )
 
 
 def validate(config: SlamConfig, sample: ImuSample) -> None:
-    check_enabled(config.imu.enabled, "imu")
-    check_frame(config, sample.frame_id, config.imu.frame_id)
+    imu = config.imu
+    check_enabled(imu.enabled, "imu")
+    check_frame(config, sample.frame_id, imu.frame_id)
+    if plainly_within(sample.accel, imu.max_specific_force) and plainly_within(
+        sample.gyro, imu.max_angular_rate
+    ):
+        return
     check_vector("accel", sample.accel, 3)
     check_vector("gyro", sample.gyro, 3)
     check_magnitude("accel", sample.accel, config.imu.max_specific_force, "m/s^2")
