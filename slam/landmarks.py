@@ -241,6 +241,7 @@ class LandmarkBook:
         # changed, not the map's size.
         self._changed: dict[str, set[int]] = {}
         self._state_counts: Counter[str] | None = Counter()  # None: counted when next asked
+        self._transient: set[int] = set()  # tentatives and tracks: the ids that may expire
         self.gate = float(chi2.ppf(config.gate_probability, 3))
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
@@ -259,6 +260,7 @@ class LandmarkBook:
         self._landmarks = landmarks
         self._last_seen = None
         self._state_counts = None
+        self._transient = {lm.id for lm in landmarks.values() if lm.state in (TENTATIVE, MOVING)}
 
     @property
     def state_counts(self) -> Counter[str]:
@@ -285,8 +287,19 @@ class LandmarkBook:
         self._touch(landmark_id)
         if self._last_seen is not None:
             self._last_seen.remove(landmark_id)
-        self.state_counts[self._landmarks[landmark_id].state] -= 1
+        self._count(landmark_id, self._landmarks[landmark_id].state, None)
         return self._landmarks.pop(landmark_id)
+
+    def _count(self, landmark_id: int, before: str | None, after: str | None) -> None:
+        """A landmark's state changed from `before` to `after` (None: not in the book)."""
+        if before is not None:
+            self.state_counts[before] -= 1
+        if after is not None:
+            self.state_counts[after] += 1
+        if after in (TENTATIVE, MOVING):
+            self._transient.add(landmark_id)
+        else:
+            self._transient.discard(landmark_id)
 
     def last_seen(self) -> LastSeen:
         if self._last_seen is None:
@@ -305,7 +318,7 @@ class LandmarkBook:
             history=deque(maxlen=self.config.history),
         )
         self._next_id += 1
-        self.state_counts[state] += 1
+        self._count(landmark.id, None, state)
         self.landmarks[landmark.id] = landmark
         self.record(landmark, observation)
         return landmark
@@ -343,8 +356,7 @@ class LandmarkBook:
 
     def set_state(self, landmark: Landmark, state: str) -> None:
         self._touch(landmark.id)
-        self.state_counts[landmark.state] -= 1
-        self.state_counts[state] += 1
+        self._count(landmark.id, landmark.state, state)
         landmark.state = state
 
     def set_charted(self, landmark: Landmark, mmsi: int | None) -> None:
@@ -526,8 +538,10 @@ class LandmarkBook:
         landmark.track_stamp = observation.stamp
 
     def expire(self, stamp: float) -> None:
-        """Unconfirmed tentatives expire; unseen tracks leave the live map (kept in history)."""
-        for landmark in list(self.landmarks.values()):
+        """Unconfirmed tentatives expire; unseen tracks leave the live map (kept in history).
+        Asked after every frame: only they are looked at (in the book's order), not the map."""
+        for landmark_id in sorted(self._transient):
+            landmark = self._landmarks[landmark_id]
             age = stamp - landmark.last_seen
             if landmark.state == TENTATIVE and age > self.config.confirm_window:
                 self._forget(landmark.id)
