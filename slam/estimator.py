@@ -76,7 +76,6 @@ class Estimator:
             for kind, sensor in self.sensors.items()
             if type(sensor).paces_keyframes is not Sensor.paces_keyframes
         ]
-        self._speed: tuple[PoseEstimate | None, float] = (None, 0.0)  # latest's, kept
         self.now = float("-inf")
         self.keyframe_stamps = array("d")  # s since epoch, each keyframe's: 8 bytes, not 32
         self.history = BoundedHistory(config.estimator.window)
@@ -261,20 +260,14 @@ class Estimator:
 
     def _keyframe_due(self, measurement: Measurement) -> bool:
         """Asked after every IMU sample: only the sensors that may pace keyframes are asked
-        whether they do (the GPS), and the speed is the latest keyframe's, kept with it."""
+        whether they do (the GPS)."""
         elapsed = measurement.stamp - self.keyframe_stamps[-1]
         if elapsed < 1e-3:
             return False
         pacing = [kind for kind, s in self._pacers if s.paces_keyframes(measurement.stamp)]
         paced_elsewhere = bool(pacing) and type(measurement) not in pacing
-        speed = self._keyframe_speed()
+        speed = math.hypot(*self.latest().velocity)  # per sample: math, not numpy, on 3 floats
         return self._policy.due(elapsed, paced_elsewhere, speed, self._travelled)
-
-    def _keyframe_speed(self) -> float:
-        latest = self.latest()
-        if self._speed[0] is not latest:
-            self._speed = (latest, math.hypot(*latest.velocity))
-        return self._speed[1]
 
     def _travelled(self) -> float:
         return math.dist(self.predicted().position(), self.latest().position)
@@ -522,5 +515,5 @@ class Estimator:
             "watermark": known(self._buffer.watermark),
             "processed_until": known(self.now),
             **self.ledger.summary(),
-            "landmarks": {state: n for state, n in self.landmarks.state_counts.items() if n},
+            "landmarks": self.landmarks.state_counts(),
         }

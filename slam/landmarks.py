@@ -6,7 +6,7 @@ iSAM2 side (factors, marginals, removal). Positions are in the map frame (ENU), 
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -240,8 +240,9 @@ class LandmarkBook:
         # merged, gone) since it last took them: a consumer of the map's changes costs what
         # changed, not the map's size.
         self._changed: dict[str, set[int]] = {}
-        self._state_counts: Counter[str] | None = Counter()  # None: counted when next asked
-        self._transient: set[int] = set()  # tentatives and tracks: the ids that may expire
+        # Ids by state, kept as states change (None: sorted out when next asked): status counts
+        # them after every update, expiry looks only at tentatives and tracks after each frame.
+        self._by_state: dict[str, set[int]] | None = {}
         self.gate = float(chi2.ppf(config.gate_probability, 3))
         # An unmatched detection this close to a mapped object is its outlier, not a new object.
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
@@ -259,15 +260,20 @@ class LandmarkBook:
         """A whole book from elsewhere (the live map's copy of the estimator's)."""
         self._landmarks = landmarks
         self._last_seen = None
-        self._state_counts = None
-        self._transient = {lm.id for lm in landmarks.values() if lm.state in (TENTATIVE, MOVING)}
+        self._by_state = None
 
-    @property
-    def state_counts(self) -> Counter[str]:
-        """Live landmarks by state, kept as they change (status asks after every update)."""
-        if self._state_counts is None:
-            self._state_counts = Counter(lm.state for lm in self._landmarks.values())
-        return self._state_counts
+    def ids_in(self, state: str) -> set[int]:
+        """The ids of the live landmarks in `state`."""
+        if self._by_state is None:
+            self._by_state = {}
+            for landmark in self._landmarks.values():
+                self._by_state.setdefault(landmark.state, set()).add(landmark.id)
+        return self._by_state.setdefault(state, set())
+
+    def state_counts(self) -> dict[str, int]:
+        """Live landmarks by state (those with any)."""
+        self.ids_in(STATIC)  # sorted out, if need be
+        return {state: len(ids) for state, ids in self._by_state.items() if ids}
 
     def watch(self, watcher: str) -> None:
         """Keep for `watcher` the ids of the landmarks changed from now on, starting with every
@@ -287,19 +293,8 @@ class LandmarkBook:
         self._touch(landmark_id)
         if self._last_seen is not None:
             self._last_seen.remove(landmark_id)
-        self._count(landmark_id, self._landmarks[landmark_id].state, None)
+        self.ids_in(self._landmarks[landmark_id].state).discard(landmark_id)
         return self._landmarks.pop(landmark_id)
-
-    def _count(self, landmark_id: int, before: str | None, after: str | None) -> None:
-        """A landmark's state changed from `before` to `after` (None: not in the book)."""
-        if before is not None:
-            self.state_counts[before] -= 1
-        if after is not None:
-            self.state_counts[after] += 1
-        if after in (TENTATIVE, MOVING):
-            self._transient.add(landmark_id)
-        else:
-            self._transient.discard(landmark_id)
 
     def last_seen(self) -> LastSeen:
         if self._last_seen is None:
@@ -318,7 +313,7 @@ class LandmarkBook:
             history=deque(maxlen=self.config.history),
         )
         self._next_id += 1
-        self._count(landmark.id, None, state)
+        self.ids_in(state).add(landmark.id)
         self.landmarks[landmark.id] = landmark
         self.record(landmark, observation)
         return landmark
@@ -356,7 +351,8 @@ class LandmarkBook:
 
     def set_state(self, landmark: Landmark, state: str) -> None:
         self._touch(landmark.id)
-        self._count(landmark.id, landmark.state, state)
+        self.ids_in(landmark.state).discard(landmark.id)
+        self.ids_in(state).add(landmark.id)
         landmark.state = state
 
     def set_charted(self, landmark: Landmark, mmsi: int | None) -> None:
@@ -540,7 +536,7 @@ class LandmarkBook:
     def expire(self, stamp: float) -> None:
         """Unconfirmed tentatives expire; unseen tracks leave the live map (kept in history).
         Asked after every frame: only they are looked at (in the book's order), not the map."""
-        for landmark_id in sorted(self._transient):
+        for landmark_id in sorted(self.ids_in(TENTATIVE) | self.ids_in(MOVING)):
             landmark = self._landmarks[landmark_id]
             age = stamp - landmark.last_seen
             if landmark.state == TENTATIVE and age > self.config.confirm_window:

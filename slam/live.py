@@ -124,15 +124,11 @@ class MapSender:
         serial, ids = estimator.mapped_changes(self._mapped_from)
         if serial != self._mapped_from:
             self._mapped_from = serial
-            ids = set(mapped) | set(self._mapped) if ids is None else ids
+            ids = sorted(set(mapped) | set(self._mapped) if ids is None else ids)
             moved = {
-                lid: mapped[lid]
-                for lid in sorted(ids)
-                if lid in mapped and self._moved(lid, *mapped[lid])
+                lid: mapped[lid] for lid in ids if lid in mapped and self._moved(lid, *mapped[lid])
             }
-            unmapped = tuple(
-                lid for lid in sorted(ids) if lid in self._mapped and lid not in mapped
-            )
+            unmapped = tuple(lid for lid in ids if lid in self._mapped and lid not in mapped)
             for lid in unmapped:
                 del self._mapped[lid]
         return MapChanges(changed, tuple(removed), moved, unmapped)
@@ -326,9 +322,8 @@ class LiveMap:
         """What the map's reply depends on: the estimator's update, the detection frames
         waiting for it, (tracks and AIS stations being predicted to it) the newest capture time
         while there are any, and the AIS reports heard. Equal versions, equal maps."""
-        tracking = bool(self._moving) or bool(
-            self.ais_targets.targets
-        )  # stations are predicted too
+        # AIS stations are predicted too.
+        tracking = bool(self._moving) or bool(self.ais_targets.targets)
         waiting = self._waiting.version(self.processed_until)
         heard = None if self._snapshot is None else self._snapshot.status["counts"].get("ais_used")
         return self.updates, waiting, self.newest_stamp if tracking else None, heard

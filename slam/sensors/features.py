@@ -683,7 +683,7 @@ class FeatureSensor(Sensor):
     def _large_map(self) -> bool:
         updates = self.graph.updates
         if self._map_size[0] != updates:
-            self._map_size = (updates, self.book.state_counts[STATIC])
+            self._map_size = (updates, len(self.book.ids_in(STATIC)))
         return self._map_size[1] > self.config.landmarks.joint_marginal_max_landmarks
 
     def _conservative(self, landmarks: list[Landmark], observations, latest) -> dict:
