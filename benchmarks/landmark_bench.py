@@ -120,6 +120,62 @@ def buoy_field_scenario(count: int):
     )
 
 
+MARINA_LANE = 40.0  # m between pontoons: boats on both sides and a 16 m fairway between
+
+
+def moored_marina_scenario(pontoons: int, boats_per_side: int, movers: int):
+    """A marina: `pontoons` low pontoons (dock_straight, 0.6 m deck) 40 m apart, each with
+    `boats_per_side` boats (8 x 3 m, 1.5 m high) moored bow-in on both sides at 8 m slips, and
+    `movers` vessels transiting along the fairways at 1-3.5 m/s, each setting off in turn from
+    out of sight (200 m off), so what is seen of them is moving. The ASV (`thesis-moving-ship`'s
+    sensors: RTK GPS, IMU, AHRS, LiDAR docks, a forward camera for buoys and vessels) runs
+    every fairway at 2 m/s, turning at the ends."""
+    length = 8.0 * boats_per_side
+    objects = []
+    for p in range(pontoons):
+        y = MARINA_LANE * p
+        objects.append(
+            WorldObject(id=f"pontoon{p}", object_class="dock_straight", position=(0.0, y, 0.5),
+                        length=length, width=3.0, height=0.6)
+        )  # fmt: skip
+        for side in (-1, 1):
+            for b in range(boats_per_side):
+                objects.append(
+                    WorldObject(id=f"boat{p}.{side:+d}.{b}", object_class="vessel", yaw_deg=90.0,
+                                position=(-length / 2 + 8.0 * (b + 0.5), y + 7.0 * side, 1.0),
+                                length=8.0, width=3.0, height=1.5)
+                )  # fmt: skip
+    speed, radius = 2.0, MARINA_LANE / 2
+    straight = (length + 60.0) / speed
+    legs = []
+    for lane in range(pontoons + 1):
+        legs.append(Leg(duration=straight, speed=speed))
+        if lane < pontoons:
+            turn = np.degrees(speed / radius) * (1 if lane % 2 == 0 else -1)
+            legs.append(Leg(duration=np.pi * radius / speed, speed=speed, yaw_rate_deg=turn))
+    duration = sum(leg.duration for leg in legs)
+    rng = np.random.default_rng(5)
+    for k in range(movers):
+        lane_y = MARINA_LANE * (k % (pontoons + 1)) - MARINA_LANE / 2 + rng.uniform(-3, 3)
+        sign = 1 if k % 2 == 0 else -1
+        start = (-200.0 * sign, lane_y, 1.0)
+        objects.append(
+            WorldObject(id=f"mover{k}", object_class="vessel", position=start,
+                        length=rng.uniform(8, 20), width=3.5, height=2.5,
+                        velocity=(sign * rng.uniform(1.0, 3.5), 0.0, 0.0),
+                        moving_from=duration * k / max(movers, 1))
+        )  # fmt: skip
+    return load_scenario("thesis-moving-ship").model_copy(
+        update={
+            "objects": objects,
+            "legs": legs,
+            "false_detections": [],
+            "initial_position": (-(length + 60.0) / 2, -MARINA_LANE / 2, 0.0),
+            "name": f"moored-marina-{pontoons}x{2 * boats_per_side}",
+        }
+    )
+
+
 def buoy_field(count: int) -> dict:
     """Per-keyframe update and per-frame association time with `count` buoys on the map."""
     scenario = buoy_field_scenario(count)

@@ -34,7 +34,9 @@ from transport.service.configfile import load_vessel
 RESULTS = Path(__file__).resolve().parent / "results" / "marina.md"
 
 
-def replay(run, config, window: float | None) -> dict:
+def timed_replay(run, config, window: float | None) -> tuple[Estimator, float, np.ndarray]:
+    """A simulated run replayed into a new estimator at `window` s: the estimator, its CPU
+    seconds and each feature frame's milliseconds."""
     estimator = Estimator(with_estimator(config, window=window))
     frames = []
     started = time.process_time()
@@ -44,9 +46,12 @@ def replay(run, config, window: float | None) -> dict:
         if isinstance(measurement, FeatureArray):
             frames.append(time.perf_counter() - began)
     estimator.flush()
-    cpu = time.process_time() - started
+    return estimator, time.process_time() - started, np.array(frames) * 1e3
+
+
+def replay(run, config, window: float | None) -> dict:
+    estimator, cpu, frames = timed_replay(run, config, window)
     updates = np.array([t.update_seconds for t in estimator.timings]) * 1e3
-    frames = np.array(frames) * 1e3
     accuracy, associated = association_accuracy(estimator, run)
     score = score_map(estimator, run)
     counts = estimator.ledger.counts

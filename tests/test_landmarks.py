@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, X
 
-from frontends.sim.scoring import LANDMARK_SCENARIOS, association_accuracy, score_map
+from benchmarks.landmark_bench import moored_marina_scenario
+from frontends.sim.scoring import (
+    LANDMARK_SCENARIOS,
+    association_accuracy,
+    score_map,
+    score_tracks,
+)
 from frontends.sim.simulator import Simulator
 from slam.config import DOCK_CLASSES, EstimatorConfig
 from slam.estimator import Estimator
@@ -16,7 +22,7 @@ from slam.graph import Graph
 from slam.landmarks import STATIC, Landmark
 from slam.measurements import FeatureArray
 from slam.merging import duplicate_pairs
-from tests.factories import errors, gps_lost_at, with_leaving_vessel
+from tests.factories import errors, gps_lost_at, with_estimator, with_leaving_vessel
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
 
@@ -192,6 +198,24 @@ def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
     ]
     assert tracks
     assert errors(estimator, run).horizontal_rmse < 0.1
+
+
+@pytest.mark.slow  # 20 s: 2 pontoons, 20 boats, 3 movers, 212 s of mission
+def test_a_marina_maps_every_moored_boat_once_and_tracks_the_movers():
+    scenario = moored_marina_scenario(pontoons=2, boats_per_side=5, movers=3)
+    config = load_vessel(scenario.vessel)
+    run = Simulator(scenario, config).run()
+    estimator = Estimator(with_estimator(config, window=120.0))
+    for measurement in run.measurements:
+        estimator.add(measurement)
+    estimator.flush()
+    score, tracks = score_map(estimator, run), score_tracks(estimator, run)
+    assert len(score.expected) >= 20 and set(score.matched) == set(score.expected)
+    assert not score.unmatched_landmarks and not score.duplicates and score.rmse < 0.4
+    # Each mover seen is a track, never a static landmark (none is false above), and no
+    # moored boat was taken for a mover.
+    assert tracks.seen and set(tracks.seen) <= set(tracks.tracked)
+    assert not tracks.false_tracks and max(tracks.speed_errors) < 0.5
 
 
 @pytest.mark.slow

@@ -24,14 +24,20 @@ class DetectionTruth:
 
 @dataclass(frozen=True)
 class Blockers:
-    """The objects that may hide others in one frame: footprint centres (map xy, m), radii."""
+    """The objects that may hide others in one frame: footprint centres (map xy, m), radii,
+    heights above the water (m)."""
 
     ids: np.ndarray
     centers: np.ndarray
     radii: np.ndarray
+    heights: np.ndarray
 
-    def hide(self, sensor: np.ndarray, target: np.ndarray, target_id: str) -> bool:
-        """Line of sight sensor -> target crosses another object's footprint (a circle)."""
+    def hide(
+        self, sensor: np.ndarray, target: np.ndarray, target_id: str, target_height: float
+    ) -> bool:
+        """Line of sight sensor -> target crosses the footprint (a circle) of another object at
+        least as tall: a low pontoon does not hide the boats moored along it, a ship hides the
+        dock behind it."""
         ray = target[:2] - sensor[:2]
         length = float(np.linalg.norm(ray))
         if length < 1e-6:
@@ -41,7 +47,8 @@ class Blockers:
         along = center @ direction
         across = np.abs(center[:, 0] * direction[1] - center[:, 1] * direction[0])
         hit = (along > 0.0) & (along < length - self.radii) & (across < self.radii)
-        return bool((hit & (self.ids != target_id)).any())
+        tall = self.heights >= target_height
+        return bool((hit & tall & (self.ids != target_id)).any())
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -65,6 +72,7 @@ class DetectorSimulator:
         self._moving_from = np.array([o.moving_from for o in objects])
         self._ids = np.array([o.id for o in objects], dtype=object)
         self._radii = np.array([o.radius for o in objects])
+        self._heights = np.array([o.height for o in objects])
         self._largest_radius = float(self._radii.max(initial=0.0))
 
     def run(self) -> tuple[list[tuple[float, FeatureArray]], list[DetectionTruth]]:
@@ -112,7 +120,7 @@ class DetectorSimulator:
         here = self._positions + self._velocities * moved
         near = np.flatnonzero(np.linalg.norm(here[:, :2] - sensor[:2], axis=1) <= reach)
         return [objects[i] for i in near], Blockers(
-            self._ids[near], here[near, :2], self._radii[near]
+            self._ids[near], here[near, :2], self._radii[near], self._heights[near]
         )
 
     def _frame(self, name, sim, t, sensor, rotation, body_rotation):
@@ -172,7 +180,7 @@ class DetectorSimulator:
         )
         if abs(bearing) > sim.fov_deg / 2:
             return None
-        if obj is not None and self._blockers.hide(sensor, target, obj.id):
+        if obj is not None and self._blockers.hide(sensor, target, obj.id, obj.height):
             return None
         if not always and self.rng.random() < sim.miss_probability:
             return None

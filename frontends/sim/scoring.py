@@ -11,6 +11,7 @@ from frontends.sim.simulator import SimulatedRun
 from slam.estimator import Estimator
 from slam.evaluation import reframe
 from slam.geodesy import Datum, LocalFrame
+from slam.landmarks import MOVING
 
 # The thesis's four experiments (4.2.1-4.2.4) as simulated scenarios, and a cluttered buoy field.
 LANDMARK_SCENARIOS = (
@@ -74,6 +75,42 @@ def score_positions(
     duplicates = [i for i, ids in claims.items() if len(ids) > 1]
     matched = {i: ids[0] for i, ids in claims.items()}
     return MapScore(matched, errors, sigmas, unmatched, duplicates, expected)
+
+
+@dataclass
+class TrackScore:
+    """The tracks (moving landmarks) made over a run against the true movers."""
+
+    seen: list[str]  # movers detected at least `min_observations` times
+    tracked: dict[str, list[int]]  # mover id -> the tracks made of it
+    false_tracks: list[int]  # tracks of no mover (a moored boat taken for a moving one)
+    speed_errors: list[float]  # m/s, |track velocity - true velocity| at each track's end
+
+
+def score_tracks(estimator: Estimator, run: SimulatedRun, min_observations: int = 30):
+    """Each track the book made (still live or dropped after its timeout) matched, at its last
+    update, to the nearest true mover within 5 m, its velocity compared with the mover's."""
+    book = estimator.landmarks
+    tracks = [*book.dropped_tracks, *(book.landmarks[i] for i in book.ids_in(MOVING))]
+    truth_frame = LocalFrame(Datum(*run.scenario.datum))
+    movers = [o for o in run.scenario.objects if any(o.velocity)]
+    seen = observed_counts(run)
+    tracked: dict[str, list[int]] = defaultdict(list)
+    false_tracks, speed_errors = [], []
+    for track in tracks:
+        t = track.track_stamp - run.scenario.start_time
+        here = reframe(track.track_state[None, :3], estimator.local_frame, truth_frame)[0]
+        distance = {o.id: np.linalg.norm(np.array(o.position_at(t))[:2] - here[:2]) for o in movers}
+        best = min(distance, key=distance.get, default=None)
+        if best is None or distance[best] > 5.0:
+            false_tracks.append(track.id)
+            continue
+        tracked[best].append(track.id)
+        truth = next(o for o in movers if o.id == best)
+        error = track.track_state[3:5] - np.array(truth.velocity[:2])
+        speed_errors.append(float(np.linalg.norm(error)))
+    often = [o.id for o in movers if seen[o.id] >= min_observations]
+    return TrackScore(often, dict(tracked), false_tracks, speed_errors)
 
 
 def labelled_associations(estimator: Estimator, run: SimulatedRun):
