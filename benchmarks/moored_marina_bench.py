@@ -40,10 +40,10 @@ def replay(scenario, window: float = WINDOW) -> dict:
     classes = {o.id: o.object_class for o in scenario.objects}
     by_class = {}
     for name in ("dock_straight", "vessel"):
-        errors = [e for i, e in score.errors.items() if classes[i] == name]
-        rmse = float(np.sqrt(np.mean([np.sum(e[:2] ** 2) for e in errors]))) if errors else 0.0
+        ids = [i for i in classes if classes[i] == name]
+        matched = sum(i in score.errors for i in ids)
         expected = sum(classes[i] == name for i in score.expected)
-        by_class[name] = (len(errors), expected, rmse)
+        by_class[name] = (matched, expected, score.rmse_of(ids))
     updates = np.array([t.update_seconds for t in estimator.timings]) * 1e3
     return {
         "name": scenario.name,

@@ -262,8 +262,6 @@ class Estimator:
         """Asked after every IMU sample: only the sensors that may pace keyframes are asked
         whether they do (the GPS)."""
         elapsed = measurement.stamp - self.keyframe_stamps[-1]
-        if elapsed < 1e-3:
-            return False
         pacing = [kind for kind, s in self._pacers if s.paces_keyframes(measurement.stamp)]
         paced_elsewhere = bool(pacing) and type(measurement) not in pacing
         speed = math.hypot(*self.latest().velocity)  # per sample: math, not numpy, on 3 floats

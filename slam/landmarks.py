@@ -262,6 +262,21 @@ class LandmarkBook:
         self._last_seen = None
         self._by_state = None
 
+    def apply(self, changed: dict[int, Landmark], removed) -> None:
+        """Changes to a book from elsewhere (the live map's, from the estimator's change
+        messages): landmarks new or changed, then those gone; its ids by state kept up."""
+        for landmark_id, landmark in changed.items():
+            before = self._landmarks.get(landmark_id)
+            if before is not None:
+                self.ids_in(before.state).discard(landmark_id)
+            self._landmarks[landmark_id] = landmark
+            self.ids_in(landmark.state).add(landmark_id)
+        for landmark_id in removed:
+            gone = self._landmarks.pop(landmark_id, None)
+            if gone is not None:
+                self.ids_in(gone.state).discard(landmark_id)
+        self._last_seen = None
+
     def ids_in(self, state: str) -> set[int]:
         """The ids of the live landmarks in `state`."""
         if self._by_state is None:

@@ -208,11 +208,8 @@ def _slim(landmark: Landmark) -> Landmark:
     )
 
 
-def _apply(changes: MapChanges, landmarks: dict, mapped: dict) -> None:
+def _apply_mapped(changes: MapChanges, mapped: dict) -> None:
     """In place: the map is this process's own copy, read by queries between updates."""
-    landmarks.update(changes.landmarks)
-    for lid in changes.removed:
-        landmarks.pop(lid, None)
     mapped.update(changes.mapped)
     for lid in changes.unmapped:
         mapped.pop(lid, None)
@@ -236,7 +233,6 @@ class LiveMap:
         self.ais_targets = AisTargets(config)
         self.identities = AisIdentities(config)
         self._changed: set[int] | None = None  # since `take_changed`; None: every landmark
-        self._moving: set[int] = set()  # the tracks' ids
 
     # ---------------------------------------------------------------- inputs
 
@@ -264,18 +260,20 @@ class LiveMap:
 
     def update(self, snapshot: EstimatorSnapshot) -> None:
         if snapshot.landmarks is None:  # the last snapshot's map, or changes to it
-            landmarks, mapped = self._snapshot.landmarks, self._snapshot.mapped
+            mapped = self._snapshot.mapped
             if snapshot.changes is not None:
-                _apply(snapshot.changes, landmarks, mapped)
+                self.landmarks.apply(snapshot.changes.landmarks, snapshot.changes.removed)
+                _apply_mapped(snapshot.changes, mapped)
                 self._note(snapshot.changes)
-            snapshot = dataclasses.replace(snapshot, landmarks=landmarks, mapped=mapped)
+            snapshot = dataclasses.replace(
+                snapshot, landmarks=self.landmarks.landmarks, mapped=mapped
+            )
         else:
             self._changed = None
-            self._moving = {lid for lid, lm in snapshot.landmarks.items() if lm.state == MOVING}
+            self.landmarks.landmarks = snapshot.landmarks
         if snapshot.motion is not None:
             self._propagation = Propagation(self._imu_params, snapshot.motion)
         self._snapshot = snapshot
-        self.landmarks.landmarks = snapshot.landmarks
         if snapshot.ais is not None:
             self.ais_targets.merge(snapshot.ais.targets, self.newest_stamp)
             self.identities.of_landmark = dict(snapshot.ais.of_landmark)
@@ -291,12 +289,6 @@ class LiveMap:
             self._imu.popleft()
 
     def _note(self, changes: MapChanges) -> None:
-        for lid, landmark in changes.landmarks.items():
-            if landmark.state == MOVING:
-                self._moving.add(lid)
-            else:
-                self._moving.discard(lid)
-        self._moving.difference_update(changes.removed)
         if self._changed is not None:
             self._changed.update(changes.landmarks, changes.removed)
             self._changed.update(changes.mapped, changes.unmapped)
@@ -310,7 +302,7 @@ class LiveMap:
     @property
     def tracks(self) -> set[int]:
         """The ids of the moving landmarks."""
-        return self._moving
+        return self.landmarks.ids_in(MOVING)
 
     # ---------------------------------------------------------------- what queries read
 
@@ -323,7 +315,7 @@ class LiveMap:
         waiting for it, (tracks and AIS stations being predicted to it) the newest capture time
         while there are any, and the AIS reports heard. Equal versions, equal maps."""
         # AIS stations are predicted too.
-        tracking = bool(self._moving) or bool(self.ais_targets.targets)
+        tracking = bool(self.tracks) or bool(self.ais_targets.targets)
         waiting = self._waiting.version(self.processed_until)
         heard = None if self._snapshot is None else self._snapshot.status["counts"].get("ais_used")
         return self.updates, waiting, self.newest_stamp if tracking else None, heard

@@ -22,7 +22,14 @@ from slam.graph import Graph
 from slam.landmarks import STATIC, Landmark
 from slam.measurements import FeatureArray
 from slam.merging import duplicate_pairs
-from tests.factories import errors, gps_lost_at, with_estimator, with_leaving_vessel
+from tests.factories import (
+    errors,
+    estimate,
+    gps_lost_at,
+    simulate,
+    with_estimator,
+    with_leaving_vessel,
+)
 from transport.service.configfile import load_vessel
 from transport.tools.simulate import load_scenario
 
@@ -203,12 +210,9 @@ def test_moored_vessel_that_leaves_becomes_a_track_and_its_factors_go():
 @pytest.mark.slow  # 20 s: 2 pontoons, 20 boats, 3 movers, 212 s of mission
 def test_a_marina_maps_every_moored_boat_once_and_tracks_the_movers():
     scenario = moored_marina_scenario(pontoons=2, boats_per_side=5, movers=3)
-    config = load_vessel(scenario.vessel)
-    run = Simulator(scenario, config).run()
-    estimator = Estimator(with_estimator(config, window=120.0))
-    for measurement in run.measurements:
-        estimator.add(measurement)
-    estimator.flush()
+    config = with_estimator(load_vessel(scenario.vessel), window=120.0)
+    run = simulate(scenario, config)
+    estimator = estimate(run, config)
     score, tracks = score_map(estimator, run), score_tracks(estimator, run)
     assert len(score.expected) >= 20 and set(score.matched) == set(score.expected)
     assert not score.unmatched_landmarks and not score.duplicates and score.rmse < 0.4

@@ -34,7 +34,12 @@ class MapScore:
 
     @property
     def rmse(self) -> float:
-        return float(np.sqrt(np.mean([np.sum(e[:2] ** 2) for e in self.errors.values()])))
+        return self.rmse_of(self.errors)
+
+    def rmse_of(self, ids) -> float:
+        """Horizontal RMSE of the matched objects among `ids` (0 for none)."""
+        errors = [self.errors[i][:2] for i in ids if i in self.errors]
+        return float(np.sqrt(np.mean([np.sum(e**2) for e in errors]))) if errors else 0.0
 
 
 def observed_counts(run: SimulatedRun) -> Counter:
@@ -93,23 +98,24 @@ def score_tracks(estimator: Estimator, run: SimulatedRun, min_observations: int 
     book = estimator.landmarks
     tracks = [*book.dropped_tracks, *(book.landmarks[i] for i in book.ids_in(MOVING))]
     truth_frame = LocalFrame(Datum(*run.scenario.datum))
-    movers = [o for o in run.scenario.objects if any(o.velocity)]
+    movers = {o.id: o for o in run.scenario.objects if any(o.velocity)}
     seen = observed_counts(run)
     tracked: dict[str, list[int]] = defaultdict(list)
     false_tracks, speed_errors = [], []
     for track in tracks:
         t = track.track_stamp - run.scenario.start_time
         here = reframe(track.track_state[None, :3], estimator.local_frame, truth_frame)[0]
-        distance = {o.id: np.linalg.norm(np.array(o.position_at(t))[:2] - here[:2]) for o in movers}
+        distance = {
+            i: np.linalg.norm(np.array(o.position_at(t))[:2] - here[:2]) for i, o in movers.items()
+        }
         best = min(distance, key=distance.get, default=None)
         if best is None or distance[best] > 5.0:
             false_tracks.append(track.id)
             continue
         tracked[best].append(track.id)
-        truth = next(o for o in movers if o.id == best)
-        error = track.track_state[3:5] - np.array(truth.velocity[:2])
+        error = track.track_state[3:5] - np.array(movers[best].velocity[:2])
         speed_errors.append(float(np.linalg.norm(error)))
-    often = [o.id for o in movers if seen[o.id] >= min_observations]
+    often = [i for i in movers if seen[i] >= min_observations]
     return TrackScore(often, dict(tracked), false_tracks, speed_errors)
 
 

@@ -33,8 +33,8 @@ def validate(config: SlamConfig, sample: ImuSample) -> None:
         return
     check_vector("accel", sample.accel, 3)
     check_vector("gyro", sample.gyro, 3)
-    check_magnitude("accel", sample.accel, config.imu.max_specific_force, "m/s^2")
-    check_magnitude("gyro", sample.gyro, config.imu.max_angular_rate, "rad/s")
+    check_magnitude("accel", sample.accel, imu.max_specific_force, "m/s^2")
+    check_magnitude("gyro", sample.gyro, imu.max_angular_rate, "rad/s")
 
 
 def imu_params(config: SlamConfig, frames: dict[str, gtsam.Pose3]):
