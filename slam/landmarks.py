@@ -83,6 +83,9 @@ class Landmark:
     track_covariance: np.ndarray | None = None
     track_stamp: float = 0.0
     became_moving: float | None = None
+    # static: the newest sighting of a motion test that called it moving, until a window of
+    # sightings all later than that one answers (`LandmarkBook.motion_confirmed`)
+    moving_suspect_since: float | None = None
     extent: np.ndarray | None = None
     sources: set = field(default_factory=set)  # the detectors that saw it
     charted: int | None = None  # the MMSI of the aid to navigation whose position is its prior
@@ -168,23 +171,31 @@ class ConstantVelocity:
 
 
 def fit_velocity(history) -> tuple[np.ndarray, np.ndarray] | None:
-    """Weighted least-squares horizontal velocity (m/s) of the observations, with covariance."""
+    """Generalized least-squares horizontal velocity (m/s) of the observations, with covariance.
+
+    Each sighting is weighted by its full horizontal covariance: a far detection's error lies
+    along its line of sight, several times its error across, and a weight from the trace alone
+    reads range noise as motion along that line (a moored boat 55 m off, seen from a turning
+    vessel, came out at 1 m/s, 4.4 sigma)."""
     if len(history) < 3 or history[-1].stamp - history[0].stamp < 1.0:
         return None
     t = np.array([o.stamp for o in history])
     t = t - t.mean()
-    weights = np.array([2.0 / np.trace(o.covariance[:2, :2]) for o in history])
+    informations = np.linalg.inv(np.array([o.covariance[:2, :2] for o in history]))
     positions = np.array([o.position[:2] for o in history])
-    design = np.column_stack([np.ones_like(t), t])
-    normal = design.T @ (design * weights[:, None])
-    coefficients = np.linalg.solve(normal, design.T @ (positions * weights[:, None]))
-    velocity = coefficients[1]
-    velocity_variance = np.linalg.inv(normal)[1, 1]
+    # Unknowns [x0, y0, vx, vy]; sighting i's rows are [I, t_i I].
+    design = np.zeros((len(t), 2, 4))
+    design[:, :, :2] = np.eye(2)
+    design[:, :, 2:] = np.eye(2) * t[:, None, None]
+    weighted = np.einsum("nij,njk->nik", informations, design)  # W_i H_i
+    normal = np.einsum("nji,njk->ik", design, weighted)
+    coefficients = np.linalg.solve(normal, np.einsum("nji,nj->i", weighted, positions))
+    covariance = np.linalg.inv(normal)
     # Inflate by the fit's own scatter so an unmodelled error is not read as certainty.
     residuals = positions - design @ coefficients
-    dof = max(len(t) - 2, 1)
-    scatter = float(np.sum(weights[:, None] * residuals**2) / (2 * dof))
-    return velocity, np.eye(2) * velocity_variance * max(scatter, 1.0)
+    chi2 = float(np.einsum("ni,nij,nj->", residuals, informations, residuals))
+    scatter = chi2 / max(2 * len(t) - 4, 1)
+    return coefficients[2:], covariance[2:, 2:] * max(scatter, 1.0)
 
 
 class LastSeen:
@@ -248,6 +259,7 @@ class LandmarkBook:
         self._exclusion = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 3))
         self.exclusion_2d = float(chi2.ppf(1 - (1 - config.gate_probability) ** 2, 2))
         self._moving_gate = float(chi2.ppf(config.moving_probability, 2))
+        self._moving_gate_at_once = float(chi2.ppf(1 - (1 - config.moving_probability) ** 2, 2))
         # A new object's cost beside a match's (both -2 log of a density per m^2, horizontal).
         self._new_cost = -2.0 * np.log(config.new_object_density)
 
@@ -515,14 +527,39 @@ class LandmarkBook:
 
     def is_moving(self, landmark: Landmark, movable: bool) -> bool:
         """Significance test on the fitted velocity, gated by the class prior (docks never move)."""
+        return self._motion_statistic(landmark, movable) > self._moving_gate
+
+    def motion_confirmed(self, landmark: Landmark, movable: bool) -> bool:
+        """Whether a mapped object has started to move: one window of sightings says so at the
+        false-alarm rate of two, or two windows that share no sighting both say so at the
+        usual one. A static object is tested at every sighting, on windows that overlap all
+        but one, so a single test's false-alarm rate comes round about once a window's length:
+        a moored boat 55 m off, seen for a minute, was called moving on 1.3 s of range noise.
+        A vessel that casts off passes the strict test within a second, before it has left its
+        mapped position's gate; one that drifts off slowly, the second window."""
+        statistic = self._motion_statistic(landmark, movable)
+        if statistic > self._moving_gate_at_once:
+            return True
+        suspect = landmark.moving_suspect_since
+        if suspect is not None and landmark.history[0].stamp <= suspect:
+            return False  # the window still holds sightings of the test that raised it
+        moving = statistic > self._moving_gate
+        if suspect is None:
+            landmark.moving_suspect_since = landmark.history[-1].stamp if moving else None
+            return False
+        landmark.moving_suspect_since = None
+        return moving
+
+    def _motion_statistic(self, landmark: Landmark, movable: bool) -> float:
+        """The fitted velocity's squared Mahalanobis norm; 0 where it cannot be tested or is
+        below `min_speed`."""
         if not movable or landmark.object_class in DOCK_CLASSES:
-            return False
+            return 0.0
         fit = fit_velocity(landmark.history)
-        if fit is None:
-            return False
+        if fit is None or np.linalg.norm(fit[0]) <= self.config.min_speed:
+            return 0.0
         velocity, covariance = fit
-        statistic = float(velocity @ np.linalg.solve(covariance, velocity))
-        return statistic > self._moving_gate and np.linalg.norm(velocity) > self.config.min_speed
+        return float(velocity @ np.linalg.solve(covariance, velocity))
 
     def start_track(self, landmark: Landmark) -> None:
         last = landmark.history[-1]
@@ -533,7 +570,7 @@ class LandmarkBook:
             velocity[:2] = fit[0]
             velocity_covariance[:2, :2] = fit[1] + np.eye(2) * 0.01
         self.set_state(landmark, MOVING)
-        landmark.became_moving = last.stamp
+        landmark.became_moving, landmark.moving_suspect_since = last.stamp, None
         landmark.track_state = np.concatenate([last.position, velocity])
         landmark.track_covariance = np.zeros((6, 6))
         landmark.track_covariance[:3, :3] = last.covariance

@@ -363,7 +363,7 @@ class FeatureSensor(Sensor):
             book.update_track(landmark, observation)
             landmark.keyframes.append(context.keyframe)  # an odometry-moving edge of the graph
         elif landmark.state == STATIC:
-            if book.is_moving(landmark, movable):
+            if book.motion_confirmed(landmark, movable):
                 self._make_moving(landmark, context)
             elif allowed:
                 self._pending.append((landmark, observation, False))
