@@ -30,7 +30,13 @@ from slam.intake import Ledger, admit, decision_for
 from slam.keyframes import VIRTUAL_BIAS, KeyframeSchedule, KeyframeTiming, constant_velocity
 from slam.landmarks import LandmarkBook
 from slam.measurements import Decision, FeatureArray, ImuSample, Measurement
-from slam.placement import LiveDetection, MotionState, PoseEstimate, Propagation
+from slam.placement import (
+    LiveDetection,
+    MotionState,
+    PoseEstimate,
+    Propagation,
+    SampleTimeline,
+)
 from slam.reorder import ReorderBuffer, known
 from slam.sensors import KINDS, kind_of
 from slam.sensors import base as sensor_base
@@ -491,7 +497,7 @@ class Estimator:
         state = self.motion_state()
         if state is None:
             return None
-        samples = [m for m in self._buffer.pending() if isinstance(m, ImuSample)]
+        samples = SampleTimeline(m for m in self._buffer.pending() if isinstance(m, ImuSample))
         return Propagation(self.imu.params, state).predict(samples, stamp)
 
     def live_detections(self) -> list[LiveDetection]:

@@ -33,6 +33,21 @@ def skew(vector: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def skews(vectors: np.ndarray) -> np.ndarray:
+    """`skew` of each row of `vectors` (n, 3) -> (n, 3, 3)."""
+    x, y, z = np.asarray(vectors, dtype=float).T
+    zero = np.zeros_like(x)
+    rows = [np.stack(row, axis=-1) for row in ((zero, -z, y), (z, zero, -x), (-y, x, zero))]
+    return np.stack(rows, axis=-2)
+
+
+def pose_part_each(levers: np.ndarray, pose_covariances: np.ndarray) -> np.ndarray:
+    """`pose_part` of each pose covariance (n, 6, 6) at each lever (d, 3) -> (d, n, 3, 3)."""
+    swings = skews(levers)[:, None]
+    rotation = pose_covariances[None, :, 3:, 3:]
+    return pose_covariances[None, :, :3, :3] + swings @ rotation @ swings.swapaxes(-1, -2)
+
+
 def world_covariance(pose: gtsam.Pose3, tangent_covariance: np.ndarray) -> np.ndarray:
     """GTSAM's body-tangent Pose3 covariance (rx ry rz x y z) -> map axes (x y z rx ry rz)."""
     rotation = pose.rotation().matrix()
@@ -44,6 +59,7 @@ def world_covariance(pose: gtsam.Pose3, tangent_covariance: np.ndarray) -> np.nd
 
 def pose_part(lever: np.ndarray, pose_covariance: np.ndarray) -> np.ndarray:
     """What a pose's uncertainty (6x6, map axes, position first) adds to a point at `lever`
-    (m, map axes) from it: the position's, and the rotation's swung through the lever."""
+    (m, map axes) from it: the position's, and the rotation's swung through the lever. A stack
+    of pose covariances (n, 6, 6) gives a stack (n, 3, 3)."""
     swing = skew(lever)
-    return pose_covariance[:3, :3] + swing @ pose_covariance[3:, 3:] @ swing.T
+    return pose_covariance[..., :3, :3] + swing @ pose_covariance[..., 3:, 3:] @ swing.T

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from slam.config import DOCK_CLASSES, LandmarkConfig
-from slam.frames import pose_part, skew
+from slam.frames import pose_part, pose_part_each, skews
 
 STATIC, MOVING, TENTATIVE = "static", "moving", "tentative"
 AMBIGUOUS = -1  # association result: an outlier of a mapped object, used for nothing
@@ -110,16 +110,45 @@ class Landmark:
         """The tentative's position as `now`'s pose places it, and its covariance relative to
         that pose: each sighting's own, plus what the pose's uncertainty gained since (the part
         they share cancels). None where that is unknown (see `relative_covariance`)."""
-        covariances = [relative_covariance(seen, now) for seen in self.history]
+        covariances = relative_covariances(list(self.history), now)
         if any(covariance is None for covariance in covariances):
             return None
         return _weighted_mean([o.position for o in self.history], covariances)
 
+    def seen_from_frame(self, frame: list[Observation]) -> list[tuple | None]:
+        """`seen_from` each detection of a frame placed from one pose: what that pose gained
+        since each sighting is worked out once, not again for every detection (a frame of 20
+        detections near 10 tentatives took 90 ms so on the daemon's core)."""
+        first = frame[0]
+        if first.pose_covariance is None or any(
+            o.pose_covariance is None
+            or not np.array_equal(o.origin, first.origin)
+            or not np.array_equal(o.pose_covariance, first.pose_covariance)
+            for o in frame[1:]
+        ):
+            return [self.seen_from(now) for now in frame]
+        history = list(self.history)
+        known, gained, grown = _pose_gain(history, first.origin, first.pose_covariance)
+        if len(known) < len(history) or not grown.all():
+            return [None] * len(frame)
+        positions = np.array([o.position for o in history])
+        levers = np.array([now.position - now.origin for now in frame])
+        # (detections, sightings, 3, 3): each sighting's covariance relative to each detection
+        covariances = np.array([o.sensor_covariance for o in history]) + pose_part_each(
+            levers, gained
+        )
+        informations = np.linalg.inv(covariances)
+        covariance = np.linalg.inv(informations.sum(axis=1))
+        means = np.einsum(
+            "dij,dj->di", covariance, np.einsum("dnij,nj->di", informations, positions)
+        )
+        return list(zip(means, covariance, strict=True))
+
 
 def _weighted_mean(positions, covariances) -> tuple[np.ndarray, np.ndarray]:
-    informations = [np.linalg.inv(covariance) for covariance in covariances]
-    covariance = np.linalg.inv(sum(informations))
-    return covariance @ sum(i @ p for i, p in zip(informations, positions, strict=True)), covariance
+    informations = np.linalg.inv(np.asarray(covariances))
+    covariance = np.linalg.inv(informations.sum(axis=0))
+    return covariance @ np.einsum("nij,nj->i", informations, np.asarray(positions)), covariance
 
 
 def relative_covariance(seen: Observation, now: Observation) -> np.ndarray | None:
@@ -131,17 +160,46 @@ def relative_covariance(seen: Observation, now: Observation) -> np.ndarray | Non
 
     Without this a tentative seen 0.2 s earlier from a pose that has drifted for minutes is
     placed with that drift twice over, and its gate takes the trees beside it."""
-    if seen.pose_covariance is None or now.pose_covariance is None:
-        return None
-    carried = np.eye(6)
-    carried[:3, 3:] = -skew(now.origin - seen.origin)  # dt_now = dt + dtheta x displacement
-    gained = now.pose_covariance - carried @ seen.pose_covariance @ carried.T
-    gained = 0.5 * (gained + gained.T)
+    return relative_covariances([seen], now)[0]
+
+
+def relative_covariances(seen: list[Observation], now: Observation) -> list[np.ndarray | None]:
+    """`relative_covariance` of each of `seen`, in one batch of numpy calls: a tentative's 20
+    sightings one by one took most of the time the daemon spent placing a frame."""
+    covariances: list[np.ndarray | None] = [None] * len(seen)
+    if now.pose_covariance is None:
+        return covariances
+    known, gained, grown = _pose_gain(seen, now.origin, now.pose_covariance)
+    if not known:
+        return covariances
+    relative = np.array([seen[k].sensor_covariance for k in known])
+    relative += pose_part(now.position - now.origin, gained)
+    for k, only_grew, covariance in zip(known, grown, relative, strict=True):
+        if only_grew:
+            covariances[k] = covariance
+    return covariances
+
+
+def _pose_gain(
+    seen: list[Observation], origin: np.ndarray, pose_covariance: np.ndarray
+) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """For each of `seen` placed from a pose with a known uncertainty (their indices): what
+    dead reckoning added to it by a pose at `origin` with `pose_covariance` (6x6, map axes,
+    position first), and whether it only grew (see `relative_covariance`)."""
+    known = [k for k, o in enumerate(seen) if o.pose_covariance is not None]
+    if not known:
+        return known, np.empty((0, 6, 6)), np.empty(0, dtype=bool)
+    carried = np.tile(np.eye(6), (len(known), 1, 1))
+    # dt_now = dt + dtheta x displacement
+    carried[:, :3, 3:] = -skews(origin - np.array([seen[k].origin for k in known]))
+    before = np.array([seen[k].pose_covariance for k in known])
+    gained = pose_covariance - carried @ before @ carried.transpose(0, 2, 1)
+    gained = 0.5 * (gained + gained.transpose(0, 2, 1))
     values, vectors = np.linalg.eigh(gained)
-    if values[0] < -_SHRUNK * max(values[-1], np.linalg.eigvalsh(now.pose_covariance)[-1]):
-        return None
-    gained = (vectors * np.clip(values, 0.0, None)) @ vectors.T
-    return seen.sensor_covariance + pose_part(now.position - now.origin, gained)
+    largest = np.maximum(values[:, -1], np.linalg.eigvalsh(pose_covariance)[-1])
+    grown = values[:, 0] >= -_SHRUNK * largest
+    gained = (vectors * np.clip(values, 0.0, None)[:, None, :]) @ vectors.transpose(0, 2, 1)
+    return known, gained, grown
 
 
 class ConstantVelocity:
@@ -486,8 +544,7 @@ class LandmarkBook:
             if landmark.state == STATIC:
                 relative[:, j] = True
             elif landmark.state == TENTATIVE:
-                for i, observation in enumerate(observations):
-                    seen = landmark.seen_from(observation)
+                for i, seen in enumerate(landmark.seen_from_frame(observations)):
                     if seen is not None:
                         means[i, j], covariances[i, j] = seen
                         relative[i, j] = True

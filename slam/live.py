@@ -9,7 +9,6 @@ the estimator in another process, so an optimizer update never delays a query or
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 from collections import deque
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from slam.placement import (
     MotionState,
     PoseEstimate,
     Propagation,
+    SampleTimeline,
     WaitingFrames,
     place_frame,
 )
@@ -226,7 +226,7 @@ class LiveMap:
         self._clock = Watermark.from_config(config.estimator)
         self._snapshot: EstimatorSnapshot | None = None
         self._propagation: Propagation | None = None
-        self._imu: deque[ImuSample] = deque()
+        self._imu = SampleTimeline()
         self._waiting = WaitingFrames()
         self.landmarks = LandmarkBook(config.landmarks)
         self.local_frame: LocalFrame | None = None
@@ -245,7 +245,7 @@ class LiveMap:
         self._clock.see(measurement.stamp)
         if isinstance(measurement, ImuSample):
             # In capture order, as propagation takes them (a late one goes in its place).
-            bisect.insort(self._imu, measurement, key=lambda sample: sample.stamp)
+            self._imu.insert(measurement)
             if self._propagation is not None and measurement.stamp < self._propagation.cursor:
                 self._propagation.reset()  # it arrived behind the checkpoint
         elif isinstance(measurement, FeatureArray):
@@ -271,8 +271,9 @@ class LiveMap:
         else:
             self._changed = None
             self.landmarks.landmarks = snapshot.landmarks
-        if snapshot.motion is not None:
-            self._propagation = Propagation(self._imu_params, snapshot.motion)
+        motion = snapshot.motion
+        if motion is not None and not (self._propagation and self._propagation.carry_on(motion)):
+            self._propagation = Propagation(self._imu_params, motion)
         self._snapshot = snapshot
         if snapshot.ais is not None:
             self.ais_targets.merge(snapshot.ais.targets, self.newest_stamp)
@@ -285,8 +286,7 @@ class LiveMap:
             self._changed = None  # every entry's latitude and longitude
         now = self.processed_until
         # Samples stay until the state has moved past them (the last one is held until then).
-        while len(self._imu) > 1 and self._imu[1].stamp <= now:
-            self._imu.popleft()
+        self._imu.drop_passed(now)
 
     def _note(self, changes: MapChanges) -> None:
         if self._changed is not None:
@@ -354,7 +354,7 @@ class LiveMap:
     def predict(self, stamp: float) -> PoseEstimate | None:
         if self._snapshot is None or self._snapshot.motion is None:
             return None
-        return self._propagation.predict(list(self._imu), stamp, self.newest_stamp)
+        return self._propagation.predict(self._imu, stamp, self.newest_stamp)
 
     def live_detections(self) -> list[LiveDetection]:
         """Each detector's newest frame the estimator has not processed, placed on the map."""

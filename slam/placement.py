@@ -8,6 +8,8 @@ while it works (`slam.live`): both call these functions.
 
 from __future__ import annotations
 
+import bisect
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import gtsam
@@ -112,14 +114,54 @@ class WaitingFrames:
         return live
 
 
+class SampleTimeline:
+    """IMU samples in capture order, their stamps beside them: the samples between two times
+    are found by bisection. A live map whose estimator falls behind holds thousands; a scan of
+    them all for every pose asked for made each ask dearer the further it fell behind, until
+    the daemon's own process took the core its estimator needed to catch up."""
+
+    def __init__(self, samples: Iterable[ImuSample] = ()) -> None:
+        self._samples: list[ImuSample] = []
+        self._stamps: list[float] = []
+        self._first = 0  # the ones before it are dropped (compacted now and then)
+        for sample in samples:
+            self.insert(sample)
+
+    def __len__(self) -> int:
+        return len(self._stamps) - self._first
+
+    def insert(self, sample: ImuSample) -> None:
+        """In its place by capture time, after any of the same stamp (a late one too)."""
+        if not self._stamps or sample.stamp >= self._stamps[-1]:
+            self._stamps.append(sample.stamp)
+            self._samples.append(sample)
+            return
+        index = bisect.bisect_right(self._stamps, sample.stamp, lo=self._first)
+        self._stamps.insert(index, sample.stamp)
+        self._samples.insert(index, sample)
+
+    def between(self, since: float, until: float) -> list[ImuSample]:
+        """The samples captured from `since` to `until`, both included."""
+        low = bisect.bisect_left(self._stamps, since, lo=self._first)
+        high = bisect.bisect_right(self._stamps, until, lo=low)
+        return self._samples[low:high]
+
+    def drop_passed(self, now: float) -> None:
+        """Drop the samples a state at `now` has moved past; the one in effect at `now` stays."""
+        in_effect = bisect.bisect_right(self._stamps, now, lo=self._first) - 1
+        self._first = max(self._first, in_effect)
+        if self._first > 1024 and self._first * 2 > len(self._stamps):
+            del self._stamps[: self._first], self._samples[: self._first]
+            self._first = 0
+
+
 def _integrate(params, bias, held: ImuSample, since: float, samples, until: float):
-    """Preintegration from `since` to `until`: `held` in effect first, then each later sample
-    until the next. Returns it and the sample in effect at `until`."""
+    """Preintegration from `since` to `until`: `held` in effect first, then each of `samples`
+    (captured in between, in order) until the next. Returns it and the sample in effect at
+    `until`."""
     pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
     cursor = since
     for sample in samples:
-        if sample.stamp < since or sample.stamp > until:
-            continue
         if sample.stamp > cursor:
             pim.integrateMeasurement(held.accel, held.gyro, sample.stamp - cursor)
             cursor = sample.stamp
@@ -155,8 +197,22 @@ class Propagation:
     def reset(self) -> None:
         self.nav, self.cursor, self.held = self.state.nav, self.state.now, self.state.last_imu
 
+    def carry_on(self, state: MotionState) -> bool:
+        """Take `state` in place of this one's when it is the same estimate carried further (no
+        update in between: the estimator only processed more samples), keeping the checkpoint
+        ahead of it; False (nothing changed) for another estimate. The estimator reports many
+        times between updates, and its `now` runs its reorder lag behind the newest sample:
+        starting afresh from each report integrated that lag's samples again every time."""
+        old = self.state
+        if state.now < old.now or not _same_estimate(old, state):
+            return False
+        self.state = state
+        if self.cursor < state.now:
+            self.reset()
+        return True
+
     def predict(
-        self, samples: list[ImuSample], stamp: float, newest: float | None = None
+        self, samples: SampleTimeline, stamp: float, newest: float | None = None
     ) -> PoseEstimate:
         state = self.state
         if state.last_imu is None or stamp <= state.now:
@@ -167,8 +223,8 @@ class Propagation:
             self._advance(samples, min(stamp, newest - self.hold))
         return self._from(self.nav, self.cursor, self.held, samples, stamp)
 
-    def _advance(self, samples: list[ImuSample], checkpoint: float) -> None:
-        passed = [s for s in samples if self.cursor <= s.stamp <= checkpoint]
+    def _advance(self, samples: SampleTimeline, checkpoint: float) -> None:
+        passed = samples.between(self.cursor, checkpoint)
         if passed:
             pim, held = _integrate(
                 self.params, self.state.bias, self.held, self.cursor, passed, passed[-1].stamp
@@ -177,9 +233,20 @@ class Propagation:
             self.cursor, self.held = passed[-1].stamp, held
 
     def _from(self, nav, since: float, held: ImuSample, samples, stamp: float) -> PoseEstimate:
-        rest = [s for s in samples if since <= s.stamp <= stamp]
+        rest = samples.between(since, stamp)
         pim, _ = _integrate(self.params, self.state.bias, held, since, rest, stamp)
         return _estimate(self.state, pim.predict(nav, self.state.bias), stamp)
+
+
+def _same_estimate(a: MotionState, b: MotionState) -> bool:
+    return (
+        a.latest.stamp == b.latest.stamp
+        and a.latest.pose.equals(b.latest.pose, 0.0)
+        and np.array_equal(a.latest.velocity, b.latest.velocity)
+        and np.array_equal(a.latest.covariance, b.latest.covariance)
+        and np.array_equal(a.bias.vector(), b.bias.vector())
+        and np.array_equal(a.velocity_covariance, b.velocity_covariance)
+    )
 
 
 def observe(

@@ -38,14 +38,15 @@ def _bad_copies(measurement):
 
 
 def _same(a, b) -> bool:
-    """Equal, numbers to within 10 um: the live side preintegrates in two pieces, and GTSAM's
-    tangent-space preintegration is not exactly associative (about 1 um over a second)."""
+    """Equal, numbers to within 0.1 mm: the live side preintegrates in pieces (a checkpoint
+    carried across the estimator's reports until its next update), and GTSAM's tangent-space
+    preintegration is not exactly associative (25 um at most on this run, at a 60 m lever)."""
     if isinstance(a, dict):
         return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, list):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, float):
-        return bool(np.isclose(a, b, rtol=1e-9, atol=1e-5))
+        return bool(np.isclose(a, b, rtol=1e-9, atol=1e-4))
     return a == b
 
 
@@ -72,7 +73,7 @@ def test_live_map_answers_as_the_estimator_would():
         assert live.newest_stamp == now
         for stamp in (now - 0.1, now):  # a frame's capture time and the newest
             a, b = estimator.predict(stamp), live.predict(stamp)
-            assert np.allclose(a.position, b.position, atol=1e-5)
+            assert np.allclose(a.position, b.position, atol=1e-4)
             assert np.allclose(a.covariance, b.covariance, atol=1e-12)
         assert _same(live_entries(live), live_entries(estimator))
         if frames % 50 == 0:
