@@ -44,19 +44,24 @@ READING = [
 ]
 
 
-def start_daemon(data_dir: Path, config: str = "nautilus", ready_s: float = 600) -> DaemonProcess:
+def start_daemon(
+    data_dir: Path, config: str = "nautilus", ready_s: float = 600, code: Path | None = None
+) -> DaemonProcess:
     """The daemon on core 0 (its estimator process too), as the tests run it; `ready_s` for it
-    to come up (a recovery from a long recording)."""
-    return DaemonProcess(data_dir, config=config, cpus="0", ready_timeout=ready_s).start()
+    to come up (a recovery from a long recording); `code`: the checkout it runs (this one)."""
+    daemon = DaemonProcess(data_dir, config=config, cpus="0", ready_timeout=ready_s, cwd=code)
+    return daemon.start()
 
 
 def cpu_seconds(daemon: DaemonProcess) -> float:
     """CPU time of the daemon's processes (a process that ended stops counting)."""
-    total = 0.0
-    for pid in daemon.processes():
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        total += (int(fields[11]) + int(fields[12])) / TICKS
-    return total
+    return sum(_process_cpu(pid) for pid in daemon.processes())
+
+
+def _process_cpu(pid: int) -> float:
+    """User and system CPU seconds of one process."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS
 
 
 def rss_mb(daemon: DaemonProcess) -> float:
@@ -292,21 +297,26 @@ def _input_rates(messages: list, seconds: float) -> dict[str, float]:
     return {schema: count / seconds for schema, count in counts.items()}
 
 
-def sustained_load(folder: Path, seconds: float = 90.0, config: str = "nautilus") -> dict:
-    """The sustained load on a daemon of `config` (a vessel name or TOML path)."""
+def sustained_load(
+    folder: Path, seconds: float = 90.0, config: str = "nautilus", code: Path | None = None
+) -> dict:
+    """The sustained load on a daemon of `config` (a vessel name or TOML path), running the
+    code of checkout `code` (this one by default)."""
     scenario = _sustained_scenario()
     if not (folder / "sim" / RECORDING_NAME).exists():
         simulate(scenario, load_vessel("nautilus"), folder / "sim")
     messages = [(r, m) for r, m in read_messages(folder / "sim" / RECORDING_NAME)]
     start = messages[0][0]
     messages = [(r, m) for r, m in messages if r - start <= seconds]
-    daemon = start_daemon(folder / f"daemon-{Path(config).stem}", config)
+    daemon = start_daemon(folder / f"daemon-{Path(config).stem}", config, code=code)
     published: dict[tuple[str, float], float] = {}
     # The first half with the autopilot subscribed to map changes only: the input load of the
     # goal. The second half with it also polling the map every 5 ms.
     probe = MapProbe(daemon.client, daemon.endpoint, poll_after=seconds / 2)
     cpu0, wall0 = cpu_seconds(daemon), time.monotonic()
     rss, depth, cpu = [], [], [(wall0, cpu0)]
+
+    main_cpu = [_process_cpu(daemon.process.pid)]
 
     def sample_daemon() -> None:
         rss.append(rss_mb(daemon))
@@ -315,6 +325,7 @@ def sustained_load(folder: Path, seconds: float = 90.0, config: str = "nautilus"
 
     publish_paced(daemon, messages, published, every_second=sample_daemon)
     cpu.append((time.monotonic(), cpu_seconds(daemon)))
+    main_cpu.append(_process_cpu(daemon.process.pid))
     wall = cpu[-1][0] - wall0
     # Halves, with a second of margin for the poller to start.
     middle = wall0 + seconds / 2
@@ -329,6 +340,7 @@ def sustained_load(folder: Path, seconds: float = 90.0, config: str = "nautilus"
         "cpu_percent": _cpu_percent(cpu),
         "cpu_percent_push_only": _cpu_percent(pushed_only),
         "cpu_percent_polled": _cpu_percent(polled),
+        "cpu_percent_zenoh_process": 100 * (main_cpu[-1] - main_cpu[0]) / wall,
         "rss_mb_max": max(rss),
         "rss_mb_first": rss[0],
         "queue_depth_max": max(depth),

@@ -42,7 +42,8 @@ def wait_until(predicate, timeout: float = 30.0, what: str = "condition", every:
 
 class DaemonProcess:
     """`slam run` in a subprocess, with a client connected to it. `cpus`: pin it (and its
-    estimator process) to these cores, as `taskset -c` takes them (benchmarks)."""
+    estimator process) to these cores, as `taskset -c` takes them (benchmarks); `cwd`: run the
+    code of that checkout (a benchmark's baseline revision)."""
 
     def __init__(
         self,
@@ -53,7 +54,9 @@ class DaemonProcess:
         log_format: str = "text",
         cpus: str | None = None,
         ready_timeout: float = 30.0,
+        cwd: Path | None = None,
     ) -> None:
+        self.cwd = cwd
         self.fixed_port = port
         self.port = port or free_port()
         self.log_format = log_format
@@ -104,6 +107,7 @@ class DaemonProcess:
             ],
             stdout=self.log,
             stderr=subprocess.STDOUT,
+            cwd=self.cwd,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
 
