@@ -316,7 +316,7 @@ def sustained_load(
     cpu0, wall0 = cpu_seconds(daemon), time.monotonic()
     rss, depth, cpu = [], [], [(wall0, cpu0)]
 
-    main_cpu = [_process_cpu(daemon.process.pid)]
+    zenoh_cpu0 = _process_cpu(daemon.process.pid)
 
     def sample_daemon() -> None:
         rss.append(rss_mb(daemon))
@@ -325,7 +325,7 @@ def sustained_load(
 
     publish_paced(daemon, messages, published, every_second=sample_daemon)
     cpu.append((time.monotonic(), cpu_seconds(daemon)))
-    main_cpu.append(_process_cpu(daemon.process.pid))
+    zenoh_cpu = _process_cpu(daemon.process.pid) - zenoh_cpu0
     wall = cpu[-1][0] - wall0
     # Halves, with a second of margin for the poller to start.
     middle = wall0 + seconds / 2
@@ -340,7 +340,7 @@ def sustained_load(
         "cpu_percent": _cpu_percent(cpu),
         "cpu_percent_push_only": _cpu_percent(pushed_only),
         "cpu_percent_polled": _cpu_percent(polled),
-        "cpu_percent_zenoh_process": 100 * (main_cpu[-1] - main_cpu[0]) / wall,
+        "cpu_percent_zenoh_process": 100 * zenoh_cpu / wall,
         "rss_mb_max": max(rss),
         "rss_mb_first": rss[0],
         "queue_depth_max": max(depth),

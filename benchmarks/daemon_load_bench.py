@@ -15,8 +15,10 @@ benchmarks/results/daemon_load.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 from benchmarks.daemon_bench import sustained_load
@@ -25,13 +27,21 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "daemon_load.md"
 
 
-def _worktree(revision: str, where: Path) -> Path:
-    subprocess.run(
-        ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(where), revision],
-        check=True,
-        capture_output=True,
+def _git(*arguments: str, check: bool = True) -> str:
+    done = subprocess.run(
+        ["git", "-C", str(ROOT), *arguments], check=check, capture_output=True, text=True
     )
-    return where
+    return done.stdout.strip()
+
+
+@contextlib.contextmanager
+def _checkout(revision: str, where: Path) -> Iterator[Path]:
+    """A git worktree of `revision` at `where`, removed afterwards."""
+    _git("worktree", "add", "--detach", str(where), revision)
+    try:
+        yield where
+    finally:
+        _git("worktree", "remove", "--force", str(where), check=False)
 
 
 def _pushed(load: dict, half: int) -> str:
@@ -73,16 +83,9 @@ def main() -> None:
         ours = sustained_load(folder / "this", options.seconds)
         (folder / "baseline").mkdir()
         (folder / "baseline" / "sim").symlink_to(folder / "this" / "sim")
-        code = _worktree(options.baseline, folder / "baseline-code")
-        try:
+        with _checkout(options.baseline, folder / "baseline-code") as code:
             baseline = sustained_load(folder / "baseline", options.seconds, code=code)
-        finally:
-            subprocess.run(
-                ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(code)], check=False
-            )
-    head = subprocess.run(
-        ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
+    head = _git("rev-parse", "--short", "HEAD")
     lines = [
         "# The daemon under the sustained load, beside a baseline",
         "",

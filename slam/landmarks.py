@@ -110,23 +110,21 @@ class Landmark:
         """The tentative's position as `now`'s pose places it, and its covariance relative to
         that pose: each sighting's own, plus what the pose's uncertainty gained since (the part
         they share cancels). None where that is unknown (see `relative_covariance`)."""
-        covariances = relative_covariances(list(self.history), now)
-        if any(covariance is None for covariance in covariances):
-            return None
-        return _weighted_mean([o.position for o in self.history], covariances)
+        return self.seen_from_frame([now])[0]
 
     def seen_from_frame(self, frame: list[Observation]) -> list[tuple | None]:
         """`seen_from` each detection of a frame placed from one pose: what that pose gained
         since each sighting is worked out once, not again for every detection (a frame of 20
         detections near 10 tentatives took 90 ms so on the daemon's core)."""
         first = frame[0]
-        if first.pose_covariance is None or any(
-            o.pose_covariance is None
-            or not np.array_equal(o.origin, first.origin)
+        if any(
+            not np.array_equal(o.origin, first.origin)
             or not np.array_equal(o.pose_covariance, first.pose_covariance)
             for o in frame[1:]
         ):
             return [self.seen_from(now) for now in frame]
+        if first.pose_covariance is None:
+            return [None] * len(frame)
         history = list(self.history)
         known, gained, grown = _pose_gain(history, first.origin, first.pose_covariance)
         if len(known) < len(history) or not grown.all():

@@ -127,9 +127,6 @@ class SampleTimeline:
         for sample in samples:
             self.insert(sample)
 
-    def __len__(self) -> int:
-        return len(self._stamps) - self._first
-
     def insert(self, sample: ImuSample) -> None:
         """In its place by capture time, after any of the same stamp (a late one too)."""
         if not self._stamps or sample.stamp >= self._stamps[-1]:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from slam.landmarks import Observation, relative_covariance
+from slam.landmarks import Observation, relative_covariances
 
 _MAX_HELD = 12  # sightings searched together: the search is exponential in the worst case
 _MAX_NODES = 5_000  # beyond this a frame's search decides nothing (a dense, ambiguous field)
@@ -115,8 +115,8 @@ class RevisitHold:
         self.held.extend(frame)
         now = frame[-1][0]
         kept, covariances = [], []
-        for observation, candidates in self.held:
-            covariance = relative_covariance(observation, now)
+        relative = relative_covariances([o for o, _ in self.held], now)
+        for (observation, candidates), covariance in zip(self.held, relative, strict=True):
             if covariance is not None and candidates:
                 kept.append((observation, candidates))
                 covariances.append(covariance[:2, :2])
